@@ -1,0 +1,221 @@
+"""Polygon meshes as arrays: triangulation, areas, normals, degeneracy, adjacency.
+
+Conventions (as in trimesh / libigl): ``points`` is ``(n, 3) float64``,
+``triangles`` is ``(m, 3) int64`` with counter-clockwise (right-handed)
+winding. Polygons are fan-triangulated from each face's first vertex, the way
+Hydra does, and every triangle remembers the face it came from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from . import tolerances
+
+
+class MeshError(ValueError):
+    """A mesh that cannot be used (inconsistent arrays, bad indices)."""
+
+
+@dataclass(frozen=True)
+class TriangleMesh:
+    """A triangulated polygon mesh.
+
+    Attributes
+    ----------
+    points : (n, 3) float64
+    triangles : (m, 3) int64
+        Right-handed winding.
+    triangle_face : (m,) int64
+        Index of the polygon each triangle came from.
+    face_count : int
+        Number of polygons of the original mesh.
+    """
+
+    points: np.ndarray
+    triangles: np.ndarray
+    triangle_face: np.ndarray
+    face_count: int
+
+    @property
+    def point_count(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def triangle_count(self) -> int:
+        return int(self.triangles.shape[0])
+
+    @classmethod
+    def from_polygons(cls, points, face_vertex_counts, face_vertex_indices,
+                      left_handed: bool = False) -> "TriangleMesh":
+        points = np.asarray(points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise MeshError(f"points must be (n, 3), got {points.shape}")
+        triangles, triangle_face = triangulate(face_vertex_counts, face_vertex_indices,
+                                               point_count=len(points), left_handed=left_handed)
+        return cls(points, triangles, triangle_face, int(len(face_vertex_counts)))
+
+    @classmethod
+    def from_triangles(cls, points, triangles) -> "TriangleMesh":
+        points = np.asarray(points, dtype=np.float64)
+        triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        _check_indices(triangles, len(points))
+        return cls(points, triangles, np.arange(len(triangles), dtype=np.int64), len(triangles))
+
+
+def _check_indices(indices: np.ndarray, point_count: int) -> None:
+    if indices.size and (indices.min() < 0 or indices.max() >= point_count):
+        bad = int(np.flatnonzero((indices < 0) | (indices >= point_count))[0])
+        raise MeshError(f"vertex index {int(indices.flat[bad])} out of range [0, {point_count})")
+
+
+def triangulate(face_vertex_counts, face_vertex_indices, point_count: int | None = None,
+                left_handed: bool = False):
+    """Fan-triangulate polygons from each face's first vertex.
+
+    Parameters
+    ----------
+    face_vertex_counts : (f,) int
+        Vertices per polygon; polygons with fewer than 3 give no triangle.
+    face_vertex_indices : (sum(counts),) int
+    point_count : int, optional
+        When given, indices are checked against it.
+    left_handed : bool
+        USD ``orientation = "leftHanded"``: the winding is reversed so that the
+        returned triangles are right-handed.
+
+    Returns
+    -------
+    triangles : (m, 3) int64
+    triangle_face : (m,) int64
+    """
+    counts = np.asarray(face_vertex_counts, dtype=np.int64).ravel()
+    indices = np.asarray(face_vertex_indices, dtype=np.int64).ravel()
+    if counts.size and counts.min() < 0:
+        raise MeshError("faceVertexCounts has a negative count")
+    if counts.sum() != indices.size:
+        raise MeshError(f"faceVertexCounts sums to {int(counts.sum())} but faceVertexIndices "
+                        f"has {indices.size} entries")
+    if point_count is not None:
+        _check_indices(indices, point_count)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    fan = np.maximum(counts - 2, 0)
+    triangle_face = np.repeat(np.arange(counts.size, dtype=np.int64), fan)
+    # k-th triangle of a face: (first, first + k + 1, first + k + 2).
+    fan_starts = np.concatenate([[0], np.cumsum(fan)[:-1]]).astype(np.int64)
+    k = np.arange(triangle_face.size, dtype=np.int64) - np.repeat(fan_starts, fan)
+    first = starts[triangle_face]
+    triangles = np.stack([indices[first], indices[first + k + 1], indices[first + k + 2]], axis=1)
+    if left_handed:
+        triangles = triangles[:, [0, 2, 1]]
+    return triangles, triangle_face
+
+
+def triangle_corners(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Corner positions, ``(..., m, 3, 3)`` indexed [triangle, corner, xyz].
+
+    ``points`` may carry leading batch axes: ``(..., n, 3)``.
+    """
+    return points[..., triangles, :]
+
+
+def triangle_cross(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unnormalised normals (v2 - v1) x (v3 - v1), ``(..., m, 3)``."""
+    c = triangle_corners(points, triangles)
+    return np.cross(c[..., 1, :] - c[..., 0, :], c[..., 2, :] - c[..., 0, :])
+
+
+def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Triangle areas, ``(..., m)``."""
+    return 0.5 * np.linalg.norm(triangle_cross(points, triangles), axis=-1)
+
+
+def triangle_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Unit normals, ``(..., m, 3)``; zero for degenerate triangles."""
+    cross = triangle_cross(points, triangles)
+    length = np.linalg.norm(cross, axis=-1, keepdims=True)
+    return np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
+
+
+def triangle_centroids(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Centroids, ``(..., m, 3)``."""
+    return triangle_corners(points, triangles).mean(axis=-2)
+
+
+def mean_edge_length(points: np.ndarray, triangles: np.ndarray) -> float:
+    c = triangle_corners(points, triangles)
+    edges = c[:, [1, 2, 0], :] - c
+    return float(np.linalg.norm(edges, axis=-1).mean()) if len(triangles) else 0.0
+
+
+def bounding_box_diagonal(points: np.ndarray) -> float:
+    if len(points) == 0:
+        return 0.0
+    return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+
+
+def degenerate_triangles(points: np.ndarray, triangles: np.ndarray,
+                         relative_area: float = tolerances.DEGENERATE_AREA) -> np.ndarray:
+    """Mask of triangles with a repeated vertex or (near-)zero area, ``(m,) bool``.
+
+    The area threshold is relative to the squared mean edge length, so it does
+    not depend on the mesh's units.
+    """
+    repeated = ((triangles[:, 0] == triangles[:, 1]) | (triangles[:, 1] == triangles[:, 2])
+                | (triangles[:, 2] == triangles[:, 0]))
+    scale = mean_edge_length(points, triangles) ** 2
+    tiny = triangle_areas(points, triangles) <= relative_area * max(scale, np.finfo(float).tiny)
+    return repeated | tiny
+
+
+def vertex_triangle_incidence(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
+    """Sparse ``(n, m)`` matrix with 1 where a vertex is a corner of a triangle."""
+    m = len(triangles)
+    rows = triangles.ravel()
+    cols = np.repeat(np.arange(m), 3)
+    return sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(point_count, m))
+
+
+def vertex_components(triangles: np.ndarray, point_count: int):
+    """Connected components of the vertex graph (isolated vertices are their own).
+
+    Returns
+    -------
+    count : int
+    labels : (n,) int64
+    """
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
+                          shape=(point_count, point_count))
+    count, labels = connected_components(graph, directed=False)
+    return int(count), labels.astype(np.int64)
+
+
+def triangle_adjacency(triangles: np.ndarray) -> np.ndarray:
+    """Pairs of triangles that share an edge, ``(p, 2) int64`` with i < j.
+
+    Non-manifold edges (shared by more than two triangles) give every pair
+    among their triangles.
+    """
+    m = len(triangles)
+    half = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    owner = np.tile(np.arange(m), 3)
+    key = np.sort(half, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, owner = key[order], owner[order]
+    same = np.all(key[1:] == key[:-1], axis=1)
+    # Consecutive equal edges pair up; a run of three or more gives chained pairs,
+    # which connects every triangle of a non-manifold fan.
+    pairs = np.stack([owner[:-1][same], owner[1:][same]], axis=1)
+    pairs = np.sort(pairs, axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
+
+
+def point_face_values_to_triangles(face_values: np.ndarray, triangle_face: np.ndarray) -> np.ndarray:
+    """Per-face values spread to the triangles of each face."""
+    return np.asarray(face_values)[triangle_face]

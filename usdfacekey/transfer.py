@@ -1,0 +1,219 @@
+"""Deformation transfer with one factorization per target mesh.
+
+Sumner & Popovic's energy ``sum_j a_j ||Q_j(x) - S_j||_F^2`` with a free
+fourth vertex per triangle separates into an in-plane part and a normal part
+that the fourth vertex always matches exactly, so it equals the
+gradient-operator form of Botsch et al. (2006): minimise
+``sum_j a_j ||grad_j(x) - S_j||_F^2`` where ``grad_j`` is the piecewise-linear
+gradient on triangle j. Its normal equations are the cotangent Laplacian
+``L = D^T A D`` (n x n), the same for every expression and coordinate, so it
+is factored once and every expression is one back-substitution.
+
+The energy is blind to translation. One vertex per connected component is
+pinned to make ``L`` invertible; each solved shape is then shifted, per
+component, so that it agrees on average with a reference (the source's own
+offsets carried over for plain transfer) on anchor vertices; by default the
+reference is zero and the anchors are the vertices whose triangles all keep
+the rest gradient, i.e. the parts that do not move stay at rest. This makes
+self-transfer exact and keeps results from drifting.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import tolerances
+from .gradients import triangle_frames
+from .mesh import degenerate_triangles, vertex_components, vertex_triangle_incidence
+
+
+def gradient_operator(points: np.ndarray, triangles: np.ndarray,
+                      degenerate: np.ndarray) -> sp.csr_matrix:
+    """Piecewise-linear gradient ``D`` as a sparse ``(3m, n)`` matrix.
+
+    Row ``3j + d`` gives component d of the gradient of a scalar per-vertex
+    function on triangle j. Degenerate triangles get zero rows.
+    """
+    m, n = len(triangles), len(points)
+    frames = triangle_frames(points, triangles)
+    edges = frames[:, :, :2]                                   # (m, 3, 2) columns e1, e2
+    gram = np.einsum("mki,mkj->mij", edges, edges)             # (m, 2, 2)
+    gram[degenerate] = np.eye(2)
+    pseudo = np.linalg.solve(gram, np.swapaxes(edges, 1, 2))   # E^+ = (E^T E)^-1 E^T, (m, 2, 3)
+    pseudo[degenerate] = 0.0
+    coeff = np.stack([-(pseudo[:, 0] + pseudo[:, 1]), pseudo[:, 0], pseudo[:, 1]], axis=1)  # (m, 3 corners, 3 d)
+    rows = (3 * np.arange(m)[:, None, None] + np.arange(3)[None, None, :]).repeat(3, axis=1)
+    cols = np.broadcast_to(triangles[:, :, None], (m, 3, 3))
+    return sp.csr_matrix((coeff.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * m, n))
+
+
+class TransferSolver:
+    """Prefactored least-squares solver for one target rest mesh.
+
+    Parameters
+    ----------
+    rest_points : (n, 3) float
+        Target neutral.
+    triangles : (m, 3) int
+    degenerate : (m,) bool, optional
+        Triangles left out of the energy (default: ``mesh.degenerate_triangles``).
+        They follow their neighbours; a vertex that only degenerate triangles
+        touch is its own component and stays at rest.
+
+    Attributes
+    ----------
+    degenerate : (m,) bool
+    component_labels : (n,) int
+    pinned : (c,) int
+        One pinned vertex per connected component.
+    """
+
+    def __init__(self, rest_points, triangles, degenerate=None):
+        self.rest_points = np.asarray(rest_points, dtype=np.float64)
+        self.triangles = np.asarray(triangles, dtype=np.int64)
+        n, m = len(self.rest_points), len(self.triangles)
+        if degenerate is None:
+            degenerate = degenerate_triangles(self.rest_points, self.triangles)
+        self.degenerate = np.asarray(degenerate, dtype=bool)
+        live = self.triangles[~self.degenerate]
+        areas = 0.5 * np.linalg.norm(np.cross(
+            self.rest_points[self.triangles[:, 1]] - self.rest_points[self.triangles[:, 0]],
+            self.rest_points[self.triangles[:, 2]] - self.rest_points[self.triangles[:, 0]]), axis=1)
+        areas[self.degenerate] = 0.0
+        self.areas = areas
+        operator = gradient_operator(self.rest_points, self.triangles, self.degenerate)
+        self._weighted_transpose = (operator.T @ sp.diags(np.repeat(areas, 3))).tocsr()  # (n, 3m)
+        laplacian = (self._weighted_transpose @ operator).tocsc()
+
+        self.component_count, self.component_labels = vertex_components(live, n)
+        # Pin the first vertex of every component (isolated vertices included).
+        _, first = np.unique(self.component_labels, return_index=True)
+        self.pinned = np.sort(first)
+        self.free = np.setdiff1d(np.arange(n), self.pinned)
+        reduced = laplacian[self.free][:, self.free].tocsc()
+        self._lu = spla.splu(reduced, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                             options={"SymmetricMode": True}) if len(self.free) else None
+        self._incidence = vertex_triangle_incidence(live, n)
+        self._live_index = np.flatnonzero(~self.degenerate)
+
+    @property
+    def point_count(self) -> int:
+        return len(self.rest_points)
+
+    @property
+    def triangle_count(self) -> int:
+        return len(self.triangles)
+
+    def solve(self, target_gradients: np.ndarray, reference_offsets: np.ndarray | None = None,
+              anchor_weights: np.ndarray | None = None) -> np.ndarray:
+        """Vertex offsets whose gradients best match the targets.
+
+        Parameters
+        ----------
+        target_gradients : (k, m, 3, 3) or (m, 3, 3)
+            Desired deformation gradient of every target triangle, per
+            expression (identity = at rest).
+        reference_offsets : (k, n, 3) or (n, 3), optional
+            Offsets the result should agree with on average (translation only;
+            default zero).
+        anchor_weights : (k, n) or (n,), optional
+            Non-negative per-vertex weights of that agreement. Default: the
+            vertices that rest (``resting_vertices``). A component whose
+            weights are all zero keeps its mean offset equal to the reference's.
+
+        Returns
+        -------
+        offsets : (k, n, 3) or (n, 3)
+            Solved positions minus the rest points.
+        """
+        grads = np.asarray(target_gradients, dtype=np.float64)
+        single = grads.ndim == 3
+        if single:
+            grads = grads[None]
+        k, m = grads.shape[:2]
+        if m != self.triangle_count or grads.shape[2:] != (3, 3):
+            raise ValueError(f"target gradients must be (k, {self.triangle_count}, 3, 3), got {grads.shape}")
+        n = self.point_count
+        # Solve for offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
+        delta = grads - np.eye(3)
+        rhs = delta.transpose(1, 3, 0, 2).reshape(3 * m, 3 * k)       # row 3j+d, column (expr, coord)
+        b = self._weighted_transpose @ rhs                              # (n, 3k)
+        offsets = np.zeros((n, 3 * k))
+        if self._lu is not None:
+            offsets[self.free] = self._lu.solve(np.ascontiguousarray(b[self.free]))
+        offsets = offsets.reshape(n, k, 3).transpose(1, 0, 2)          # (k, n, 3)
+        if anchor_weights is None:
+            anchor_weights = self.resting_vertices(grads)
+        reference = np.zeros_like(offsets) if reference_offsets is None else \
+            np.broadcast_to(reference_offsets, offsets.shape)
+        anchors = np.broadcast_to(np.asarray(anchor_weights, dtype=np.float64), (k, n))
+        offsets = offsets - self._translation(offsets - reference, anchors)
+        return offsets[0] if single else offsets
+
+    def resting_vertices(self, target_gradients: np.ndarray) -> np.ndarray:
+        """Vertices none of whose (non-degenerate) triangles deforms, ``(k, n) bool``."""
+        grads = np.asarray(target_gradients, dtype=np.float64).reshape(-1, self.triangle_count, 9)
+        live = grads[:, self._live_index] - np.eye(3).ravel()
+        moving = np.linalg.norm(live, axis=2) > tolerances.REST_GRADIENT     # (k, m_live)
+        moving_count = self._incidence @ moving.T.astype(np.float64)         # (n, k)
+        return (np.asarray(moving_count) == 0).T
+
+    def _translation(self, difference: np.ndarray, anchors: np.ndarray) -> np.ndarray:
+        """Per-vertex shift ``(k, n, 3)``: the anchored mean of ``difference`` per component."""
+        k, n = anchors.shape
+        labels, c = self.component_labels, self.component_count
+        flat = (np.arange(k)[:, None] * c + labels[None, :]).ravel()
+        weight_sum = np.bincount(flat, weights=anchors.ravel(), minlength=k * c)
+        count = np.bincount(flat, minlength=k * c).astype(np.float64)
+        # Components with no anchor fall back to uniform weights.
+        uniform = (weight_sum <= 0)[flat].reshape(k, n)
+        weights = np.where(uniform, 1.0, anchors)
+        total = np.where(weight_sum > 0, weight_sum, count)
+        shift = np.stack([np.bincount(flat, weights=(difference[..., axis] * weights).ravel(), minlength=k * c)
+                          for axis in range(3)], axis=-1) / np.maximum(total, 1e-300)[:, None]
+        return shift.reshape(k, c, 3)[:, labels, :]
+
+
+def gradients_on_target(correspondence, source_gradients: np.ndarray,
+                        target_triangle_count: int | None = None) -> np.ndarray:
+    """Source gradients carried to target triangles through a correspondence.
+
+    Parameters
+    ----------
+    correspondence : (m_t,) int array or sparse (m_t, m_s) matrix
+        Index form: source triangle of each target triangle, -1 for none.
+        Matrix form: non-negative weights of source triangles per target
+        triangle, rows summing to at most 1; the remainder goes to the
+        identity, so a border can fade smoothly to rest.
+    source_gradients : (k, m_s, 3, 3)
+
+    Returns
+    -------
+    (k, m_t, 3, 3)
+    """
+    source_gradients = np.asarray(source_gradients, dtype=np.float64)
+    k, m_s = source_gradients.shape[:2]
+    if sp.issparse(correspondence):
+        weights = sp.csr_matrix(correspondence)
+        if weights.shape[1] != m_s:
+            raise ValueError(f"correspondence has {weights.shape[1]} source columns, source has {m_s} triangles")
+        flat = source_gradients.transpose(1, 0, 2, 3).reshape(m_s, k * 9)
+        carried = np.asarray(weights @ flat).reshape(-1, k, 3, 3).transpose(1, 0, 2, 3)
+        rest = 1.0 - np.asarray(weights.sum(axis=1)).ravel()
+        return carried + rest[None, :, None, None] * np.eye(3)
+    index = np.asarray(correspondence, dtype=np.int64)
+    if index.size and index.max() >= m_s:
+        raise ValueError(f"correspondence names source triangle {int(index.max())}, source has {m_s}")
+    if target_triangle_count is not None and len(index) != target_triangle_count:
+        raise ValueError(f"correspondence has {len(index)} entries, target has {target_triangle_count} triangles")
+    out = np.broadcast_to(np.eye(3), (k, len(index), 3, 3)).copy()
+    has = index >= 0
+    out[:, has] = source_gradients[:, index[has]]
+    return out
+
+
+def identity_correspondence(triangle_count: int) -> np.ndarray:
+    """Same-topology correspondence: triangle j corresponds to triangle j."""
+    return np.arange(triangle_count, dtype=np.int64)
