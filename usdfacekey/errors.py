@@ -1,0 +1,81 @@
+"""Errors and warnings of the USD side of usdfacekey (no pxr import here).
+
+Every problem with an input asset is a :class:`UsdFaceKeyError` that says
+which file, which prim and what is wrong, so that the command line can print
+one clear line and a validator (``usdfacekey check``) can collect them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+def _located(file, prim_path, message):
+    """``file: <prim>: message`` with the parts that are known."""
+    parts = [str(x) for x in (file, prim_path and f"<{prim_path}>") if x]
+    return ": ".join(parts + [message])
+
+
+class UsdFaceKeyError(Exception):
+    """An input or output problem, located.
+
+    Attributes
+    ----------
+    message : str
+        What is wrong, in one sentence.
+    file : str or None
+        The file concerned (as given by the user).
+    prim_path : str or None
+        The prim concerned, e.g. ``/Head/Geom/Face/jawOpen``.
+    code : str
+        A stable machine-readable kind, e.g. ``"blendshape-lists"``.
+    details : dict
+        Extra data (e.g. the offending face indices), JSON-serialisable.
+    """
+
+    def __init__(self, message, file=None, prim_path=None, code="error", details=None):
+        super().__init__(message)
+        self.message = message
+        self.file = None if file is None else str(file)
+        self.prim_path = None if prim_path is None else str(prim_path)
+        self.code = code
+        self.details = dict(details or {})
+
+    def __str__(self):
+        return _located(self.file, self.prim_path, self.message)
+
+    def to_dict(self):
+        return {"code": self.code, "file": self.file, "prim": self.prim_path,
+                "message": self.message, "details": self.details}
+
+
+@dataclass
+class Warning_:
+    """A located, non-fatal finding (collected, printed, counted)."""
+
+    message: str
+    file: str | None = None
+    prim_path: str | None = None
+    code: str = "warning"
+
+    def __str__(self):
+        return _located(self.file, self.prim_path, self.message)
+
+    def to_dict(self):
+        return {"code": self.code, "file": self.file, "prim": self.prim_path,
+                "message": self.message}
+
+
+@dataclass
+class Diagnostics:
+    """Warnings collected while reading/writing; ``warn`` may also echo them."""
+
+    warnings: list = field(default_factory=list)
+    echo: object = None  # callable(str) or None
+
+    def warn(self, message, file=None, prim_path=None, code="warning"):
+        w = Warning_(message, file, prim_path, code)
+        self.warnings.append(w)
+        if self.echo is not None:
+            self.echo(f"warning: {w}")
+        return w
