@@ -420,7 +420,7 @@ def _find_animation(mesh_prim):
 
 
 def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnostics=None,
-                   role="input") -> Character:
+                   role="input", read_regions=True) -> Character:
     """Read the face character of a USD file or stage.
 
     Parameters
@@ -435,6 +435,8 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
         Collects warnings (missing metersPerUnit, ignored normalOffsets, no regions).
     role : str
         "source" or "target", used in messages.
+    read_regions : bool
+        False: skip the region data (one region, no warning), e.g. for a source.
 
     Raises
     ------
@@ -483,7 +485,10 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
         region_primvar = (attr.Get() if attr and attr.HasAuthoredValue() else None) \
             or DEFAULT_REGION_PRIMVAR
     shapes = _read_shapes(stage, prim, len(points), file, diag)
-    names, regions, source = _read_regions(prim, len(counts), file, region_primvar, diag)
+    if read_regions:
+        names, regions, source = _read_regions(prim, len(counts), file, region_primvar, diag)
+    else:
+        names, regions, source = [WHOLE_FACE_REGION], np.zeros(len(counts), np.int64), "not read"
     return Character(file=file, stage=stage, mesh_path=path, points=points,
                      face_vertex_counts=counts, face_vertex_indices=indices, left_handed=left,
                      meters_per_unit=mpu, mesh=tri, shapes=shapes, region_names=list(names),

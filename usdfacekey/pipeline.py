@@ -1,0 +1,341 @@
+"""The whole job as a Python API, for pipeline hooks.
+
+    >>> import usdfacekey.pipeline as fk
+    >>> layer = fk.generate("source.usda", "target.usda", output_path="out.usda")
+    >>> fk.save_layer(layer, "out.usda")          # atomic: temp file + rename
+
+or in one step, with a summary: ``fk.generate_file(source, target, "out.usda")``.
+
+Inputs may be paths or ``Usd.Stage`` objects (a stage must have been
+opened from a file: the output sublayers it by path). Inputs are only read,
+never saved. Sublayers, references and payloads of the inputs are followed
+as USD composes them.
+
+Inbetweens are passed to the engine as extra expressions named
+``"<shape>@<inbetween>"`` (e.g. ``"jawOpen@half"``); an artist inbetween of
+the same name on a target training shape is a training sample too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import __version__
+from .errors import Diagnostics, UsdFaceKeyError
+from .usdio.read import Character, file_sha256, read_character
+from .usdio.write import GeneratedShape, author_layer, relative_asset_path, save_layer
+
+__all__ = ["generate", "generate_file", "run", "save_layer", "GenerateResult", "load_weights",
+           "load_markers", "INBETWEEN_SEPARATOR"]
+
+#: Joins a shape name and an inbetween name into the engine's expression name.
+INBETWEEN_SEPARATOR = "@"
+METHODS = ("mapped", "transfer")
+
+
+@dataclass
+class GenerateResult:
+    """What :func:`run` returns: the unsaved ``layer``, a JSON-able ``summary`` and the warnings."""
+
+    layer: object
+    summary: dict
+    warnings: list = field(default_factory=list)
+    source: Character | None = None
+    target: Character | None = None
+
+
+def _default_engine():
+    try:
+        from .method import generate_shapes
+    except ImportError as e:  # the math engine is a separate module
+        raise UsdFaceKeyError(f"the method engine (usdfacekey.method) is not available: {e}",
+                              code="engine") from None
+    return generate_shapes
+
+
+def load_json(path, what):
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise UsdFaceKeyError(f"{what} file does not exist", file=path, code="missing-file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UsdFaceKeyError(f"cannot read {what} file ({e})", file=path, code="unreadable") from None
+    except json.JSONDecodeError as e:
+        raise UsdFaceKeyError(f"{what} file is not valid JSON (line {e.lineno}: {e.msg})",
+                              file=path, code="json") from None
+
+
+def load_weights(path, shapes, regions, training):
+    """Read and check WEIGHTS.json: ``{shape: {region: {training shape: weight}}}``."""
+    data = load_json(path, "weights")
+    if not isinstance(data, dict):
+        raise UsdFaceKeyError("weights must be a JSON object {shape: {region: {training: w}}}",
+                              file=path, code="weights")
+    out = {}
+    for shape, per_region in data.items():
+        if shape not in shapes:
+            raise UsdFaceKeyError(f"weights given for '{shape}', which is not a shape to generate",
+                                  file=path, code="weights")
+        if not isinstance(per_region, dict):
+            raise UsdFaceKeyError(f"weights of '{shape}' must be an object {{region: {{...}}}}",
+                                  file=path, code="weights")
+        out[shape] = {}
+        for region, tw in per_region.items():
+            if region not in regions:
+                raise UsdFaceKeyError(f"weights of '{shape}' name region '{region}', not one of "
+                                      f"{', '.join(regions)}", file=path, code="weights")
+            if not isinstance(tw, dict):
+                raise UsdFaceKeyError(f"weights of '{shape}'/'{region}' must be an object",
+                                      file=path, code="weights")
+            out[shape][region] = {}
+            for t, w in tw.items():
+                if t not in training:
+                    raise UsdFaceKeyError(f"weights of '{shape}'/'{region}' use '{t}', which is not "
+                                          f"a training shape ({', '.join(training) or 'none'})",
+                                          file=path, code="weights")
+                if not isinstance(w, (int, float)) or isinstance(w, bool) or not np.isfinite(w):
+                    raise UsdFaceKeyError(f"weight of '{shape}'/'{region}'/'{t}' is not a number",
+                                          file=path, code="weights")
+                out[shape][region][t] = float(w)
+    return out
+
+
+def load_markers(path):
+    """Read MARKERS.json (format of ``markers_ict_makehuman.json``) -> ``(k, 2) int`` [source, target]."""
+    data = load_json(path, "markers")
+    try:
+        pairs = np.array([[int(m["source"]), int(m["target"])] for m in data["markers"]],
+                         dtype=np.int64).reshape(-1, 2)
+    except (KeyError, TypeError, ValueError):
+        raise UsdFaceKeyError('markers must be {"markers": [{"name", "source", "target"}, ...]}',
+                              file=path, code="markers") from None
+    return pairs
+
+
+def same_topology(a: Character, b: Character) -> bool:
+    return (a.point_count == b.point_count
+            and np.array_equal(a.face_vertex_counts, b.face_vertex_counts)
+            and np.array_equal(a.face_vertex_indices, b.face_vertex_indices))
+
+
+# --- different-topology hook ------------------------------------------------------------
+def _correspondence_for(source_char: Character, target_char: Character, markers):
+    """Triangle/vertex correspondence between source and target (the different-topology hook).
+
+    Returns ``{"correspondence": ..., "vertex_correspondence": ...}`` as the
+    engine takes them (None = identity). Same topology: identity. Different
+    topology: needs markers and ``usdfacekey.correspondence`` (branch
+    ``corr``); until it lands this is a clear error.
+    """
+    if same_topology(source_char, target_char):
+        return {"correspondence": None, "vertex_correspondence": None}
+    if markers is None:
+        raise UsdFaceKeyError(
+            f"topologies differ (source {source_char.point_count} points / "
+            f"{source_char.face_count} faces, target {target_char.point_count} points / "
+            f"{target_char.face_count} faces); pass --markers (different-topology support)",
+            file=target_char.file, prim_path=target_char.mesh_path, code="topology")
+    raise UsdFaceKeyError("topologies differ and different-topology support "
+                          "(usdfacekey.correspondence) is not available in this build",
+                          file=target_char.file, prim_path=target_char.mesh_path, code="topology")
+# -------------------------------------------------------------------------------------------
+
+
+def _input_record(char_or_path, output_path, sha=None):
+    path = char_or_path.file if isinstance(char_or_path, Character) else char_or_path
+    rec = {}
+    if path:
+        rec["file"] = (relative_asset_path(path, os.path.dirname(os.path.abspath(output_path)))
+                       if output_path else os.path.basename(path))
+        rec["sha256"] = sha or file_sha256(path)
+    return rec
+
+
+def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
+        region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
+        diagnostics=None, progress=None, engine=None) -> GenerateResult:
+    """Read, generate, author; return the unsaved layer and a summary.
+
+    Parameters
+    ----------
+    source, target : str, os.PathLike or Usd.Stage
+    output_path : str, optional
+        Where the layer will be saved (anchors the relative sublayer path).
+    method : "mapped" or "transfer"
+    weights : "auto", a path to WEIGHTS.json, or a dict {shape: {region: {training: w}}}
+    markers : path to MARKERS.json, optional (different topology)
+    region_primvar : str, optional
+        Region primvar / GeomSubset family name on the target (default faceRegion).
+    source_mesh, target_mesh : str, optional
+        Mesh prim paths when a stage has several face meshes.
+    shapes : list of str, optional
+        Generate only these source shapes (default: every source shape the target lacks).
+    diagnostics : Diagnostics, optional
+    progress : callable(str), optional
+    engine : callable, optional
+        Replaces ``usdfacekey.method.generate_shapes`` (same signature).
+    """
+    say = progress or (lambda msg: None)
+    diag = diagnostics if diagnostics is not None else Diagnostics()
+    if method not in METHODS:
+        raise UsdFaceKeyError(f"unknown method '{method}' (use {' or '.join(METHODS)})", code="usage")
+    timings = {}
+    t0 = time.perf_counter()
+    for p in (source, target):
+        if output_path and isinstance(p, (str, os.PathLike)) and os.path.exists(p) \
+                and os.path.exists(output_path) and os.path.samefile(p, output_path):
+            raise UsdFaceKeyError("output path is an input file; choose another output",
+                                  file=output_path, code="output")
+
+    say("reading source")
+    src = read_character(source, mesh_path=source_mesh, diagnostics=diag, role="source",
+                         read_regions=False)
+    say(f"  {src.mesh_path}: {src.point_count} points, {src.face_count} faces, "
+        f"{len(src.shapes)} shapes")
+    say("reading target")
+    tgt = read_character(target, mesh_path=target_mesh, region_primvar=region_primvar,
+                         diagnostics=diag, role="target")
+    say(f"  {tgt.mesh_path}: {tgt.point_count} points, {tgt.face_count} faces, "
+        f"{len(tgt.shapes)} shapes, {len(tgt.region_names)} regions")
+    timings["read"] = time.perf_counter() - t0
+
+    source_names = src.shape_names
+    target_names = set(tgt.shape_names)
+    training = [n for n in source_names if n in target_names]
+    if shapes is not None:
+        unknown = [s for s in shapes if s not in source_names]
+        if unknown:
+            raise UsdFaceKeyError(f"--shapes names shapes the source does not have: "
+                                  f"{', '.join(unknown)}", file=src.file, prim_path=src.mesh_path,
+                                  code="usage")
+        wanted = [n for n in source_names if n in set(shapes) and n not in target_names]
+    else:
+        wanted = [n for n in source_names if n not in target_names]
+    if method == "mapped" and not training:
+        raise UsdFaceKeyError("no training shapes: no target BlendShape is named like a source "
+                              "shape (use --method transfer for plain deformation transfer)",
+                              file=tgt.file, prim_path=tgt.mesh_path, code="training")
+    if not wanted:
+        diag.warn("nothing to generate: the target already has every requested source shape",
+                  tgt.file, tgt.mesh_path, code="nothing")
+
+    if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
+        weights_file = os.fspath(weights)
+        weights = load_weights(weights_file, wanted, tgt.region_names, training)
+    else:
+        weights_file = None
+    marker_pairs = load_markers(markers) if markers else None
+
+    t1 = time.perf_counter()
+    corr = _correspondence_for(src, tgt, marker_pairs)
+    if marker_pairs is not None and corr["correspondence"] is None:
+        diag.warn("same topology: the markers are not needed and were ignored", markers,
+                  code="markers")
+    timings["correspond"] = time.perf_counter() - t1
+
+    # Units: express the source in the target's units.
+    scale = src.meters_per_unit / tgt.meters_per_unit
+
+    expressions, exp_offsets, train = [], [], {}
+    for name in list(dict.fromkeys(training + wanted)):
+        s = src.shape(name)
+        expressions.append(name)
+        exp_offsets.append(s.offsets * scale)
+        for ib in s.inbetweens:
+            expressions.append(f"{name}{INBETWEEN_SEPARATOR}{ib.name}")
+            exp_offsets.append(ib.offsets * scale)
+    for name in training:
+        ts = tgt.shape(name)
+        train[name] = ts.offsets
+        for ib in ts.inbetweens:
+            key = f"{name}{INBETWEEN_SEPARATOR}{ib.name}"
+            if key in expressions:
+                train[key] = ib.offsets
+    exp_offsets = (np.stack(exp_offsets) if exp_offsets
+                   else np.zeros((0, src.point_count, 3)))
+
+    t2 = time.perf_counter()
+    say(f"generating {len(wanted)} shapes ({method}) from {len(training)} training shapes")
+    generated = []
+    guards = {}
+    used_weights = {}
+    if wanted:
+        result = (engine or _default_engine())(
+            tgt.points, tgt.mesh.triangles, src.points * scale, src.mesh.triangles, exp_offsets,
+            expressions, train, tgt.triangle_regions, list(tgt.region_names),
+            correspondence=corr["correspondence"],
+            vertex_correspondence=corr["vertex_correspondence"],
+            weights=weights if isinstance(weights, dict) else "auto", method=method)
+        index = {n: i for i, n in enumerate(result.names)}
+        offsets = np.asarray(result.offsets, dtype=np.float64)
+        if not np.all(np.isfinite(offsets)):
+            raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
+                                  prim_path=tgt.mesh_path, code="numerics")
+        guards = {k: int(v) for k, v in dict(getattr(result, "guards", {}) or {}).items()}
+        used_weights = dict(getattr(result, "weights", {}) or {})
+        for name in wanted:
+            ibs = [(ib.name, ib.weight, offsets[index[f"{name}{INBETWEEN_SEPARATOR}{ib.name}"]])
+                   for ib in src.shape(name).inbetweens]
+            generated.append(GeneratedShape(name, offsets[index[name]], ibs, method,
+                                            used_weights.get(name, {}) if method == "mapped" else {}))
+    timings["generate"] = time.perf_counter() - t2
+
+    t3 = time.perf_counter()
+    inputs = {"source": _input_record(src, output_path, src.content_hash),
+              "target": _input_record(tgt, output_path, tgt.content_hash)}
+    if weights_file:
+        inputs["weights"] = _input_record(weights_file, output_path)
+    if markers:
+        inputs["markers"] = _input_record(markers, output_path)
+    provenance = {
+        "tool": "usdfacekey", "version": __version__, "method": method,
+        "weights": "file" if weights_file else ("authored" if isinstance(weights, dict) else "auto"),
+        "inputs": inputs,
+        "sourceMesh": src.mesh_path, "targetMesh": tgt.mesh_path,
+        "regionSource": tgt.region_source,
+        "unitScale": float(scale),
+        "generated": [g.name for g in generated],
+        "training": list(training),
+    }
+    fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") \
+        else "usda"
+    layer = author_layer(tgt, generated, output_path, provenance, fmt)
+    timings["author"] = time.perf_counter() - t3
+
+    summary = {
+        "output": os.fspath(output_path) if output_path else None,
+        "method": method,
+        "generated": [g.name for g in generated],
+        "training": list(training),
+        "target_only": [n for n in tgt.shape_names if n not in set(source_names)],
+        "regions": tgt.region_face_counts(),
+        "region_source": tgt.region_source,
+        "units": {"source_meters_per_unit": src.meters_per_unit,
+                  "target_meters_per_unit": tgt.meters_per_unit, "scale": scale},
+        "guards": guards,
+        "timings": {k: round(v, 3) for k, v in timings.items()},
+        "warnings": len(diag.warnings),
+        "warning_messages": [str(w) for w in diag.warnings],
+    }
+    return GenerateResult(layer, summary, list(diag.warnings), src, tgt)
+
+
+def generate(source, target, output_path=None, **kwargs):
+    """Run the job and return the new ``Sdf.Layer`` (not saved). See :func:`run` for options."""
+    return run(source, target, output_path, **kwargs).layer
+
+
+def generate_file(source, target, output_path, **kwargs) -> GenerateResult:
+    """Run the job and save the layer atomically at ``output_path``; returns the result."""
+    t = time.perf_counter()
+    result = run(source, target, output_path, **kwargs)
+    save_layer(result.layer, output_path)
+    result.summary["timings"]["write"] = round(time.perf_counter() - t - sum(
+        result.summary["timings"].values()), 3)
+    return result

@@ -1,0 +1,293 @@
+"""Author generated key shapes as a new Sdf layer over the target asset.
+
+The output contract (tests hold it):
+
+- a NEW layer whose only sublayer is the target asset, by a path relative to
+  the output file; the target's stage metadata is copied
+  (``UsdUtils.CopyLayerMetadata``: upAxis, metersPerUnit, time codes, ...);
+- one ``BlendShape`` per generated shape, a child of the target mesh, with
+  sparse ``offsets`` / ``pointIndices`` (points whose offset, or any
+  inbetween's, is longer than :data:`SPARSE_OFFSET_THRESHOLD` times the
+  mesh's bounding-box diagonal) and its inbetweens; the applied API schema
+  ``FaceKeyGeneratedAPI`` records the source shape, method and region weights;
+- ``skel:blendShapes`` and ``skel:blendShapeTargets`` authored as FULL
+  explicit lists (the target's order kept, new shapes appended) - never
+  list-edited, so names and targets cannot mis-pair when the base changes;
+- the SkelAnimation that drives the mesh gets ``blendShapes`` and
+  ``blendShapeWeights`` re-authored (default and every time sample; the new
+  shapes get weight 0), since time samples do not merge across layers;
+- provenance in ``customLayerData["usdfacekey"]``: tool version, method,
+  weights, relative input paths and the sha256 of their bytes. No time
+  stamps and no absolute paths: the same inputs give a byte-identical layer.
+
+The layer is built with the Sdf API (no composition) in memory;
+:func:`save_layer` writes it to a temporary file in the destination folder
+and renames it into place, so nothing partial is ever left.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdUtils, Vt
+
+from ..errors import UsdFaceKeyError
+from ..mesh import bounding_box_diagonal
+
+#: A point is kept in a generated BlendShape's sparse ``pointIndices`` when
+#: the length of its offset (or of any of its inbetweens' offsets) exceeds
+#: this fraction of the target mesh's bounding-box diagonal (the convention
+#: of the shared data). Dropped offsets are below 1e-7 of the diagonal.
+SPARSE_OFFSET_THRESHOLD = 1e-7
+
+#: Name of the applied API schema on every generated BlendShape.
+GENERATED_API = "FaceKeyGeneratedAPI"
+#: Key of the provenance dictionary in customLayerData.
+PROVENANCE_KEY = "usdfacekey"
+#: Decimal places of region weights in facekey:regionWeights (keeps output stable).
+WEIGHT_DIGITS = 6
+
+
+@dataclass
+class GeneratedShape:
+    """A shape to author.
+
+    Attributes
+    ----------
+    name : str
+        Name in ``skel:blendShapes`` (the source shape's name).
+    offsets : (n, 3) float
+        Dense offsets on the target's points.
+    inbetweens : list of (name, weight, (n, 3) offsets)
+    method : str
+    region_weights : dict {region: {training: weight}}
+    """
+
+    name: str
+    offsets: np.ndarray
+    inbetweens: list = field(default_factory=list)
+    method: str = "mapped"
+    region_weights: dict = field(default_factory=dict)
+
+
+def relative_asset_path(path, anchor_dir):
+    """``path`` relative to ``anchor_dir`` as a USD anchored asset path (``./x`` or ``../x``)."""
+    rel = os.path.relpath(os.path.abspath(path), os.path.abspath(anchor_dir)).replace(os.sep, "/")
+    return rel if rel.startswith("../") else "./" + rel
+
+
+def region_weights_json(weights) -> str:
+    """Canonical JSON (sorted keys, rounded weights) of ``{region: {training: weight}}``."""
+    clean = {str(r): {str(t): round(float(w), WEIGHT_DIGITS) for t, w in sorted(tw.items())}
+             for r, tw in sorted((weights or {}).items())}
+    return json.dumps(clean, sort_keys=True, separators=(",", ":"))
+
+
+def _unique_child_name(existing, wanted):
+    name = Tf.MakeValidIdentifier(wanted)
+    if name not in existing:
+        return name
+    k = 1
+    while f"{name}_generated{k}" in existing:
+        k += 1
+    return f"{name}_generated{k}"
+
+
+def _sparse(offsets, inbetweens, threshold):
+    lengths = np.linalg.norm(offsets, axis=1)
+    keep = lengths > threshold
+    for _, _, ib in inbetweens:
+        keep |= np.linalg.norm(ib, axis=1) > threshold
+    return np.flatnonzero(keep)
+
+
+def _vec3f_array(a):
+    return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, dtype=np.float32).reshape(-1, 3))
+
+
+def _over_chain(layer, path):
+    """Create ``over`` specs down to ``path`` (the namespace of the sublayered asset)."""
+    spec = layer.GetPrimAtPath(path)
+    if spec:
+        return spec
+    parent = path.GetParentPath()
+    parent_spec = layer.pseudoRoot if parent == Sdf.Path.absoluteRootPath else _over_chain(layer, parent)
+    return Sdf.PrimSpec(parent_spec, path.name, Sdf.SpecifierOver)
+
+
+def _attr(prim_spec, name, type_name, value, variability=Sdf.VariabilityUniform, custom=False):
+    spec = Sdf.AttributeSpec(prim_spec, name, type_name, variability, custom)
+    if value is not None:
+        spec.default = value
+    return spec
+
+
+def author_layer(target, shapes, output_path=None, provenance=None, file_format="usda"):
+    """Build the output layer (in memory, not saved).
+
+    Parameters
+    ----------
+    target : usdfacekey.usdio.read.Character
+        The target character (its ``stage`` is used to read the existing
+        lists and the driving SkelAnimation).
+    shapes : list of GeneratedShape
+        Shapes to add; none of them may already be a target shape.
+    output_path : str, optional
+        Where the layer will be saved; the sublayer path to the target is made
+        relative to its folder. Without it the target's own path is used.
+    provenance : dict, optional
+        Extra entries for ``customLayerData["usdfacekey"]`` (JSON-like values).
+    file_format : "usda" or "usdc"
+
+    Returns
+    -------
+    Sdf.Layer
+        An anonymous layer; save it with :func:`save_layer`.
+    """
+    stage = target.stage
+    src_layer = stage.GetRootLayer()
+    layer = Sdf.Layer.CreateAnonymous("usdfacekey." + file_format)
+    UsdUtils.CopyLayerMetadata(src_layer, layer, True, False)
+    if target.file is None:
+        raise UsdFaceKeyError("the target stage has no file on disk to sublayer; save it first",
+                              code="output")
+    sub = relative_asset_path(target.file, os.path.dirname(os.path.abspath(output_path))) \
+        if output_path else target.file.replace(os.sep, "/")
+    layer.subLayerPaths.append(sub)
+    layer.documentation = (f"Key shapes generated by usdfacekey over {sub}; "
+                           f"provenance in customLayerData['{PROVENANCE_KEY}'].")
+
+    existing_names = set(target.shape_names)
+    clash = [s.name for s in shapes if s.name in existing_names]
+    if clash:
+        raise UsdFaceKeyError(f"refusing to re-author artist shapes already on the target: "
+                              f"{', '.join(clash)}", target.file, target.mesh_path, code="output")
+
+    mesh_path = Sdf.Path(target.mesh_path)
+    mesh_prim = stage.GetPrimAtPath(mesh_path)
+    mesh_spec = _over_chain(layer, mesh_path)
+    diagonal = bounding_box_diagonal(target.points)
+    threshold = SPARSE_OFFSET_THRESHOLD * diagonal
+
+    children = {c.GetName() for c in mesh_prim.GetAllChildren()}
+    names = list(target.shape_names)
+    targets = [Sdf.Path(s.prim_path) for s in target.shapes]
+    for shape in shapes:
+        child = _unique_child_name(children, shape.name)
+        children.add(child)
+        bs = Sdf.PrimSpec(mesh_spec, child, Sdf.SpecifierDef, "BlendShape")
+        bs.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[GENERATED_API]))
+        offsets = np.asarray(shape.offsets, dtype=np.float64)
+        if offsets.shape != target.points.shape or not np.all(np.isfinite(offsets)):
+            raise UsdFaceKeyError(f"generated shape '{shape.name}' has bad offsets "
+                                  f"(shape {offsets.shape}, finite={np.all(np.isfinite(offsets))})",
+                                  target.file, str(bs.path), code="output")
+        inbetweens = [(n, float(w), np.asarray(o, dtype=np.float64)) for n, w, o in shape.inbetweens]
+        keep = _sparse(offsets, inbetweens, threshold)
+        _attr(bs, "offsets", Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(offsets[keep]))
+        _attr(bs, "pointIndices", Sdf.ValueTypeNames.IntArray,
+              Vt.IntArray.FromNumpy(keep.astype(np.int32)))
+        for ib_name, weight, ib_off in inbetweens:
+            spec = _attr(bs, f"inbetweens:{Tf.MakeValidIdentifier(ib_name)}",
+                         Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(ib_off[keep]), custom=False)
+            spec.SetInfo("weight", float(weight))
+        _attr(bs, "facekey:sourceShape", Sdf.ValueTypeNames.Token, shape.name)
+        _attr(bs, "facekey:method", Sdf.ValueTypeNames.Token, shape.method)
+        _attr(bs, "facekey:regionWeights", Sdf.ValueTypeNames.String,
+              region_weights_json(shape.region_weights))
+        names.append(shape.name)
+        targets.append(bs.path)
+
+    _attr(mesh_spec, "skel:blendShapes", Sdf.ValueTypeNames.TokenArray, Vt.TokenArray(names))
+    rel = Sdf.RelationshipSpec(mesh_spec, "skel:blendShapeTargets", False, Sdf.VariabilityUniform)
+    rel.targetPathList.explicitItems = targets
+
+    if target.animation_path:
+        _author_animation(stage, layer, Sdf.Path(target.animation_path),
+                          [s.name for s in shapes])
+
+    data = dict(layer.customLayerData)
+    data[PROVENANCE_KEY] = _vt_dict(provenance or {})
+    layer.customLayerData = data
+    return layer
+
+
+def _vt_dict(value):
+    """JSON-like data -> values USD dictionaries can hold (lists of str -> VtStringArray)."""
+    if isinstance(value, dict):
+        return {str(k): _vt_dict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        if all(isinstance(v, str) for v in value):
+            return Vt.StringArray(list(value))
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            return Vt.DoubleArray([float(v) for v in value])
+        return json.dumps(value, sort_keys=True)
+    return value
+
+
+def _author_animation(stage, layer, anim_path, new_names):
+    """Re-author the driving SkelAnimation's blendShapes/blendShapeWeights, aligned."""
+    anim = stage.GetPrimAtPath(anim_path)
+    names_attr = anim.GetAttribute("blendShapes")
+    weights_attr = anim.GetAttribute("blendShapeWeights")
+    old = list(names_attr.Get() or []) if names_attr else []
+    add = [n for n in new_names if n not in old]
+    if not add:
+        return
+    spec = _over_chain(layer, anim_path)
+    _attr(spec, "blendShapes", Sdf.ValueTypeNames.TokenArray, Vt.TokenArray(old + add))
+    w_spec = _attr(spec, "blendShapeWeights", Sdf.ValueTypeNames.FloatArray, None,
+                   variability=Sdf.VariabilityVarying)
+
+    def padded(value):
+        w = np.zeros(len(old) + len(add), dtype=np.float32)
+        if value is not None:
+            v = np.asarray(value, dtype=np.float32)
+            w[:min(len(v), len(old))] = v[:len(old)]
+        return Vt.FloatArray.FromNumpy(w)
+
+    if weights_attr and weights_attr.HasAuthoredValue():
+        default = weights_attr.Get(Usd.TimeCode.Default())
+        if default is not None:
+            w_spec.default = padded(default)
+        for t in weights_attr.GetTimeSamples():
+            layer.SetTimeSample(w_spec.path, t, padded(weights_attr.Get(t)))
+    else:
+        w_spec.default = padded(None)
+
+
+def save_layer(layer, path):
+    """Write ``layer`` to ``path`` atomically (temporary file in the same folder, then rename).
+
+    The format follows the extension (.usda, .usdc or .usd = crate). On any
+    failure the temporary file is removed and an existing ``path`` is left as it was.
+    """
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".usda", ".usdc", ".usd"):
+        raise UsdFaceKeyError("output must end in .usda, .usdc or .usd", file=path, code="output")
+    if not os.path.isdir(folder):
+        raise UsdFaceKeyError("output folder does not exist", file=path, code="output")
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=ext, dir=folder)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    try:
+        os.chmod(tmp, 0o666 & ~umask)
+        if not layer.Export(tmp):
+            raise UsdFaceKeyError("could not write the output layer", file=path, code="output")
+        os.replace(tmp, path)
+    except Tf.ErrorException as e:
+        raise UsdFaceKeyError(f"could not write the output layer ({str(e).strip().splitlines()[-1]})",
+                              file=path, code="output") from None
+    except OSError as e:
+        raise UsdFaceKeyError(f"could not write the output layer ({e.strerror})", file=path,
+                              code="output") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
