@@ -1,0 +1,239 @@
+"""The whole method, arrays in and arrays out (METHOD.md steps 2-5).
+
+    plain transfer D^E  ->  mappings G^M = T^M (S^M)^-1 from the training samples
+      ->  per-region weights w_{r,M}(E)  ->  blended G(E)  ->  solve with G S^E
+
+The source must already be in the target's frame and units (for different
+topologies the correspondence's similarity does that). Nothing here imports
+pxr.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from .gradients import deformation_gradients, inverse_frames
+from .mappings import PolarMappings, mappings_from_gradients
+from .mesh import degenerate_triangles
+from .transfer import TransferSolver, gradients_on_target
+from .weights import (authored_region_weights, nonnegative_region_weights, per_triangle,
+                      region_vertex_membership, weights_as_mapping)
+
+METHODS = ("mapped", "transfer")
+ROTATION_BLENDS = ("slerp", "log")
+
+
+@dataclass
+class MethodResult:
+    """What ``generate_shapes`` returns.
+
+    Attributes
+    ----------
+    names : list of str
+        The k source expressions, in input order.
+    offsets : (k, n_t, 3)
+        Offsets of the chosen method; training expressions are the artist's.
+    transfer : (k, n_t, 3)
+        Plain deformation transfer of every expression.
+    weights : dict
+        ``{shape: {region: {training shape: weight}}}`` used by the mapped
+        method (empty for plain transfer).
+    training_names : list of str
+        Training samples, in the order used by the rotation product.
+    guards : dict of str -> int
+        Triangles (or shapes) each numerical guard touched.
+    """
+
+    names: list
+    offsets: np.ndarray
+    transfer: np.ndarray
+    weights: dict = field(default_factory=dict)
+    training_names: list = field(default_factory=list)
+    guards: dict = field(default_factory=dict)
+
+
+def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
+                     source_offsets: np.ndarray):
+    """Gradients of every source expression, identity on degenerate triangles.
+
+    Returns
+    -------
+    gradients : (k, m_s, 3, 3)
+    degenerate : (m_s,) bool
+    """
+    degenerate = degenerate_triangles(source_points, source_triangles)
+    inverse = inverse_frames(source_points, source_triangles, degenerate)
+    grads = deformation_gradients(inverse, source_points[None] + source_offsets, source_triangles)
+    grads[:, degenerate] = np.eye(3)
+    return grads, degenerate
+
+
+def plain_transfer(solver: TransferSolver, source_points, source_triangles, source_offsets,
+                   correspondence=None, vertex_correspondence=None):
+    """Deformation transfer of every source expression onto the solver's mesh.
+
+    The translation of each result follows the source's own offsets, carried
+    to the target vertices (identity, or ``vertex_correspondence``), on the
+    vertices that have a correspondent.
+
+    Returns
+    -------
+    offsets : (k, n_t, 3)
+    guards : dict
+    """
+    source_offsets = np.asarray(source_offsets, dtype=np.float64)
+    grads, degenerate = source_gradients(source_points, source_triangles, source_offsets)
+    if correspondence is None:
+        if len(source_triangles) != solver.triangle_count or len(source_points) != solver.point_count:
+            raise ValueError("source and target topologies differ: a correspondence is needed")
+        carried = grads
+        reference, anchors = source_offsets, np.ones(solver.point_count)
+    else:
+        carried = gradients_on_target(correspondence, grads, solver.triangle_count)
+        if vertex_correspondence is not None:
+            vmap = sp.csr_matrix(vertex_correspondence)
+            k, n_s = source_offsets.shape[:2]
+            flat = source_offsets.transpose(1, 0, 2).reshape(n_s, 3 * k)
+            reference = np.asarray(vmap @ flat).reshape(-1, k, 3).transpose(1, 0, 2)
+            anchors = np.asarray(vmap.sum(axis=1)).ravel()
+        else:
+            reference, anchors = None, None
+    offsets = solver.solve(carried, reference_offsets=reference, anchor_weights=anchors)
+    return offsets, {"degenerate_source_triangles": int(degenerate.sum()),
+                     "degenerate_target_triangles": int(solver.degenerate.sum())}
+
+
+def generate_shapes(target_points, target_triangles, source_points, source_triangles,
+                    source_offsets, source_names: Sequence[str],
+                    training_offsets: Mapping[str, np.ndarray],
+                    triangle_regions=None, region_names: Sequence[str] | None = None,
+                    correspondence=None, vertex_correspondence=None,
+                    weights="auto", method: str = "mapped", rotation_blend: str = "slerp",
+                    solver: TransferSolver | None = None) -> MethodResult:
+    """Plain transfer and mapped key shapes of every source expression.
+
+    Parameters
+    ----------
+    target_points : (n_t, 3)
+    target_triangles : (m_t, 3)
+    source_points : (n_s, 3)
+        In the target's frame and units.
+    source_triangles : (m_s, 3)
+    source_offsets : (k, n_s, 3)
+    source_names : k names
+    training_offsets : {name: (n_t, 3)}
+        Artist-made target offsets; names must be among ``source_names``.
+        Their order (that of ``source_names``) is the rotation-product order.
+    triangle_regions : (m_t,) int, optional
+        Region id per target triangle (default: one region).
+    region_names : R names, optional
+    correspondence : None, (m_t,) int or sparse (m_t, m_s)
+        None for the same topology (identity).
+    vertex_correspondence : sparse (n_t, n_s), optional
+        Carries source offsets to target vertices (fixes translation).
+    weights : "auto" or {shape: {region: {training shape: weight}}}
+        Shapes missing from the mapping get automatic weights.
+    method : "mapped" or "transfer"
+    rotation_blend : "slerp" or "log"
+    solver : TransferSolver, optional
+        A solver already built for this target neutral.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if rotation_blend not in ROTATION_BLENDS:
+        raise ValueError(f"rotation blend must be one of {ROTATION_BLENDS}, got {rotation_blend!r}")
+    target_points = np.asarray(target_points, dtype=np.float64)
+    target_triangles = np.asarray(target_triangles, dtype=np.int64)
+    source_points = np.asarray(source_points, dtype=np.float64)
+    source_offsets = np.asarray(source_offsets, dtype=np.float64)
+    names = list(source_names)
+    if source_offsets.shape != (len(names), len(source_points), 3):
+        raise ValueError(f"source offsets must be ({len(names)}, {len(source_points)}, 3), "
+                         f"got {source_offsets.shape}")
+    unknown = [name for name in training_offsets if name not in names]
+    if unknown:
+        raise ValueError(f"training shapes without a source shape: {', '.join(unknown)}")
+    if triangle_regions is None:
+        triangle_regions = np.zeros(len(target_triangles), dtype=np.int64)
+        region_names = region_names or ["face"]
+    triangle_regions = np.asarray(triangle_regions, dtype=np.int64)
+    region_names = list(region_names) if region_names is not None else \
+        [f"region{i}" for i in range(int(triangle_regions.max()) + 1)]
+    if triangle_regions.shape != (len(target_triangles),) or triangle_regions.min() < 0 \
+            or triangle_regions.max() >= len(region_names):
+        raise ValueError("triangle regions must give one region index per target triangle")
+
+    if solver is None:
+        solver = TransferSolver(target_points, target_triangles)
+    transfer, guards = plain_transfer(solver, source_points, source_triangles, source_offsets,
+                                      correspondence, vertex_correspondence)
+    training_names = [name for name in names if name in training_offsets]
+    training_index = [names.index(name) for name in training_names]
+    artist = np.stack([np.asarray(training_offsets[name], dtype=np.float64) for name in training_names]) \
+        if training_names else np.zeros((0, len(target_points), 3))
+    if artist.shape[1:] != target_points.shape:
+        raise ValueError(f"training offsets must be ({len(target_points)}, 3) each")
+
+    result = MethodResult(names, transfer.copy(), transfer, {}, training_names, guards)
+    if method == "transfer" or not training_names:
+        result.offsets[training_index] = artist
+        guards["invalid_mappings"] = 0
+        return result
+
+    inverse = inverse_frames(target_points, target_triangles, solver.degenerate)
+    transfer_grads = deformation_gradients(inverse, target_points[None] + transfer, target_triangles)
+    artist_grads = deformation_gradients(inverse, target_points[None] + artist, target_triangles)
+    mappings, valid = mappings_from_gradients(artist_grads, transfer_grads[training_index])
+    valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
+    polar = PolarMappings.from_mappings(mappings, valid)
+    guards["invalid_mappings"] = int((~polar.valid).sum())
+
+    region_weights = _region_weights(weights, transfer, training_index, names, training_names,
+                                     region_names, target_triangles, triangle_regions, len(target_points))
+    # Training expressions are the artist's own: only the others are blended and solved.
+    todo = np.array([e for e in range(len(names)) if e not in set(training_index)], dtype=np.int64)
+    mapped = transfer.copy()
+    mapped[training_index] = artist
+    guards["non_finite_shapes"] = 0
+    if len(todo):
+        blended = polar.blend(per_triangle(region_weights[todo], triangle_regions), rotation=rotation_blend)
+        mapped_grads = blended @ transfer_grads[todo]
+        # Translation: agree with the plain transfer where both rest.
+        anchors = solver.resting_vertices(mapped_grads) & solver.resting_vertices(transfer_grads[todo])
+        solved = solver.solve(mapped_grads, reference_offsets=transfer[todo], anchor_weights=anchors)
+        bad = ~np.all(np.isfinite(solved), axis=(1, 2))
+        solved[bad] = transfer[todo][bad]
+        guards["non_finite_shapes"] = int(bad.sum())
+        mapped[todo] = solved
+    result.offsets = mapped
+    result.weights = {name: weights_as_mapping(region_weights[e], region_names, training_names)
+                      for e, name in enumerate(names)}
+    return result
+
+
+def _region_weights(weights, transfer, training_index, names, training_names, region_names,
+                    triangles, triangle_regions, point_count) -> np.ndarray:
+    """``(k, R, K)`` weights: authored where given, automatic elsewhere, 1 on self for training."""
+    k, r, n_train = len(names), len(region_names), len(training_names)
+    authored = {} if isinstance(weights, str) else dict(weights)
+    if isinstance(weights, str) and weights != "auto":
+        raise ValueError(f"weights must be 'auto' or a mapping, got {weights!r}")
+    unknown = [name for name in authored if name not in names]
+    if unknown:
+        raise ValueError(f"weights given for shapes the source lacks: {', '.join(unknown)}")
+    out = np.zeros((k, r, n_train))
+    automatic = [e for e, name in enumerate(names) if name not in authored]
+    if automatic:
+        membership = region_vertex_membership(triangles, triangle_regions, r, point_count)
+        out[automatic] = nonnegative_region_weights(transfer[automatic], transfer[training_index], membership)
+    for e, name in enumerate(names):
+        if name in authored:
+            out[e] = authored_region_weights(authored[name], region_names, training_names)
+    for j, e in enumerate(training_index):
+        out[e] = 0.0
+        out[e, :, j] = 1.0
+    return out
