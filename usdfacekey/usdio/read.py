@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -156,6 +157,18 @@ def _summarise(items):
     return head + (f", ... ({len(items)} in all)" if len(items) > _LIST_MAX else "")
 
 
+def tf_message(error, path=None):
+    """The first human message of a Tf.ErrorException, without C++ locations."""
+    text = str(error)
+    found = re.findall(r" : '(.*?)'\s*(?=\n\s*Error in|$)", text, flags=re.S)
+    msg = (found[0] if found else text.strip().splitlines()[-1] if text.strip() else "unknown error")
+    msg = " ".join(msg.split())
+    if path:
+        for p in sorted({os.path.abspath(path), os.path.realpath(path), path}, key=len, reverse=True):
+            msg = msg.replace(p + ":", "line ").replace(f"@{p}@", "the file")
+    return msg
+
+
 def open_stage(path_or_stage, role="input"):
     """Open a stage read-only-in-spirit (never saved). Returns ``(stage, file)``."""
     if isinstance(path_or_stage, Usd.Stage):
@@ -170,9 +183,7 @@ def open_stage(path_or_stage, role="input"):
     try:
         stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
     except Tf.ErrorException as e:
-        first = str(e).strip().splitlines()
-        detail = next((ln.strip() for ln in first if ln.strip() and not ln.strip().startswith("Error")), "")
-        raise UsdFaceKeyError(f"cannot open as a USD stage ({detail or 'unreadable'})",
+        raise UsdFaceKeyError(f"cannot open as a USD stage ({tf_message(e, path)})",
                               file=path, code="unreadable") from None
     if stage is None:
         raise UsdFaceKeyError("cannot open as a USD stage", file=path, code="unreadable")
