@@ -28,7 +28,8 @@ import numpy as np
 from . import __version__
 from .errors import Diagnostics, UsdFaceKeyError
 from .usdio.read import Character, file_sha256, read_character
-from .usdio.write import GeneratedShape, author_layer, relative_asset_path, save_layer
+from .usdio.write import (GeneratedShape, author_layer, check_output_path, relative_asset_path,
+                          save_layer)
 
 __all__ = ["generate", "generate_file", "run", "save_layer", "GenerateResult", "load_weights",
            "load_markers", "INBETWEEN_SEPARATOR"]
@@ -187,6 +188,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         raise UsdFaceKeyError(f"unknown method '{method}' (use {' or '.join(METHODS)})", code="usage")
     timings = {}
     t0 = time.perf_counter()
+    if output_path:
+        check_output_path(output_path)
     for p in (source, target):
         if output_path and isinstance(p, (str, os.PathLike)) and os.path.exists(p) \
                 and os.path.exists(output_path) and os.path.samefile(p, output_path):

@@ -260,6 +260,20 @@ def _author_animation(stage, layer, anim_path, new_names):
         w_spec.default = padded(None)
 
 
+def check_output_path(path):
+    """Fail early (before any work) on an output path that cannot be written."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.splitext(path)[1].lower() not in (".usda", ".usdc", ".usd"):
+        raise UsdFaceKeyError("output must end in .usda, .usdc or .usd", file=path, code="output")
+    if not os.path.isdir(folder):
+        raise UsdFaceKeyError("output folder does not exist", file=path, code="output")
+    if os.path.isdir(path):
+        raise UsdFaceKeyError("output is a directory", file=path, code="output")
+    if not os.access(folder, os.W_OK):
+        raise UsdFaceKeyError("output folder is not writable", file=path, code="output")
+
+
 def save_layer(layer, path):
     """Write ``layer`` to ``path`` atomically (temporary file in the same folder, then rename).
 
@@ -269,10 +283,7 @@ def save_layer(layer, path):
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     ext = os.path.splitext(path)[1].lower()
-    if ext not in (".usda", ".usdc", ".usd"):
-        raise UsdFaceKeyError("output must end in .usda, .usdc or .usd", file=path, code="output")
-    if not os.path.isdir(folder):
-        raise UsdFaceKeyError("output folder does not exist", file=path, code="output")
+    check_output_path(path)
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=ext, dir=folder)
     os.close(fd)
     umask = os.umask(0)
