@@ -250,16 +250,19 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         s = src.shape(name)
         expressions.append(name)
         exp_offsets.append(s.offsets * scale)
+        artist = {ib.name: ib for ib in tgt.shape(name).inbetweens} if name in target_names else {}
+        if name in target_names:
+            train[name] = tgt.shape(name).offsets
         for ib in s.inbetweens:
-            expressions.append(f"{name}{INBETWEEN_SEPARATOR}{ib.name}")
-            exp_offsets.append(ib.offsets * scale)
-    for name in training:
-        ts = tgt.shape(name)
-        train[name] = ts.offsets
-        for ib in ts.inbetweens:
+            # Inbetweens of shapes to generate are generated; those of a training shape are
+            # training samples only when the artist made the same inbetween.
+            if name in target_names and ib.name not in artist:
+                continue
             key = f"{name}{INBETWEEN_SEPARATOR}{ib.name}"
-            if key in expressions:
-                train[key] = ib.offsets
+            expressions.append(key)
+            exp_offsets.append(ib.offsets * scale)
+            if ib.name in artist:
+                train[key] = artist[ib.name].offsets
     exp_offsets = (np.stack(exp_offsets) if exp_offsets
                    else np.zeros((0, src.point_count, 3)))
 

@@ -1,0 +1,265 @@
+"""Build the two demo characters of sample_assets/ (deterministic, no random numbers).
+
+    python sample_assets/make_samples.py        # writes sample_source.usda, sample_target.usda
+
+Both faces are the same quad grid (same topology, point order and polygons),
+bent into a face-like shell with a nose, eye sockets, lips and a chin:
+
+- ``sample_source.usda`` (``/SampleSource``, centimetres): a narrow, long face
+  with a full procedural ARKit-named set of 28 key shapes (``mouthPucker``
+  has an inbetween ``half`` at weight 0.5);
+- ``sample_target.usda`` (``/SampleTarget``, decimetres): a wide, round face
+  of different proportions with a ``faceRegion`` primvar and four "artist"
+  shapes in a character style: a much wider, left-dominant smile, a jaw that
+  opens further and stretches the lips, a heavier blink.
+
+``usdfacekey generate sample_source.usda sample_target.usda -o out.usda`` then
+generates the other 24 shapes; the mapped method carries the style (compare
+``mouthFrownLeft`` or ``mouthLeft`` with ``--method transfer``).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+NU, NV = 24, 28                     # quads across / down
+MOUTH_V, EYE_V, EYE_U, BROW_V = -0.5, 0.32, 0.38, 0.62
+
+
+def grid():
+    """Parametric coordinates ``(n, 2)`` in [-1, 1] x [-1.2, 1.2] and quad faces."""
+    u = np.linspace(-1.0, 1.0, NU + 1)
+    v = np.linspace(-1.2, 1.2, NV + 1)
+    uu, vv = np.meshgrid(u, v)
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    faces = []
+    for j in range(NV):
+        for i in range(NU):
+            a = j * (NU + 1) + i
+            faces.append([a, a + 1, a + NU + 2, a + NU + 1])  # counter-clockwise seen from +z
+    return uv, np.array(faces, dtype=np.int64)
+
+
+def g(uv, cu, cv, su, sv):
+    return np.exp(-((uv[:, 0] - cu) ** 2 / (2 * su ** 2) + (uv[:, 1] - cv) ** 2 / (2 * sv ** 2)))
+
+
+def face_shape(uv, width, height, depth, nose, chin):
+    """Neutral points ``(n, 3)`` of a face shell (x right = character's left, y up, z front)."""
+    x = uv[:, 0] * width
+    y = uv[:, 1] * height
+    r2 = uv[:, 0] ** 2 + (uv[:, 1] / 1.3) ** 2
+    z = depth * np.sqrt(np.maximum(1.6 - r2, 0.05))
+    z += nose * depth * g(uv, 0.0, -0.05, 0.12, 0.28)                       # nose
+    z -= 0.12 * depth * (g(uv, EYE_U, EYE_V, 0.14, 0.09) + g(uv, -EYE_U, EYE_V, 0.14, 0.09))
+    z += 0.10 * depth * g(uv, 0.0, MOUTH_V, 0.28, 0.08)                    # lips
+    z += chin * depth * g(uv, 0.0, -0.95, 0.25, 0.12)                      # chin
+    return np.stack([x, y, z], axis=1)
+
+
+def side(uv, sign):
+    """Smooth 0..1 mask of one side (sign +1: character's left = +x)."""
+    return 1.0 / (1.0 + np.exp(-sign * uv[:, 0] / 0.08))
+
+
+def shape_fields(uv):
+    """Dimensionless offsets ``(n, 3)`` per ARKit name (fractions of the face height)."""
+    f = {}
+    below = 1.0 / (1.0 + np.exp((uv[:, 1] - (MOUTH_V - 0.04)) / 0.05))
+    jaw_w = np.exp(-uv[:, 0] ** 2 / 0.5)
+    z = np.zeros(len(uv))
+
+    def vec(dx=z, dy=z, dz=z):
+        return np.stack([dx, dy, dz], axis=1)
+
+    f["jawOpen"] = vec(dy=-0.16 * below * jaw_w, dz=-0.03 * below * jaw_w)
+    f["jawLeft"] = vec(dx=0.06 * below * jaw_w)
+    f["jawRight"] = vec(dx=-0.06 * below * jaw_w)
+    f["jawForward"] = vec(dz=0.05 * below * jaw_w)
+    for name, s in (("Left", 1), ("Right", -1)):
+        corner = g(uv, s * 0.3, MOUTH_V, 0.12, 0.1)
+        eye = g(uv, s * EYE_U, EYE_V + 0.07, 0.13, 0.05)
+        brow_in = g(uv, s * 0.18, BROW_V, 0.1, 0.08)
+        brow_out = g(uv, s * 0.5, BROW_V, 0.12, 0.08)
+        brow = g(uv, s * EYE_U, BROW_V, 0.2, 0.08)
+        cheek = g(uv, s * 0.45, -0.2, 0.15, 0.15)
+        nose = g(uv, s * 0.1, 0.05, 0.06, 0.1)
+        f[f"mouthSmile{name}"] = vec(dx=s * 0.04 * corner, dy=0.05 * corner, dz=-0.01 * corner)
+        f[f"mouthFrown{name}"] = vec(dx=s * 0.01 * corner, dy=-0.05 * corner)
+        f[f"mouthStretch{name}"] = vec(dx=s * 0.05 * corner, dy=-0.01 * corner)
+        f[f"eyeBlink{name}"] = vec(dy=-0.06 * eye, dz=0.005 * eye)
+        f[f"eyeWide{name}"] = vec(dy=0.03 * eye)
+        f[f"browDown{name}"] = vec(dy=-0.04 * brow, dz=0.005 * brow)
+        f[f"browOuterUp{name}"] = vec(dy=0.05 * brow_out)
+        f[f"cheekSquint{name}"] = vec(dy=0.03 * cheek, dz=0.01 * cheek)
+        f[f"noseSneer{name}"] = vec(dy=0.025 * nose, dz=0.005 * nose)
+        f[f"mouth{name}"] = vec(dx=s * 0.05 * g(uv, 0.0, MOUTH_V, 0.35, 0.1))
+        _ = brow_in
+    inner = g(uv, 0.0, BROW_V, 0.22, 0.08)
+    f["browInnerUp"] = vec(dy=0.05 * inner)
+    lips = g(uv, 0.0, MOUTH_V, 0.3, 0.09)
+    f["mouthPucker"] = vec(dx=-0.12 * uv[:, 0] * lips, dz=0.04 * lips)
+    f["mouthFunnel"] = vec(dx=-0.06 * uv[:, 0] * lips, dy=-0.02 * np.sign(uv[:, 1] - MOUTH_V) * lips,
+                           dz=0.03 * lips)
+    f["cheekPuff"] = vec(dx=0.03 * np.sign(uv[:, 0]) * (g(uv, 0.45, -0.35, 0.15, 0.15)
+                                                       + g(uv, -0.45, -0.35, 0.15, 0.15)),
+                         dz=0.05 * (g(uv, 0.45, -0.35, 0.15, 0.15) + g(uv, -0.45, -0.35, 0.15, 0.15)))
+    order = ["browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
+             "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "eyeBlinkLeft", "eyeBlinkRight",
+             "eyeWideLeft", "eyeWideRight", "jawForward", "jawLeft", "jawOpen", "jawRight",
+             "mouthFrownLeft", "mouthFrownRight", "mouthFunnel", "mouthLeft", "mouthPucker",
+             "mouthRight", "mouthSmileLeft", "mouthSmileRight", "mouthStretchLeft",
+             "mouthStretchRight", "noseSneerLeft", "noseSneerRight"]
+    return {k: f[k] for k in order}
+
+
+def artist_style(uv, name, field):
+    """The target character's own way of moving, for its four artist shapes."""
+    out = field.copy()
+    if name.startswith("mouthSmile"):
+        s = 1 if name.endswith("Left") else -1
+        gain = 1.9 if s > 0 else 1.3                      # left-dominant
+        corner = g(uv, s * 0.3, MOUTH_V, 0.16, 0.12)
+        out *= gain
+        out[:, 0] += s * 0.05 * corner * gain             # much wider
+        out[:, 1] += 0.02 * corner * gain
+    elif name == "jawOpen":
+        out *= 1.35
+        lips = g(uv, 0.0, MOUTH_V, 0.3, 0.1)
+        out[:, 0] += 0.03 * uv[:, 0] * lips               # lips stretch sideways
+    elif name.startswith("eyeBlink"):
+        out *= 1.25
+    return out
+
+
+REGIONS = ["browLeft", "browRight", "eyeLeft", "eyeRight", "nose", "cheekLeft", "cheekRight",
+           "mouth", "jaw", "rest"]
+
+
+def face_regions(uv, faces):
+    c = uv[faces].mean(axis=1)
+    u, v = c[:, 0], c[:, 1]
+    region = np.full(len(faces), REGIONS.index("rest"))
+    lr = lambda base: np.where(u > 0, REGIONS.index(base + "Left"), REGIONS.index(base + "Right"))
+    inside = (np.abs(u) < 0.85) & (v > -1.1) & (v < 0.95)
+    cheek = inside & (np.abs(u) > 0.2) & (v > -0.75) & (v < 0.15)
+    region = np.where(cheek, lr("cheek"), region)
+    region = np.where(inside & (v < -0.75), REGIONS.index("jaw"), region)
+    region = np.where(inside & (np.abs(u) < 0.55) & (v >= -0.75) & (v < -0.3),
+                      REGIONS.index("mouth"), region)
+    region = np.where(inside & (np.abs(u) < 0.2) & (v >= -0.3) & (v < 0.5),
+                      REGIONS.index("nose"), region)
+    eye = inside & (np.abs(np.abs(u) - EYE_U) < 0.22) & (v >= 0.15) & (v < 0.5)
+    region = np.where(eye, lr("eye"), region)
+    region = np.where(inside & (np.abs(u) >= 0.1) & (v >= 0.5), lr("brow"), region)
+    region = np.where(inside & (np.abs(u) < 0.1) & (v >= 0.5), REGIONS.index("nose"), region)
+    return region
+
+
+def write_character(path, root_name, meters_per_unit, points, faces, shapes, inbetweens=None,
+                    regions=None, doc="", anim_samples=None):
+    """Author a character with the shared data's layout (SkelRoot/Geom/Face, Skel, Skel/Anim)."""
+    inbetweens = inbetweens or {}
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    stage = Usd.Stage.Open(layer)
+    stage.SetMetadata("comment", "")
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    root = UsdSkel.Root.Define(stage, f"/{root_name}")
+    stage.SetDefaultPrim(root.GetPrim())
+    layer.documentation = doc
+    UsdGeom.Scope.Define(stage, f"/{root_name}/Geom")
+    mesh = UsdGeom.Mesh.Define(stage, f"/{root_name}/Geom/Face")
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([4] * len(faces)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.ravel().astype(np.int32)))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    if regions is not None:
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("faceRegion", Sdf.ValueTypeNames.TokenArray,
+                                                     UsdGeom.Tokens.uniform)
+        pv.Set(Vt.TokenArray(REGIONS))
+        pv.SetIndices(Vt.IntArray.FromNumpy(regions.astype(np.int32)))
+    skel = UsdSkel.Skeleton.Define(stage, f"/{root_name}/Skel")
+    skel.CreateJointsAttr(Vt.TokenArray(["root"]))
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    anim = UsdSkel.Animation.Define(stage, f"/{root_name}/Skel/Anim")
+    anim.CreateJointsAttr(Vt.TokenArray(["root"]))
+    anim.CreateTranslationsAttr(Vt.Vec3fArray([Gf.Vec3f(0)]))
+    anim.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1)]))
+    anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1)]))
+    names = list(shapes)
+    anim.CreateBlendShapesAttr(Vt.TokenArray(names))
+    weights = anim.CreateBlendShapeWeightsAttr(Vt.FloatArray([0.0] * len(names)))
+    for t, w in (anim_samples or {}).items():
+        weights.Set(Vt.FloatArray([float(w.get(n, 0.0)) for n in names]), Usd.TimeCode(t))
+    if anim_samples:
+        stage.SetStartTimeCode(min(anim_samples))
+        stage.SetEndTimeCode(max(anim_samples))
+    root_binding = UsdSkel.BindingAPI.Apply(root.GetPrim())
+    root_binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    root_binding.CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    binding.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([0]))
+    binding.CreateJointWeightsPrimvar(True, 1).Set(Vt.FloatArray([1.0]))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+    binding.CreateBlendShapesAttr(Vt.TokenArray(names))
+    diag = float(np.linalg.norm(hi - lo))
+    targets = []
+    for name, off in shapes.items():
+        bs = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild(name))
+        ibs = inbetweens.get(name, {})
+        keep = np.linalg.norm(off, axis=1) > 1e-7 * diag
+        for _, (_, ib) in ibs.items():
+            keep |= np.linalg.norm(ib, axis=1) > 1e-7 * diag
+        idx = np.flatnonzero(keep)
+        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(off[idx].astype(np.float32)))
+        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(idx.astype(np.int32)))
+        for ib_name, (weight, ib) in ibs.items():
+            shape = bs.CreateInbetween(ib_name)
+            shape.SetWeight(weight)
+            shape.SetOffsets(Vt.Vec3fArray.FromNumpy(ib[idx].astype(np.float32)))
+        targets.append(bs.GetPath())
+    binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+    layer.Export(path)
+
+
+def build(folder=HERE):
+    uv, faces = grid()
+    fields = shape_fields(uv)
+
+    # Source: narrow, long face, 20 cm tall, in centimetres.
+    src_h = 10.0
+    src = face_shape(uv, width=6.5, height=src_h / 1.2 * 1.0, depth=5.0, nose=0.35, chin=0.05)
+    src_shapes = {k: v * src_h * 2 for k, v in fields.items()}
+    half = src_shapes["mouthPucker"] * 0.42
+    half[:, 0] *= 0.7
+    write_character(os.path.join(folder, "sample_source.usda"), "SampleSource", 0.01, src, faces,
+                    src_shapes, inbetweens={"mouthPucker": {"half": (0.5, half)}},
+                    regions=face_regions(uv, faces),
+                    doc="usdfacekey demo source: procedural face with 28 ARKit-named key shapes "
+                        "(centimetres). Made by sample_assets/make_samples.py.")
+
+    # Target: wide, round face, 2.1 dm tall, in decimetres, with 4 artist shapes.
+    tgt_h = 1.05
+    tgt = face_shape(uv, width=0.95, height=tgt_h / 1.2, depth=0.55, nose=0.2, chin=0.12)
+    training = ["eyeBlinkLeft", "jawOpen", "mouthSmileLeft", "mouthSmileRight"]
+    tgt_shapes = {k: artist_style(uv, k, fields[k]) * tgt_h * 2 for k in training}
+    write_character(os.path.join(folder, "sample_target.usda"), "SampleTarget", 0.1, tgt, faces,
+                    tgt_shapes, regions=face_regions(uv, faces),
+                    anim_samples={1: {}, 12: {"jawOpen": 1.0}, 24: {"mouthSmileLeft": 1.0}},
+                    doc="usdfacekey demo target: a wide, round procedural face (decimetres) with "
+                        "four artist-made shapes in its own style (wide, left-dominant smile). "
+                        "Made by sample_assets/make_samples.py.")
+
+
+if __name__ == "__main__":
+    build()
+    print("wrote sample_assets/sample_source.usda, sample_assets/sample_target.usda")
