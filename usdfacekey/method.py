@@ -78,7 +78,8 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
 
     The translation of each result follows the source's own offsets, carried
     to the target vertices (identity, or ``vertex_correspondence``), on the
-    vertices that have a correspondent.
+    vertices that rest and have a correspondent (all vertices when nothing
+    rests, e.g. a rigid motion of the whole source).
 
     Returns
     -------
@@ -102,6 +103,9 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             anchors = np.asarray(vmap.sum(axis=1)).ravel()
         else:
             reference, anchors = None, None
+    # Where the source rests the transfer rests too, at the source's own offsets there.
+    resting = solver.resting_vertices(carried)
+    anchors = resting if anchors is None else resting * anchors[None, :]
     offsets = solver.solve(carried, reference_offsets=reference, anchor_weights=anchors)
     return offsets, {"degenerate_source_triangles": int(degenerate.sum()),
                      "degenerate_target_triangles": int(solver.degenerate.sum())}
@@ -202,8 +206,9 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     if len(todo):
         blended = polar.blend(per_triangle(region_weights[todo], triangle_regions), rotation=rotation_blend)
         mapped_grads = blended @ transfer_grads[todo]
-        # Translation: agree with the plain transfer where both rest.
-        anchors = solver.resting_vertices(mapped_grads) & solver.resting_vertices(transfer_grads[todo])
+        # Translation: where the mapped field rests the shape agrees with the plain
+        # transfer; a component with no resting vertex keeps its mean offset.
+        anchors = solver.resting_vertices(mapped_grads)
         solved = solver.solve(mapped_grads, reference_offsets=transfer[todo], anchor_weights=anchors)
         bad = ~np.all(np.isfinite(solved), axis=(1, 2))
         solved[bad] = transfer[todo][bad]

@@ -1,0 +1,43 @@
+"""The engine's properties on the real meshes of ../shared/data."""
+
+import numpy as np
+
+from usdfacekey.gradients import gradients_between
+from usdfacekey.mesh import TriangleMesh
+from usdfacekey.method import generate_shapes
+from usdfacekey.transfer import TransferSolver
+
+from shared_data import load_face
+
+
+def test_self_transfer_of_all_ict_shapes():
+    face = load_face("ict_source.usdc")
+    mesh = TriangleMesh.from_polygons(face.points, face.counts, face.indices)
+    assert len(face.names) == 53
+    solver = TransferSolver(mesh.points, mesh.triangles)
+    grads = gradients_between(mesh.points, mesh.points[None] + face.offsets, mesh.triangles)
+    out = solver.solve(grads, reference_offsets=face.offsets, anchor_weights=np.ones(mesh.point_count))
+    diag = np.linalg.norm(np.ptp(face.points, axis=0))
+    assert np.abs(out - face.offsets).max() < 1e-8 * diag
+
+
+def test_makehuman_training_shapes_are_reproduced_from_their_mappings():
+    source = load_face("makehuman_head.usdc")
+    target = load_face("makehuman_head_train.usdc")
+    assert len(target.names) == 8
+    mesh = TriangleMesh.from_polygons(target.points, target.counts, target.indices)
+    training = {name: target.shape(name) for name in target.names}
+    # Each training shape, generated as if it were new, with weight 1 on its own mapping.
+    weights = {name: {region: {name: 1.0} for region in target.region_names} for name in target.names}
+    names = [f"{name}_copy" for name in target.names]
+    offsets = np.stack([source.shape(name) for name in target.names])
+    all_names = list(target.names) + names
+    result = generate_shapes(target.points, mesh.triangles, source.points, mesh.triangles,
+                             np.concatenate([offsets, offsets]), all_names, training,
+                             target.face_regions[mesh.triangle_face], target.region_names,
+                             weights={copy: weights[name] for name, copy in zip(target.names, names)})
+    diag = np.linalg.norm(np.ptp(target.points, axis=0))
+    for i, name in enumerate(target.names):
+        assert np.abs(result.offsets[8 + i] - training[name]).max() < 1e-8 * diag, name
+    # Same mesh: the plain transfer is the source shape itself.
+    assert np.abs(result.transfer - np.concatenate([offsets, offsets])).max() < 1e-8 * diag
