@@ -159,14 +159,27 @@ _INV_FACTORIALS = 1.0 / np.cumprod(np.concatenate([[1.0], np.arange(1.0, 9.0)]))
 
 
 def _taylor_exp8(x: np.ndarray) -> np.ndarray:
-    """sum_{j<=8} x^j / j! for ``(N, 3, 3)``, in four matrix products."""
+    """sum_{j<=8} x^j / j! for ``(N, 3, 3)``, in four matrix products (in place: hot path)."""
     c = _INV_FACTORIALS
-    eye = np.eye(3)
     x2 = x @ x
     x3 = x2 @ x
     x4 = x2 @ x2
-    high = c[4] * eye + c[5] * x + c[6] * x2 + c[7] * x3 + c[8] * x4
-    return c[0] * eye + c[1] * x + c[2] * x2 + c[3] * x3 + x4 @ high
+    high = c[8] * x4
+    high += c[7] * x3
+    high += c[6] * x2
+    high += c[5] * x
+    _add_to_diagonal(high, c[4])
+    result = x4 @ high
+    result += c[3] * x3
+    result += c[2] * x2
+    result += x
+    _add_to_diagonal(result, 1.0)
+    return result
+
+
+def _add_to_diagonal(matrices: np.ndarray, value: float) -> None:
+    for i in range(3):
+        matrices[..., i, i] += value
 
 
 def mappings_from_gradients(artist_gradients: np.ndarray, transfer_gradients: np.ndarray):
@@ -202,15 +215,18 @@ class PolarMappings:
 
     Attributes
     ----------
-    quaternions : (K, m, 4)
-    rotation_vectors : (K, m, 3)
+    rotation_axes : (K, m, 3)
+        Unit axes of R (any unit vector where the angle is 0).
+    rotation_angles : (K, m)
+        Angles of R in [0, pi] (shortest arc).
     log_stretches : (K, m, 3, 3)
+        log U.
     valid : (K, m) bool
         False where the guard replaced the mapping by the identity.
     """
 
-    quaternions: np.ndarray
-    rotation_vectors: np.ndarray
+    rotation_axes: np.ndarray
+    rotation_angles: np.ndarray
     log_stretches: np.ndarray
     valid: np.ndarray
 
@@ -222,13 +238,30 @@ class PolarMappings:
         if valid is not None:
             ok &= valid
         mappings = np.where(ok[..., None, None], mappings, np.eye(3))
-        rotation, stretch = polar_decomposition(mappings)
-        q = quaternion_from_rotation(rotation)
-        return cls(q, rotation_vector_from_quaternion(q), symmetric_log(stretch), ok)
+        # Polar decomposition from one eigen-decomposition of G^T G = V diag(l) V^T:
+        # U = V diag(sqrt l) V^T, log U = V diag(log l / 2) V^T, R = G V diag(l^-1/2) V^T.
+        values, vectors = np.linalg.eigh(np.swapaxes(mappings, -1, -2) @ mappings)
+        vectors_t = np.swapaxes(vectors, -1, -2)
+        log_stretch = (vectors * (0.5 * np.log(values))[..., None, :]) @ vectors_t
+        rotation = mappings @ ((vectors * (values ** -0.5)[..., None, :]) @ vectors_t)
+        rotvec = rotation_vector_from_quaternion(quaternion_from_rotation(rotation))
+        angle = np.linalg.norm(rotvec, axis=-1)
+        axis = np.divide(rotvec, angle[..., None], out=np.zeros_like(rotvec), where=angle[..., None] > 0)
+        axis[angle == 0, 0] = 1.0
+        return cls(axis, angle, log_stretch, ok)
 
     @property
     def sample_count(self) -> int:
-        return int(self.quaternions.shape[0])
+        return int(self.rotation_angles.shape[0])
+
+    @property
+    def triangle_count(self) -> int:
+        return int(self.rotation_angles.shape[1])
+
+    @property
+    def rotation_vectors(self) -> np.ndarray:
+        """log R as axis * angle, ``(K, m, 3)``."""
+        return self.rotation_axes * self.rotation_angles[..., None]
 
     def blend(self, weights: np.ndarray, rotation: str = "slerp") -> np.ndarray:
         """Blended mappings ``G = R U``.
@@ -247,9 +280,9 @@ class PolarMappings:
         (..., m, 3, 3), det > 0.
         """
         weights = np.asarray(weights, dtype=np.float64)
-        k = self.sample_count
-        if weights.shape[-1] != k or weights.shape[-2] != self.quaternions.shape[1]:
-            raise ValueError(f"weights must be (..., {self.quaternions.shape[1]}, {k}), got {weights.shape}")
+        k, m = self.sample_count, self.triangle_count
+        if weights.shape[-1] != k or weights.shape[-2] != m:
+            raise ValueError(f"weights must be (..., {m}, {k}), got {weights.shape}")
         log_stretch = np.zeros(weights.shape[:-1] + (3, 3))
         for sample in range(k):  # weighted sums: a loop over the K samples, vectorized over triangles
             log_stretch += weights[..., sample, None, None] * self.log_stretches[sample]
@@ -257,14 +290,29 @@ class PolarMappings:
         if rotation == "log":
             rotvec = np.zeros(weights.shape[:-1] + (3,))
             for sample in range(k):
-                rotvec += weights[..., sample, None] * self.rotation_vectors[sample]
+                rotvec += (weights[..., sample] * self.rotation_angles[sample])[..., None] * self.rotation_axes[sample]
             q = quaternion_from_rotation_vector(rotvec)
         elif rotation == "slerp":
-            q = np.zeros(weights.shape[:-1] + (4,))
-            q[..., 0] = 1.0
-            for sample in range(k):  # the fixed training order of the product
-                q = quaternion_multiply(q, quaternion_from_rotation_vector(
-                    self.rotation_vectors[sample] * weights[..., sample, None]))
+            q = self._slerp_product(weights)
         else:
             raise ValueError(f"rotation blend must be 'slerp' or 'log', got {rotation!r}")
         return rotation_from_quaternion(q) @ stretch
+
+    def _slerp_product(self, weights: np.ndarray) -> np.ndarray:
+        """prod_M slerp(I, q_M, w_M) in training order, as quaternions ``(..., m, 4)``.
+
+        Components are kept as separate arrays (structure of arrays): the
+        product of two quaternions is then 16 contiguous multiplications.
+        """
+        shape = weights.shape[:-1]
+        qw, qx, qy, qz = np.ones(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        for sample in range(self.sample_count):
+            half = 0.5 * weights[..., sample] * self.rotation_angles[sample]
+            bw, sin_half = np.cos(half), np.sin(half)
+            axis = self.rotation_axes[sample]
+            bx, by, bz = sin_half * axis[:, 0], sin_half * axis[:, 1], sin_half * axis[:, 2]
+            qw, qx, qy, qz = (qw * bw - qx * bx - qy * by - qz * bz,
+                              qw * bx + qx * bw + qy * bz - qz * by,
+                              qw * by - qx * bz + qy * bw + qz * bx,
+                              qw * bz + qx * by - qy * bx + qz * bw)
+        return np.stack([qw, qx, qy, qz], axis=-1)

@@ -29,6 +29,10 @@ from .gradients import triangle_frames
 from .mesh import degenerate_triangles, vertex_components, vertex_triangle_incidence
 
 
+#: Right-hand-side columns per SuperLU call (one expression's x, y, z).
+_SOLVE_COLUMNS = 3
+
+
 def gradient_operator(points: np.ndarray, triangles: np.ndarray,
                       degenerate: np.ndarray) -> sp.csr_matrix:
     """Piecewise-linear gradient ``D`` as a sparse ``(3m, n)`` matrix.
@@ -142,7 +146,12 @@ class TransferSolver:
         b = self._weighted_transpose @ rhs                              # (n, 3k)
         offsets = np.zeros((n, 3 * k))
         if self._lu is not None:
-            offsets[self.free] = self._lu.solve(np.ascontiguousarray(b[self.free]))
+            free_rhs = b[self.free]
+            # SuperLU's multi-column solve slows down sharply past a few columns
+            # (measured: 159 columns at once is ~20x slower than in threes).
+            for start in range(0, 3 * k, _SOLVE_COLUMNS):
+                offsets[self.free, start:start + _SOLVE_COLUMNS] = self._lu.solve(
+                    np.asfortranarray(free_rhs[:, start:start + _SOLVE_COLUMNS]))
         offsets = offsets.reshape(n, k, 3).transpose(1, 0, 2)          # (k, n, 3)
         if anchor_weights is None:
             anchor_weights = self.resting_vertices(grads)

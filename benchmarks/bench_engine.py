@@ -1,0 +1,88 @@
+"""Engine benchmark: factor, plain transfer and the mapped job on the ICT face.
+
+The ICT face of ../shared/data is transferred onto a smoothly warped copy of
+itself; 8 of its shapes, passed through the same warp, are the training
+samples. Every figure is the best of a few repetitions; the last line is one
+JSON object. Run from any folder:
+
+    python benchmarks/bench_engine.py [--repeat 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from shared_data import load_face  # noqa: E402
+from usdfacekey.mesh import TriangleMesh  # noqa: E402
+from usdfacekey.method import generate_shapes, plain_transfer  # noqa: E402
+from usdfacekey.transfer import TransferSolver  # noqa: E402
+
+TRAINING = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
+            "mouthSmileLeft", "mouthSmileRight"]
+
+
+def warp(points: np.ndarray) -> np.ndarray:
+    """A smooth, injective warp of the face (wider below, deeper at the front)."""
+    centre = points.mean(axis=0)
+    size = np.ptp(points, axis=0)
+    u = (points - centre) / size
+    return points + size * np.stack([0.08 * u[:, 0] * (1 - u[:, 1]), 0.05 * np.sin(2 * u[:, 0]),
+                                     0.06 * u[:, 2] + 0.03 * u[:, 1] ** 2], axis=1)
+
+
+def best_of(repeat: int, job):
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        value = job()
+        times.append(time.perf_counter() - start)
+    return min(times), value
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=5)
+    args = parser.parse_args(argv)
+
+    face = load_face("ict_source.usdc")
+    mesh = TriangleMesh.from_polygons(face.points, face.counts, face.indices)
+    target = warp(face.points)
+    training = {name: warp(face.points + face.shape(name)) - target for name in TRAINING}
+    regions = face.face_regions[mesh.triangle_face]
+
+    factor_s, solver = best_of(args.repeat, lambda: TransferSolver(target, mesh.triangles))
+    transfer_s, _ = best_of(args.repeat, lambda: plain_transfer(solver, face.points, mesh.triangles, face.offsets))
+    mapped_s, result = best_of(args.repeat, lambda: generate_shapes(
+        target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
+        regions, face.region_names))
+    # The whole mapped job includes building the solver; generate_shapes above built its own.
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+    print(f"ICT face onto a warped copy: {mesh.point_count} points, {mesh.triangle_count} triangles, "
+          f"{len(face.names)} shapes, {len(TRAINING)} training")
+    print(f"  build + factor solver        {factor_s * 1000:8.1f} ms")
+    print(f"  plain transfer, all shapes   {transfer_s * 1000:8.1f} ms")
+    print(f"  factor + transfer            {(factor_s + transfer_s) * 1000:8.1f} ms   (goal < 400 ms)")
+    print(f"  mapped job, all shapes       {mapped_s * 1000:8.1f} ms   (goal < 1000 ms; includes factor + transfer)")
+    print(f"  peak memory (max RSS)        {peak_mb:8.1f} MB")
+    print(f"  guards                       {result.guards}")
+    print(json.dumps({"points": mesh.point_count, "triangles": mesh.triangle_count, "shapes": len(face.names),
+                      "training": len(TRAINING), "factor_s": round(factor_s, 4),
+                      "transfer_s": round(transfer_s, 4), "mapped_s": round(mapped_s, 4),
+                      "peak_mb": round(peak_mb, 1)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
