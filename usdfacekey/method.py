@@ -20,10 +20,13 @@ from .gradients import deformation_gradients, inverse_frames
 from .mappings import PolarMappings, mappings_from_gradients
 from .mesh import degenerate_triangles
 from .transfer import TransferSolver, gradients_on_target
-from .weights import (authored_region_weights, nonnegative_region_weights, per_triangle,
-                      region_vertex_membership, weights_as_mapping)
+from .style import fit_shrunk_style, vertex_regions
+from .weights import (WEIGHT_MODELS, authored_region_weights, log_region_weights, nonnegative_region_weights,
+                      offset_region_weights, per_triangle, per_triangle_soft, region_vertex_membership,
+                      soft_region_weights, weights_as_mapping)
 
-METHODS = ("mapped", "transfer")
+METHODS = ("mapped", "transfer", "styled")
+STYLES = ("none", "gain", "linear", "affine")
 ROTATION_BLENDS = ("slerp", "log")
 
 
@@ -54,6 +57,7 @@ class MethodResult:
     weights: dict = field(default_factory=dict)
     training_names: list = field(default_factory=list)
     guards: dict = field(default_factory=dict)
+    style: dict = field(default_factory=dict)
 
 
 def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
@@ -113,7 +117,10 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                     triangle_regions=None, region_names: Sequence[str] | None = None,
                     correspondence=None, vertex_correspondence=None,
                     weights="auto", method: str = "mapped", rotation_blend: str = "slerp",
-                    solver: TransferSolver | None = None) -> MethodResult:
+                    solver: TransferSolver | None = None, style: str = "none",
+                    style_options: Mapping | None = None, weight_model: str = "auto",
+                    weight_bound: str = "clip", soft_rings: int = 0,
+                    source_triangle_regions=None) -> MethodResult:
     """Plain transfer and mapped key shapes of every source expression.
 
     Parameters
@@ -141,7 +148,25 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     rotation_blend : "slerp" or "log"
     solver : TransferSolver, optional
         A solver already built for this target neutral.
+    style : "none", "gain", "linear" or "affine"
+        A learned per-vertex style field (``style.py``) applied to the plain
+        transfer, shrunk by leave-one-sample-out cross-validation; with
+        ``method="mapped"`` the published blend is then learned relative to
+        the styled transfer and applied on top, with ``method="styled"`` the
+        styled transfer is the result.
+    style_options : dict, optional
+        ``smoothness``, ``prior``, ``pooling``, ``per_region`` (bool) for the style fit.
+    weight_model : "auto" (paper: NNLS of plain-transfer offsets), "log" (NNLS of
+        log-gradients), "source" (NNLS of the source's own offsets; needs the same
+        topology or ``source_triangle_regions``)
+    weight_bound : "clip" or "simplex" (see ``weights.bound_weights``)
+    soft_rings : int
+        Rings of diffusion of the region indicator across borders (0: hard regions).
     """
+    if style not in STYLES:
+        raise ValueError(f"style must be one of {STYLES}, got {style!r}")
+    if weight_model not in WEIGHT_MODELS:
+        raise ValueError(f"weight model must be one of {WEIGHT_MODELS}, got {weight_model!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if rotation_blend not in ROTATION_BLENDS:
@@ -184,29 +209,58 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         guards["invalid_mappings"] = 0
         return result
 
+    # Learned style field (beyond the paper): base = plain transfer moved toward the character's style.
+    base = transfer
+    if style != "none":
+        options = dict(style_options or {})
+        per_region = options.pop("per_region", True)
+        groups = vertex_regions(target_triangles, triangle_regions, len(target_points)) if per_region else None
+        fitted, info = fit_shrunk_style(transfer[training_index], artist, target_triangles, groups,
+                                        model=style, **options)
+        base = fitted.apply(transfer)
+        guards["style_alpha_global"] = info["alpha_global"]
+        result.style = {"alpha_global": info["alpha_global"],
+                        "alpha_regions": dict(zip(region_names, info["alpha_groups"]))
+                        if per_region else {}}
+    if method == "styled":
+        result.offsets = base.copy()
+        result.offsets[training_index] = artist
+        guards["invalid_mappings"] = 0
+        return result
+
     inverse = inverse_frames(target_points, target_triangles, solver.degenerate)
-    transfer_grads = deformation_gradients(inverse, target_points[None] + transfer, target_triangles)
+    plain_grads = deformation_gradients(inverse, target_points[None] + transfer, target_triangles)
+    transfer_grads = plain_grads if base is transfer else \
+        deformation_gradients(inverse, target_points[None] + base, target_triangles)
     artist_grads = deformation_gradients(inverse, target_points[None] + artist, target_triangles)
     mappings, valid = mappings_from_gradients(artist_grads, transfer_grads[training_index])
     valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
     polar = PolarMappings.from_mappings(mappings, valid)
     guards["invalid_mappings"] = int((~polar.valid).sum())
 
+    similarity = _similarity(weight_model, transfer, plain_grads, source_offsets, source_triangles,
+                             source_triangle_regions, correspondence, solver)
     region_weights = _region_weights(weights, transfer, training_index, names, training_names,
-                                     region_names, target_triangles, triangle_regions, len(target_points))
+                                     region_names, target_triangles, triangle_regions, len(target_points),
+                                     similarity=similarity, bound=weight_bound)
     # Training expressions are the artist's own: only the others are blended and solved.
     todo = np.array([e for e in range(len(names)) if e not in set(training_index)], dtype=np.int64)
-    mapped = transfer.copy()
+    mapped = base.copy()
     mapped[training_index] = artist
     guards["non_finite_shapes"] = 0
     if len(todo):
-        blended = polar.blend(per_triangle(region_weights[todo], triangle_regions), rotation=rotation_blend)
+        if soft_rings > 0:
+            soft = soft_region_weights(target_triangles, triangle_regions, len(region_names), soft_rings)
+            triangle_weights = per_triangle_soft(region_weights[todo], soft)
+        else:
+            triangle_weights = per_triangle(region_weights[todo], triangle_regions)
+        blended = polar.blend(triangle_weights, rotation=rotation_blend)
         mapped_grads = blended @ transfer_grads[todo]
         # Translation: agree with the plain transfer where both rest.
         anchors = solver.resting_vertices(mapped_grads) & solver.resting_vertices(transfer_grads[todo])
-        solved = solver.solve(mapped_grads, reference_offsets=transfer[todo], anchor_weights=anchors)
+        solved = solver.solve(mapped_grads, reference_offsets=base[todo], anchor_weights=anchors)
         bad = ~np.all(np.isfinite(solved), axis=(1, 2))
-        solved[bad] = transfer[todo][bad]
+        solved[bad] = base[todo][bad]
         guards["non_finite_shapes"] = int(bad.sum())
         mapped[todo] = solved
     result.offsets = mapped
@@ -215,8 +269,24 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     return result
 
 
+def _similarity(weight_model, transfer, plain_grads, source_offsets, source_triangles,
+                source_triangle_regions, correspondence, solver):
+    """What automatic weights compare: ``(kind, data)`` for ``_region_weights``."""
+    if weight_model == "auto":
+        return ("offsets", transfer, None)
+    if weight_model == "log":
+        return ("log", plain_grads, solver.areas)
+    if weight_model == "source":
+        if source_triangle_regions is None:
+            if correspondence is not None:
+                raise ValueError("weight_model='source' with a correspondence needs source_triangle_regions")
+            return ("offsets", source_offsets, None)     # same topology: target regions apply
+        return ("source", source_offsets, (np.asarray(source_triangles), np.asarray(source_triangle_regions)))
+    raise ValueError(weight_model)
+
+
 def _region_weights(weights, transfer, training_index, names, training_names, region_names,
-                    triangles, triangle_regions, point_count) -> np.ndarray:
+                    triangles, triangle_regions, point_count, similarity=None, bound="clip") -> np.ndarray:
     """``(k, R, K)`` weights: authored where given, automatic elsewhere, 1 on self for training."""
     k, r, n_train = len(names), len(region_names), len(training_names)
     authored = {} if isinstance(weights, str) else dict(weights)
@@ -228,8 +298,17 @@ def _region_weights(weights, transfer, training_index, names, training_names, re
     out = np.zeros((k, r, n_train))
     automatic = [e for e, name in enumerate(names) if name not in authored]
     if automatic:
-        membership = region_vertex_membership(triangles, triangle_regions, r, point_count)
-        out[automatic] = nonnegative_region_weights(transfer[automatic], transfer[training_index], membership)
+        kind, data, extra = similarity if similarity is not None else ("offsets", transfer, None)
+        if kind == "offsets":
+            membership = region_vertex_membership(triangles, triangle_regions, r, point_count)
+            out[automatic] = offset_region_weights(data[automatic], data[training_index], membership, bound=bound)
+        elif kind == "source":
+            s_tri, s_regions = extra
+            membership = region_vertex_membership(s_tri, s_regions, r, data.shape[1])
+            out[automatic] = offset_region_weights(data[automatic], data[training_index], membership, bound=bound)
+        else:
+            out[automatic] = log_region_weights(data[automatic], data[training_index], triangle_regions, r,
+                                                areas=extra, bound=bound)
     for e, name in enumerate(names):
         if name in authored:
             out[e] = authored_region_weights(authored[name], region_names, training_names)

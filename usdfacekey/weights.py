@@ -115,3 +115,121 @@ def weights_as_mapping(weights: np.ndarray, region_names: Sequence[str],
 def per_triangle(region_weights: np.ndarray, triangle_regions: np.ndarray) -> np.ndarray:
     """``(..., R, K)`` -> ``(..., m, K)``."""
     return np.asarray(region_weights)[..., np.asarray(triangle_regions, dtype=np.int64), :]
+
+
+# ---------------------------------------------------------------------------
+# Alternatives to the paper's weights (same (E, R, K) output), and soft regions.
+
+WEIGHT_MODELS = ("auto", "log", "source")
+
+
+def bound_weights(weights: np.ndarray, bound: str = "clip", max_weight: float = DEFAULT_MAX_WEIGHT) -> np.ndarray:
+    """Bounded weights: ``"clip"`` to [0, max_weight] per entry, ``"simplex"`` also scales
+    each (expression, region) row down so that its sum is at most 1."""
+    w = np.clip(np.asarray(weights, dtype=np.float64), 0.0, max_weight)
+    if bound == "simplex":
+        total = w.sum(axis=-1, keepdims=True)
+        w = np.where(total > 1.0, w / np.maximum(total, 1e-300), w)
+    elif bound != "clip":
+        raise ValueError(f"bound must be 'clip' or 'simplex', got {bound!r}")
+    return w
+
+
+def _nnls_from_gram(gram: np.ndarray, cross: np.ndarray) -> np.ndarray:
+    """NNLS per region from Gram matrices ``(R, K, K)`` and cross terms ``(R, E, K)`` -> ``(E, R, K)``."""
+    r, n_e, k = cross.shape
+    weights = np.zeros((n_e, r, k))
+    for region in range(r):
+        g = gram[region]
+        scale = np.trace(g) / max(k, 1)
+        if scale <= 0:
+            continue
+        factor = np.linalg.cholesky(g + 1e-10 * scale * np.eye(k))
+        for expr in range(n_e):
+            rhs = np.linalg.solve(factor, cross[region, expr])
+            weights[expr, region], _ = nnls(factor.T, rhs)
+    return weights
+
+
+def log_gradient_features(gradients: np.ndarray) -> np.ndarray:
+    """Per-triangle features of deformation gradients in log space, ``(..., m, 6)``.
+
+    Rotation vector (3) and the distinct entries of the symmetric log
+    stretch (diagonal and sqrt(2) off-diagonals), from the polar
+    decomposition; an inverted gradient gives zero features.
+    """
+    from .mappings import polar_decomposition, quaternion_from_rotation, rotation_vector_from_quaternion, symmetric_log
+    g = np.asarray(gradients, dtype=np.float64)
+    det = np.linalg.det(g)
+    ok = np.isfinite(det) & (det > 1e-8)
+    g = np.where(ok[..., None, None], g, np.eye(3))
+    rotation, stretch = polar_decomposition(g)
+    rotvec = rotation_vector_from_quaternion(quaternion_from_rotation(rotation))
+    log_u = symmetric_log(stretch)
+    s2 = np.sqrt(2.0)
+    feats = np.concatenate([rotvec, log_u[..., [0, 1, 2], [0, 1, 2]],
+                            s2 * log_u[..., [0, 0, 1], [1, 2, 2]]], axis=-1)
+    return np.where(ok[..., None], feats, 0.0)
+
+
+def log_region_weights(expression_gradients: np.ndarray, training_gradients: np.ndarray,
+                       triangle_regions: np.ndarray, region_count: int, areas: np.ndarray | None = None,
+                       max_weight: float = DEFAULT_MAX_WEIGHT, bound: str = "clip") -> np.ndarray:
+    """NNLS weights fitted in deformation-gradient log space, per region (area weighted).
+
+    ``expression_gradients`` (E, m, 3, 3) and ``training_gradients`` (K, m, 3, 3)
+    are the plain transfer's gradients; the blend works on logs, so this fit
+    matches what the blend combines.
+    """
+    fe = log_gradient_features(expression_gradients)           # (E, m, 6)
+    ft = log_gradient_features(training_gradients)             # (K, m, 6)
+    m = fe.shape[1]
+    a = np.ones(m) if areas is None else np.asarray(areas, dtype=np.float64)
+    member = sp.csr_matrix((a, (np.asarray(triangle_regions, dtype=np.int64), np.arange(m))), shape=(region_count, m))
+    k, n_e = ft.shape[0], fe.shape[0]
+    gram = np.asarray(member @ np.einsum("amx,bmx->mab", ft, ft).reshape(m, k * k)).reshape(region_count, k, k)
+    cross = np.asarray(member @ np.einsum("emx,bmx->meb", fe, ft).reshape(m, n_e * k)).reshape(region_count, n_e, k)
+    return bound_weights(_nnls_from_gram(gram, cross), bound, max_weight)
+
+
+def offset_region_weights(expression_offsets: np.ndarray, training_offsets: np.ndarray,
+                          membership: sp.csr_matrix, max_weight: float = DEFAULT_MAX_WEIGHT,
+                          bound: str = "clip") -> np.ndarray:
+    """The paper's NNLS on displacements with a choice of bound.
+
+    With the SOURCE character's offsets and a membership of source vertices
+    this measures similarity on the source, which has every shape (no
+    transfer error in the way).
+    """
+    w = nonnegative_region_weights(expression_offsets, training_offsets, membership, max_weight=np.inf)
+    return bound_weights(w, bound, max_weight)
+
+
+def soft_region_weights(triangles: np.ndarray, triangle_regions: np.ndarray, region_count: int,
+                        rings: int = 2) -> np.ndarray:
+    """Per-triangle soft region memberships, ``(m, R)``, rows summing to 1.
+
+    The one-hot region indicator is diffused ``rings`` times over edge
+    adjacency (each step averages a triangle with its edge neighbours), so
+    that weights change gradually over about ``rings`` triangles on either
+    side of a border. ``rings = 0`` gives the hard partition.
+    """
+    from .mesh import triangle_adjacency
+    regions = np.asarray(triangle_regions, dtype=np.int64)
+    m = len(regions)
+    w = np.zeros((m, region_count))
+    w[np.arange(m), regions] = 1.0
+    if rings <= 0:
+        return w
+    pairs = triangle_adjacency(np.asarray(triangles, dtype=np.int64))
+    adj = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    adj = (adj + adj.T + sp.identity(m)).tocsr()
+    norm = 1.0 / np.asarray(adj.sum(axis=1)).ravel()
+    for _ in range(int(rings)):
+        w = norm[:, None] * (adj @ w)
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def per_triangle_soft(region_weights: np.ndarray, soft: np.ndarray) -> np.ndarray:
+    """``(..., R, K)`` region weights through soft memberships ``(m, R)`` -> ``(..., m, K)``."""
+    return np.einsum("mr,...rk->...mk", soft, np.asarray(region_weights))

@@ -1,0 +1,161 @@
+"""Leave-out evaluation of transfer, the published blend and the learned style models.
+
+    PYTHONPATH=. python benchmarks/bench_style.py [--pairs style,identity,random,outlier] [--variants ...]
+
+Pairs (all on the MakeHuman mesh, identity correspondence, 8 training shapes):
+
+- ``style``: source makehuman_head -> target makehuman_stylized_train, truth
+  makehuman_stylized (a character with a consistent style);
+- ``identity``: source makehuman_head -> target makehuman_head_train, truth
+  makehuman_head (transfer is the truth: any learned style must not hurt);
+- ``random``: like identity, but every shape (training and held out) is the
+  source shape times its OWN random smooth gain field and rotated by its own
+  random small rotation (seeded): artist differences that are inconsistent
+  across expressions, as on the real ICT -> MakeHuman pair;
+- ``outlier``: like identity, but one training shape (jawOpen) is the artist's
+  scaled by 1.5 and rotated 10 degrees about x; the held-out truth is unchanged.
+- ``split-a`` / ``split-b``: the style pair with the 43 held-out shapes split
+  in two fixed halves (alphabetical order, even / odd): constants were chosen
+  on ``split-a`` and confirmed on ``split-b``.
+
+Prints a table per pair and ends with one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from shared_data import load_face  # noqa: E402
+
+from usdfacekey import evaluation as ev  # noqa: E402
+from usdfacekey.method import generate_shapes  # noqa: E402
+from usdfacekey.mesh import TriangleMesh  # noqa: E402
+from usdfacekey.style import vertex_laplacian  # noqa: E402
+from usdfacekey.transfer import TransferSolver  # noqa: E402
+
+TRAIN = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
+         "mouthSmileLeft", "mouthSmileRight"]
+
+#: name -> generate_shapes keyword arguments
+VARIANTS = {
+    "transfer": dict(method="transfer"),
+    "published": dict(method="mapped"),
+    "published-log-soft2": dict(method="mapped", rotation_blend="log", soft_rings=2),
+    "gain": dict(method="styled", style="gain"),
+    "linear": dict(method="styled", style="linear"),
+    "affine": dict(method="styled", style="affine"),
+    "gain+published": dict(method="mapped", style="gain"),
+    "default": dict(),
+}
+
+
+def rotation_x(degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def smooth_noise(rng, laplacian, n, iterations=30):
+    adjacency = -laplacian.copy()
+    adjacency.setdiag(0)
+    adjacency = adjacency + adjacency.__class__(np.eye(1)).__class__((n, n))  # keep type
+    field = rng.normal(size=n)
+    deg = np.asarray((-laplacian).sum(axis=1)).ravel() * 0 + laplacian.diagonal()
+    for _ in range(iterations):
+        field = 0.5 * field + 0.5 * ((laplacian.diagonal() * field - laplacian @ field) / np.maximum(deg, 1))
+    field -= field.mean()
+    return field / max(field.std(), 1e-12)
+
+
+def load_pair(pair: str):
+    """(source Face, target points, counts, indices, regions, training dict, truth dict, mpu)."""
+    if pair in ("style", "split-a", "split-b"):
+        src = load_face("makehuman_head.usdc")
+        tgt = load_face("makehuman_stylized_train.usdc")
+        tru = load_face("makehuman_stylized.usdc")
+        truth = {n: tru.shape(n) for n in tru.names}
+    else:
+        src = load_face("makehuman_head.usdc")
+        tgt = load_face("makehuman_head_train.usdc")
+        truth = {n: src.shape(n) for n in src.names}
+    tm = TriangleMesh.from_polygons(tgt.points, tgt.counts, tgt.indices)
+    if pair == "random":
+        lap = vertex_laplacian(tm.triangles, len(tgt.points))
+        center = tgt.points.mean(axis=0)
+        for i, name in enumerate(src.names):
+            rng = np.random.default_rng(1000 + i)
+            gain = 1.0 + 0.35 * smooth_noise(rng, lap, len(tgt.points))
+            angles = rng.normal(scale=8.0, size=3)
+            rot = rotation_x(angles[0])
+            truth[name] = (gain[:, None] * src.shape(name)) @ rot.T
+        _ = center
+    if pair == "outlier":
+        truth_train = dict(truth)
+        truth_train["jawOpen"] = 1.5 * truth["jawOpen"] @ rotation_x(10.0).T
+        training = {n: truth_train[n] for n in TRAIN}
+    else:
+        training = {n: (tgt.shape(n) if pair in ("style", "split-a", "split-b", "identity") else truth[n])
+                    for n in TRAIN}
+    held = [n for n in src.names if n not in TRAIN]
+    if pair == "split-a":
+        held = sorted(held)[0::2]
+    elif pair == "split-b":
+        held = sorted(held)[1::2]
+    return src, tgt, tm, training, truth, held
+
+
+def run_pair(pair: str, variants: list[str]):
+    start = time.perf_counter()
+    src, tgt, tm, training, truth, held = load_pair(pair)
+    regions = tgt.face_regions[tm.triangle_face]
+    solver = TransferSolver(tgt.points, tm.triangles)
+    index = [src.names.index(n) for n in held]
+    true = np.stack([truth[n] for n in held])
+    kw = dict(rest_points=tgt.points, triangles=tm.triangles)
+    results, timing, extra = {}, {}, {}
+    for name in ["transfer"] + [v for v in variants if v != "transfer"]:
+        t0 = time.perf_counter()
+        res = generate_shapes(tgt.points, tm.triangles, src.points, tm.triangles, src.offsets, src.names,
+                              training, regions, tgt.region_names, solver=solver, **VARIANTS[name])
+        exact = max(float(np.abs(res.offsets[src.names.index(n)] - training[n]).max()) for n in training)
+        results[name] = ev.evaluate(res.offsets[index], true, held, tgt.meters_per_unit, **kw)
+        timing[name] = time.perf_counter() - t0
+        extra[name] = {"training_exact": exact == 0.0, "alpha": res.style.get("alpha_global")}
+    zero = ev.zero_shape(true, held, tgt.meters_per_unit, **kw)
+    total = time.perf_counter() - start
+    base = results["transfer"]
+    rows = {"zero": ev.summary(zero, base)}
+    for name, e in results.items():
+        rows[name] = ev.summary(e, base)
+        rows[name].update(time_s=timing[name], **extra[name])
+    print(f"\n== {pair}: {len(held)} held-out shapes, {len(training)} training; whole evaluation {total:.1f} s")
+    print(f"{'method':22s} {'rms mm':>7s} {'x tr':>6s} {'moving':>7s} {'leak':>6s} {'cosine':>7s} "
+          f"{'peak':>6s} {'>10%':>5s} {'flips':>5s} {'alpha':>5s} {'time':>5s}")
+    for name, row in rows.items():
+        alpha = row.get("alpha")
+        print(f"{name:22s} {row['rms']:7.3f} {row.get('rms_ratio', float('nan')):6.3f} {row['moving']:7.3f} "
+              f"{row['leak']:6.3f} {row['cosine']:7.4f} {row['peak']:6.3f} {row.get('worse10', 0):5d} "
+              f"{row['flips']:5d} {'' if alpha is None else f'{alpha:.2f}':>5s} {row.get('time_s', 0):5.1f}")
+    return {"pair": pair, "held_out": len(held), "seconds": total, "methods": rows}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pairs", default="style,identity,random,outlier")
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    args = parser.parse_args(argv)
+    out = [run_pair(p, args.variants.split(",")) for p in args.pairs.split(",")]
+    print(json.dumps({"benchmark": "bench_style", "pairs": out}, default=float))
+
+
+if __name__ == "__main__":
+    main()
