@@ -49,13 +49,29 @@ TRAIN = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel
 #: name -> generate_shapes keyword arguments
 VARIANTS = {
     "transfer": dict(method="transfer"),
-    "published": dict(method="mapped"),
-    "published-log-soft2": dict(method="mapped", rotation_blend="log", soft_rings=2),
+    "published": dict(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False),
+    "published-log-soft2": dict(method="mapped", style="none", weight_model="auto", rotation_blend="log",
+                                soft_rings=2, blend_shrink=False),
+    "published-shrunk": dict(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=True),
+    "published-r2": dict(method="mapped", style="none", weight_model="auto-r2", soft_rings=0, blend_shrink=False),
+    "published-logw": dict(method="mapped", style="none", weight_model="log", soft_rings=0, blend_shrink=False),
+    "published-source": dict(method="mapped", style="none", weight_model="source", soft_rings=0,
+                             blend_shrink=False),
     "gain": dict(method="styled", style="gain"),
     "linear": dict(method="styled", style="linear"),
     "affine": dict(method="styled", style="affine"),
-    "gain+published": dict(method="mapped", style="gain"),
-    "default": dict(),
+    "gain+published": dict(method="mapped", style="gain", weight_model="auto", soft_rings=0, blend_shrink=False),
+    "gain+published-shrunk": dict(method="mapped", style="gain", weight_model="auto", soft_rings=0,
+                                  blend_shrink=True),
+    "affine+published-shrunk": dict(method="mapped", style="affine", weight_model="auto", soft_rings=0,
+                                    blend_shrink=True),
+    "gain+published-r2": dict(method="mapped", style="gain", blend_shrink=True, weight_model="auto-r2",
+                              soft_rings=0),
+    "gain+published-r2-log-soft2": dict(method="mapped", style="gain", blend_shrink=True, weight_model="auto-r2",
+                                        rotation_blend="log", soft_rings=2),
+    "gain+published-logw": dict(method="mapped", style="gain", blend_shrink=True, weight_model="log",
+                                soft_rings=0),
+    "default": dict(),   # generate_shapes defaults: gain style + R^2-gated published blend, soft 2 rings, CV shrinkage
 }
 
 
@@ -151,7 +167,7 @@ def run_pair(pair: str, variants: list[str]):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", default="style,identity,random,outlier")
-    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--variants", default="transfer,published,gain,default")
     args = parser.parse_args(argv)
     out = [run_pair(p, args.variants.split(",")) for p in args.pairs.split(",")]
     print(json.dumps({"benchmark": "bench_style", "pairs": out}, default=float))

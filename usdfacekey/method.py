@@ -117,10 +117,10 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                     triangle_regions=None, region_names: Sequence[str] | None = None,
                     correspondence=None, vertex_correspondence=None,
                     weights="auto", method: str = "mapped", rotation_blend: str = "slerp",
-                    solver: TransferSolver | None = None, style: str = "none",
-                    style_options: Mapping | None = None, weight_model: str = "auto",
-                    weight_bound: str = "clip", soft_rings: int = 0,
-                    source_triangle_regions=None) -> MethodResult:
+                    solver: TransferSolver | None = None, style: str = "gain",
+                    style_options: Mapping | None = None, weight_model: str = "auto-r2",
+                    weight_bound: str = "clip", soft_rings: int = 2,
+                    source_triangle_regions=None, blend_shrink: bool = True) -> MethodResult:
     """Plain transfer and mapped key shapes of every source expression.
 
     Parameters
@@ -162,6 +162,9 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     weight_bound : "clip" or "simplex" (see ``weights.bound_weights``)
     soft_rings : int
         Rings of diffusion of the region indicator across borders (0: hard regions).
+    blend_shrink : bool
+        Shrink the blend's change (over the styled or plain transfer) per region by
+        leave-one-training-sample-out cross-validation, like the style.
     """
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
@@ -211,6 +214,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
 
     # Learned style field (beyond the paper): base = plain transfer moved toward the character's style.
     base = transfer
+    loo_base = transfer[training_index]
+    vgroups = vertex_regions(target_triangles, triangle_regions, len(target_points))
     if style != "none":
         options = dict(style_options or {})
         per_region = options.pop("per_region", True)
@@ -218,6 +223,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         fitted, info = fit_shrunk_style(transfer[training_index], artist, target_triangles, groups,
                                         model=style, **options)
         base = fitted.apply(transfer)
+        loo_base = info["loo"]
         guards["style_alpha_global"] = info["alpha_global"]
         result.style = {"alpha_global": info["alpha_global"],
                         "alpha_regions": dict(zip(region_names, info["alpha_groups"]))
@@ -262,6 +268,14 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         bad = ~np.all(np.isfinite(solved), axis=(1, 2))
         solved[bad] = base[todo][bad]
         guards["non_finite_shapes"] = int(bad.sum())
+        if blend_shrink:
+            beta, beta_global = _blend_shrinkage(
+                polar, similarity, weight_bound, rotation_blend, soft_rings, solver, inverse, transfer,
+                training_index, artist, loo_base, target_points, target_triangles, triangle_regions,
+                len(region_names), vgroups)
+            solved = base[todo] + beta[None, :, None] * (solved - base[todo])
+            result.style["blend_beta_global"] = beta_global
+            guards["blend_beta_global"] = beta_global
         mapped[todo] = solved
     result.offsets = mapped
     result.weights = {name: weights_as_mapping(region_weights[e], region_names, training_names)
@@ -269,11 +283,70 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     return result
 
 
+def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solver, inverse, transfer,
+                     training_index, artist, loo_base, points, triangles, triangle_regions, region_count,
+                     vertex_groups):
+    """Per-vertex shrinkage of the blend by leave-one-training-sample-out cross-validation.
+
+    Each training sample j is predicted by blending the OTHER samples' mappings
+    (automatic weights over them) on top of j's left-out base (the styled
+    transfer fitted without j, or the plain transfer); the change it makes is
+    scored against the artist's sample per region.
+    """
+    from .style import DEFAULT_CONFIDENCE, shrinkage_from_evidence, smooth_vertex_field, vertex_laplacian
+    k = len(training_index)
+    count = int(vertex_groups.max()) + 1
+    num, den = np.zeros(count), np.zeros(count)
+    fold_num = np.zeros(k)
+    if k >= 2:
+        loo_grads = deformation_gradients(inverse, points[None] + loo_base, triangles)
+        soft = soft_region_weights(triangles, triangle_regions, region_count, soft_rings) if soft_rings > 0 else None
+        for j in range(k):
+            others = [i for i in range(k) if i != j]
+            w = _automatic_weights(similarity, [training_index[j]], [training_index[i] for i in others],
+                                   triangles, triangle_regions, region_count, len(points), bound)  # (1, R, K-1)
+            tw = per_triangle_soft(w, soft) if soft is not None else per_triangle(w, triangle_regions)
+            sub = PolarMappings(polar.quaternions[others], polar.rotation_vectors[others],
+                                polar.log_stretches[others], polar.valid[others])
+            g = sub.blend(tw, rotation=rotation_blend)[0] @ loo_grads[j]
+            anchors = solver.resting_vertices(g) & solver.resting_vertices(loo_grads[j])
+            q = solver.solve(g, reference_offsets=loo_base[j], anchor_weights=anchors)
+            if not np.all(np.isfinite(q)):
+                continue
+            delta, target = q - loo_base[j], artist[j] - loo_base[j]
+            fold = np.bincount(vertex_groups, weights=np.sum(delta * target, axis=1), minlength=count)
+            fold_num[j] = fold.sum()
+            num += fold
+            den += np.bincount(vertex_groups, weights=np.sum(delta * delta, axis=1), minlength=count)
+    beta_groups, beta_global, _ = shrinkage_from_evidence(num, den, 1.0, fold_num, DEFAULT_CONFIDENCE)
+    laplacian = vertex_laplacian(triangles, len(points))
+    beta = np.clip(smooth_vertex_field(beta_groups[vertex_groups], laplacian, 3), 0.0, 1.0)
+    return beta, beta_global
+
+
+def _automatic_weights(similarity, expr_index, train_index, triangles, triangle_regions, region_count,
+                       point_count, bound) -> np.ndarray:
+    """``(E, R, K)`` automatic weights of expressions over training expressions."""
+    kind, data, extra = similarity
+    if kind in ("offsets", "offsets-r2"):
+        membership = region_vertex_membership(triangles, triangle_regions, region_count, point_count)
+        return offset_region_weights(data[expr_index], data[train_index], membership, bound=bound,
+                                     explained=kind == "offsets-r2")
+    if kind == "source":
+        s_tri, s_regions = extra
+        membership = region_vertex_membership(s_tri, s_regions, region_count, data.shape[1])
+        return offset_region_weights(data[expr_index], data[train_index], membership, bound=bound)
+    return log_region_weights(data[expr_index], data[train_index], triangle_regions, region_count,
+                              areas=extra, bound=bound)
+
+
 def _similarity(weight_model, transfer, plain_grads, source_offsets, source_triangles,
                 source_triangle_regions, correspondence, solver):
     """What automatic weights compare: ``(kind, data)`` for ``_region_weights``."""
     if weight_model == "auto":
         return ("offsets", transfer, None)
+    if weight_model == "auto-r2":
+        return ("offsets-r2", transfer, None)
     if weight_model == "log":
         return ("log", plain_grads, solver.areas)
     if weight_model == "source":
@@ -298,17 +371,9 @@ def _region_weights(weights, transfer, training_index, names, training_names, re
     out = np.zeros((k, r, n_train))
     automatic = [e for e, name in enumerate(names) if name not in authored]
     if automatic:
-        kind, data, extra = similarity if similarity is not None else ("offsets", transfer, None)
-        if kind == "offsets":
-            membership = region_vertex_membership(triangles, triangle_regions, r, point_count)
-            out[automatic] = offset_region_weights(data[automatic], data[training_index], membership, bound=bound)
-        elif kind == "source":
-            s_tri, s_regions = extra
-            membership = region_vertex_membership(s_tri, s_regions, r, data.shape[1])
-            out[automatic] = offset_region_weights(data[automatic], data[training_index], membership, bound=bound)
-        else:
-            out[automatic] = log_region_weights(data[automatic], data[training_index], triangle_regions, r,
-                                                areas=extra, bound=bound)
+        similarity = similarity if similarity is not None else ("offsets", transfer, None)
+        out[automatic] = _automatic_weights(similarity, automatic, list(training_index), triangles,
+                                            triangle_regions, r, point_count, bound)
     for e, name in enumerate(names):
         if name in authored:
             out[e] = authored_region_weights(authored[name], region_names, training_names)

@@ -47,9 +47,10 @@ import scipy.sparse.linalg as spla
 MODELS = ("gain", "linear", "affine")
 
 #: Defaults (chosen by measurement, see benchmarks/bench_style.py and the report).
-DEFAULT_MODEL = "linear"
-DEFAULT_SMOOTHNESS = 3.0
-DEFAULT_PRIOR = 0.05
+DEFAULT_MODEL = "gain"
+DEFAULT_SMOOTHNESS = 1.0
+DEFAULT_PRIOR = 0.2
+DEFAULT_CONFIDENCE = 1.0
 
 
 def vertex_laplacian(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
@@ -153,7 +154,7 @@ def _scale(per_vertex_energy: np.ndarray) -> float:
 def cross_validated_alpha(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix,
                           vertex_groups: np.ndarray | None = None, model: str = DEFAULT_MODEL,
                           smoothness: float = DEFAULT_SMOOTHNESS, prior: float = DEFAULT_PRIOR,
-                          pooling: float = 1.0):
+                          pooling: float = 1.0, confidence: float = DEFAULT_CONFIDENCE):
     """Leave-one-training-sample-out shrinkage of a style model.
 
     Parameters
@@ -163,6 +164,12 @@ def cross_validated_alpha(transfer: np.ndarray, artist: np.ndarray, laplacian: s
     pooling : float
         Per-group alphas are pulled toward the global one with this many
         "mean groups" worth of evidence (0: independent groups).
+    confidence : float
+        The global alpha is a lower confidence bound: the summed fold gains
+        minus ``confidence`` null standard deviations of their sum, estimated
+        from the folds that lose (``shrinkage_from_evidence``). Folds that all
+        gain (consistent style) lose nothing; folds of mixed sign
+        (inconsistent samples) drive alpha to 0.
 
     Returns
     -------
@@ -177,21 +184,39 @@ def cross_validated_alpha(transfer: np.ndarray, artist: np.ndarray, laplacian: s
     count = int(groups.max()) + 1
     num = np.zeros(count)
     den = np.zeros(count)
+    fold_num = np.zeros(k)
+    loo = np.zeros_like(transfer)
     for left in range(k):
         w = np.ones(k)
         w[left] = 0.0
         style = fit_point_style(transfer, artist, laplacian, model, smoothness, prior, w)
-        delta = style.raw(transfer[left]) - transfer[left]
+        loo[left] = style.raw(transfer[left])
+        delta = loo[left] - transfer[left]
         target = artist[left] - transfer[left]
-        num += np.bincount(groups, weights=np.sum(delta * target, axis=1), minlength=count)
+        fold = np.bincount(groups, weights=np.sum(delta * target, axis=1), minlength=count)
+        fold_num[left] = fold.sum()
+        num += fold
         den += np.bincount(groups, weights=np.sum(delta * delta, axis=1), minlength=count)
-    return shrinkage_from_evidence(num, den, pooling)
+    alpha, alpha_global, evidence = shrinkage_from_evidence(num, den, pooling, fold_num, confidence)
+    evidence["loo_raw"] = loo
+    return alpha, alpha_global, evidence
 
 
-def shrinkage_from_evidence(num: np.ndarray, den: np.ndarray, pooling: float = 1.0):
+def shrinkage_from_evidence(num: np.ndarray, den: np.ndarray, pooling: float = 1.0,
+                            fold_num: np.ndarray | None = None, confidence: float = 0.0):
     """Closed-form alphas from the cross-validation sums (see ``cross_validated_alpha``)."""
     total_den = den.sum()
-    alpha_global = float(np.clip(num.sum() / total_den, 0.0, 1.0)) if total_den > 0 else 0.0
+    total_num = num.sum()
+    if fold_num is not None and confidence > 0 and len(fold_num) > 1:
+        # Under "no consistent style" the fold gains are symmetric about 0, so twice the
+        # squared losing folds estimates the null variance of their sum (a downside
+        # deviation: folds that all gain, however unequal, cost nothing).
+        spread = float(np.sqrt(2.0 * np.sum(np.minimum(fold_num, 0.0) ** 2)))
+        lowered = max(total_num - confidence * spread, 0.0)
+        factor = lowered / total_num if total_num > 0 else 0.0
+        num = num * factor
+        total_num = lowered
+    alpha_global = float(np.clip(total_num / total_den, 0.0, 1.0)) if total_den > 0 else 0.0
     prior_den = pooling * total_den / max(len(den), 1)
     with np.errstate(invalid="ignore", divide="ignore"):
         alpha = (num + prior_den * alpha_global) / (den + prior_den)
@@ -203,7 +228,7 @@ def fit_shrunk_style(transfer: np.ndarray, artist: np.ndarray, triangles: np.nda
                      vertex_groups: np.ndarray | None = None, model: str = DEFAULT_MODEL,
                      smoothness: float = DEFAULT_SMOOTHNESS, prior: float = DEFAULT_PRIOR,
                      pooling: float = 1.0, laplacian: sp.spmatrix | None = None,
-                     alpha_smoothing: int = 3):
+                     alpha_smoothing: int = 3, confidence: float = DEFAULT_CONFIDENCE):
     """Fit a style field on all training samples and shrink it by cross-validation.
 
     ``alpha_smoothing`` rings of neighbour averaging soften per-group alphas at
@@ -221,19 +246,27 @@ def fit_shrunk_style(transfer: np.ndarray, artist: np.ndarray, triangles: np.nda
     style = fit_point_style(transfer, artist, laplacian, model, smoothness, prior)
     if len(transfer) < 2:
         style.alpha = np.zeros(n)
-        return style, {"alpha_groups": [0.0], "alpha_global": 0.0}
+        return style, {"alpha_groups": [0.0], "alpha_global": 0.0, "loo": transfer.copy()}
     groups = np.zeros(n, dtype=np.int64) if vertex_groups is None else np.asarray(vertex_groups, dtype=np.int64)
-    alpha_groups, alpha_global, _ = cross_validated_alpha(transfer, artist, laplacian, groups, model,
-                                                          smoothness, prior, pooling)
-    alpha = alpha_groups[groups]
-    if alpha_smoothing > 0 and len(alpha_groups) > 1:
-        adjacency = sp.diags(laplacian.diagonal()) - laplacian
-        adjacency = adjacency + sp.identity(n)
-        norm = 1.0 / np.asarray(adjacency.sum(axis=1)).ravel()
-        for _ in range(alpha_smoothing):
-            alpha = norm * (adjacency @ alpha)
+    alpha_groups, alpha_global, evidence = cross_validated_alpha(transfer, artist, laplacian, groups, model,
+                                                                 smoothness, prior, pooling, confidence)
+    alpha = smooth_vertex_field(alpha_groups[groups], laplacian, alpha_smoothing if len(alpha_groups) > 1 else 0)
     style.alpha = np.clip(alpha, 0.0, 1.0)
-    return style, {"alpha_groups": alpha_groups.tolist(), "alpha_global": alpha_global}
+    loo = transfer + style.alpha[:, None] * (evidence["loo_raw"] - transfer)
+    return style, {"alpha_groups": alpha_groups.tolist(), "alpha_global": alpha_global, "loo": loo}
+
+
+def smooth_vertex_field(values: np.ndarray, laplacian: sp.spmatrix, rings: int) -> np.ndarray:
+    """``rings`` steps of averaging each vertex with its edge neighbours."""
+    values = np.asarray(values, dtype=np.float64)
+    if rings <= 0:
+        return values
+    n = len(values)
+    adjacency = sp.diags(laplacian.diagonal()) - laplacian + sp.identity(n)
+    norm = 1.0 / np.asarray(adjacency.sum(axis=1)).ravel()
+    for _ in range(rings):
+        values = norm * (adjacency @ values)
+    return values
 
 
 def vertex_regions(triangles: np.ndarray, triangle_regions: np.ndarray, point_count: int) -> np.ndarray:

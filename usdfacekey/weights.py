@@ -120,7 +120,7 @@ def per_triangle(region_weights: np.ndarray, triangle_regions: np.ndarray) -> np
 # ---------------------------------------------------------------------------
 # Alternatives to the paper's weights (same (E, R, K) output), and soft regions.
 
-WEIGHT_MODELS = ("auto", "log", "source")
+WEIGHT_MODELS = ("auto", "log", "source", "auto-r2")
 
 
 def bound_weights(weights: np.ndarray, bound: str = "clip", max_weight: float = DEFAULT_MAX_WEIGHT) -> np.ndarray:
@@ -194,15 +194,38 @@ def log_region_weights(expression_gradients: np.ndarray, training_gradients: np.
 
 def offset_region_weights(expression_offsets: np.ndarray, training_offsets: np.ndarray,
                           membership: sp.csr_matrix, max_weight: float = DEFAULT_MAX_WEIGHT,
-                          bound: str = "clip") -> np.ndarray:
+                          bound: str = "clip", explained: bool = False) -> np.ndarray:
     """The paper's NNLS on displacements with a choice of bound.
 
     With the SOURCE character's offsets and a membership of source vertices
     this measures similarity on the source, which has every shape (no
-    transfer error in the way).
+    transfer error in the way). ``explained`` scales each region's weights by
+    the fit's R^2, so an expression the training shapes do not explain gets
+    little of their mappings.
     """
     w = nonnegative_region_weights(expression_offsets, training_offsets, membership, max_weight=np.inf)
+    if explained:
+        w = w * explained_fraction(expression_offsets, training_offsets, membership, w)[..., None]
     return bound_weights(w, bound, max_weight)
+
+
+def explained_fraction(expression_offsets, training_offsets, membership, weights) -> np.ndarray:
+    """R^2 of the region fits, ``(E, R)`` in [0, 1]: how much of E the training shapes explain."""
+    e_off = np.asarray(expression_offsets, dtype=np.float64)
+    t_off = np.asarray(training_offsets, dtype=np.float64)
+    fit = np.einsum("erk,knx->ernx", weights, t_off) if False else None
+    out = np.zeros(weights.shape[:2])
+    member = membership.tocsr()
+    for r in range(member.shape[0]):
+        idx = member.indices[member.indptr[r]:member.indptr[r + 1]]
+        if not idx.size:
+            continue
+        pred = np.einsum("ek,knx->enx", weights[:, r], t_off[:, idx])
+        total = np.sum(e_off[:, idx] ** 2, axis=(1, 2))
+        resid = np.sum((e_off[:, idx] - pred) ** 2, axis=(1, 2))
+        out[:, r] = np.where(total > 0, 1.0 - resid / np.maximum(total, 1e-300), 0.0)
+    del fit
+    return np.clip(out, 0.0, 1.0)
 
 
 def soft_region_weights(triangles: np.ndarray, triangle_regions: np.ndarray, region_count: int,
