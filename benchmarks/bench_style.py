@@ -161,6 +161,7 @@ def run_pair(pair: str, variants: list[str]):
         print(f"{name:22s} {row['rms']:7.3f} {row.get('rms_ratio', float('nan')):6.3f} {row['moving']:7.3f} "
               f"{row['leak']:6.3f} {row['cosine']:7.4f} {row['peak']:6.3f} {row.get('worse10', 0):5d} "
               f"{row['flips']:5d} {'' if alpha is None else f'{alpha:.2f}':>5s} {row.get('time_s', 0):5.1f}")
+    sys.stdout.flush()
     return {"pair": pair, "held_out": len(held), "seconds": total, "methods": rows}
 
 
@@ -170,7 +171,7 @@ def main(argv=None):
     parser.add_argument("--variants", default="transfer,published,gain,default")
     args = parser.parse_args(argv)
     out = [run_pair(p, args.variants.split(",")) for p in args.pairs.split(",")]
-    print(json.dumps({"benchmark": "bench_style", "pairs": out}, default=float))
+    print(json.dumps({"benchmark": "bench_style", "pairs": out}, default=float), flush=True)
 
 
 if __name__ == "__main__":
