@@ -213,7 +213,6 @@ def explained_fraction(expression_offsets, training_offsets, membership, weights
     """R^2 of the region fits, ``(E, R)`` in [0, 1]: how much of E the training shapes explain."""
     e_off = np.asarray(expression_offsets, dtype=np.float64)
     t_off = np.asarray(training_offsets, dtype=np.float64)
-    fit = np.einsum("erk,knx->ernx", weights, t_off) if False else None
     out = np.zeros(weights.shape[:2])
     member = membership.tocsr()
     for r in range(member.shape[0]):
@@ -224,7 +223,6 @@ def explained_fraction(expression_offsets, training_offsets, membership, weights
         total = np.sum(e_off[:, idx] ** 2, axis=(1, 2))
         resid = np.sum((e_off[:, idx] - pred) ** 2, axis=(1, 2))
         out[:, r] = np.where(total > 0, 1.0 - resid / np.maximum(total, 1e-300), 0.0)
-    del fit
     return np.clip(out, 0.0, 1.0)
 
 
