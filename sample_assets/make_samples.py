@@ -10,8 +10,9 @@ bent into a face-like shell with a nose, eye sockets, lips and a chin:
   has an inbetween ``half`` at weight 0.5);
 - ``sample_target.usda`` (``/SampleTarget``, decimetres): a wide, round face
   of different proportions with a ``faceRegion`` primvar and four "artist"
-  shapes in a character style: a much wider, left-dominant smile, a jaw that
-  opens further and stretches the lips, a heavier blink.
+  shapes in one consistent character style: motion around the mouth is
+  amplified, more on the character's left, and spreads outwards (a wide,
+  left-dominant smile and jaw).
 
 ``usdfacekey generate sample_source.usda sample_target.usda -o out.usda`` then
 generates the other 24 shapes; the mapped method carries the style (compare
@@ -118,21 +119,19 @@ def shape_fields(uv):
 
 
 def artist_style(uv, name, field):
-    """The target character's own way of moving, for its four artist shapes."""
-    out = field.copy()
-    if name.startswith("mouthSmile"):
-        s = 1 if name.endswith("Left") else -1
-        gain = 1.9 if s > 0 else 1.3                      # left-dominant
-        corner = g(uv, s * 0.3, MOUTH_V, 0.16, 0.12)
-        out *= gain
-        out[:, 0] += s * 0.05 * corner * gain             # much wider
-        out[:, 1] += 0.02 * corner * gain
-    elif name == "jawOpen":
-        out *= 1.35
-        lips = g(uv, 0.0, MOUTH_V, 0.3, 0.1)
-        out[:, 0] += 0.03 * uv[:, 0] * lips               # lips stretch sideways
-    elif name.startswith("eyeBlink"):
-        out *= 1.25
+    """The target character's own way of moving, the same for every shape.
+
+    A smooth gain field amplifies motion around the mouth, more on the
+    character's left, and everything that moves near the mouth also spreads
+    outwards in proportion to how much it moves: a wide, left-dominant way of
+    moving that a method can learn from a few shapes and carry to the rest.
+    """
+    mouth = g(uv, 0.0, MOUTH_V, 0.45, 0.3)
+    left = side(uv, 1)
+    gain = 1.0 + 0.35 * mouth + 0.5 * mouth * left + 0.15 * left
+    out = field * gain[:, None]
+    motion = np.linalg.norm(field, axis=1)
+    out[:, 0] += 0.6 * np.tanh(uv[:, 0] / 0.15) * motion * mouth * gain     # wider
     return out
 
 

@@ -13,7 +13,7 @@ from usdfacekey.mappings import (PolarMappings, mappings_from_gradients, polar_d
                                  slerp_from_identity, symmetric_exp, symmetric_log)
 from usdfacekey.mesh import (MeshError, TriangleMesh, degenerate_triangles, triangle_adjacency,
                              triangle_areas, triangle_normals, triangulate)
-from usdfacekey.method import generate_shapes
+from usdfacekey.method import PUBLISHED_BLEND, generate_shapes
 from usdfacekey.transfer import TransferSolver, gradients_on_target
 from usdfacekey.weights import authored_region_weights, nonnegative_region_weights, region_vertex_membership
 
@@ -285,7 +285,7 @@ def test_training_shape_with_weight_one_reproduces_the_artist(same_mesh):
     src_open = src.copy()
     src_open[3] = src[0]
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src_open, names,
-                             artist, regions, ["low", "high"], weights=weights)
+                             artist, regions, ["low", "high"], weights=weights, **PUBLISHED_BLEND)
     diag = np.linalg.norm(np.ptp(target_points, axis=0))
     error = result.offsets[3] - artist["open"]
     if not same_mesh:
@@ -300,14 +300,14 @@ def test_zero_weights_return_the_plain_transfer():
     source, target_points, names, src, artist, regions = synthetic_character()
     zero = {name: {} for name in names}
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
-                             artist, regions, ["low", "high"], weights=zero)
+                             artist, regions, ["low", "high"], weights=zero, **PUBLISHED_BLEND)
     assert np.abs(result.offsets[2:] - result.transfer[2:]).max() < 1e-10
 
 
 def test_mapped_differs_from_transfer_and_stays_finite():
     source, target_points, names, src, artist, regions = synthetic_character()
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
-                             artist, regions, ["low", "high"])
+                             artist, regions, ["low", "high"], **PUBLISHED_BLEND)
     assert result.guards["invalid_mappings"] == 0
     assert np.all(np.isfinite(result.offsets))
     assert set(result.weights) == set(names)

@@ -4,7 +4,7 @@ import numpy as np
 
 from usdfacekey.gradients import gradients_between
 from usdfacekey.mesh import TriangleMesh
-from usdfacekey.method import generate_shapes
+from usdfacekey.method import PUBLISHED_BLEND, generate_shapes
 from usdfacekey.transfer import TransferSolver
 
 from shared_data import load_face
@@ -35,7 +35,8 @@ def test_makehuman_training_shapes_are_reproduced_from_their_mappings():
     result = generate_shapes(target.points, mesh.triangles, source.points, mesh.triangles,
                              np.concatenate([offsets, offsets]), all_names, training,
                              target.face_regions[mesh.triangle_face], target.region_names,
-                             weights={copy: weights[name] for name, copy in zip(target.names, names)})
+                             weights={copy: weights[name] for name, copy in zip(target.names, names)},
+                             **PUBLISHED_BLEND)
     diag = np.linalg.norm(np.ptp(target.points, axis=0))
     for i, name in enumerate(target.names):
         assert np.abs(result.offsets[8 + i] - training[name]).max() < 1e-8 * diag, name

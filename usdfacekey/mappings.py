@@ -258,6 +258,11 @@ class PolarMappings:
     def triangle_count(self) -> int:
         return int(self.rotation_angles.shape[1])
 
+    def subset(self, samples) -> "PolarMappings":
+        """The mappings of some training samples only (e.g. all but one, for cross-validation)."""
+        return PolarMappings(self.rotation_axes[samples], self.rotation_angles[samples],
+                             self.log_stretches[samples], self.valid[samples])
+
     @property
     def rotation_vectors(self) -> np.ndarray:
         """log R as axis * angle, ``(K, m, 3)``."""
