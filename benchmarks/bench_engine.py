@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from shared_data import load_face  # noqa: E402
 from usdfacekey.mesh import TriangleMesh  # noqa: E402
-from usdfacekey.method import generate_shapes, plain_transfer  # noqa: E402
+from usdfacekey.method import PUBLISHED_BLEND, generate_shapes, plain_transfer  # noqa: E402
 from usdfacekey.transfer import TransferSolver  # noqa: E402
 
 TRAINING = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
@@ -63,10 +63,13 @@ def main(argv=None) -> int:
 
     factor_s, solver = best_of(args.repeat, lambda: TransferSolver(target, mesh.triangles))
     transfer_s, _ = best_of(args.repeat, lambda: plain_transfer(solver, face.points, mesh.triangles, face.offsets))
+    # The whole mapped job: generate_shapes builds its own solver and runs the plain transfer.
     mapped_s, result = best_of(args.repeat, lambda: generate_shapes(
         target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
+        regions, face.region_names, **PUBLISHED_BLEND))
+    default_s, _ = best_of(max(1, args.repeat // 2), lambda: generate_shapes(
+        target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
         regions, face.region_names))
-    # The whole mapped job includes building the solver; generate_shapes above built its own.
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
     print(f"ICT face onto a warped copy: {mesh.point_count} points, {mesh.triangle_count} triangles, "
@@ -74,12 +77,14 @@ def main(argv=None) -> int:
     print(f"  build + factor solver        {factor_s * 1000:8.1f} ms")
     print(f"  plain transfer, all shapes   {transfer_s * 1000:8.1f} ms")
     print(f"  factor + transfer            {(factor_s + transfer_s) * 1000:8.1f} ms   (goal < 400 ms)")
-    print(f"  mapped job, all shapes       {mapped_s * 1000:8.1f} ms   (goal < 1000 ms; includes factor + transfer)")
+    print(f"  mapped job, all shapes       {mapped_s * 1000:8.1f} ms   (published blend; goal < 1000 ms; "
+          "includes factor + transfer)")
+    print(f"  default job, all shapes      {default_s * 1000:8.1f} ms   (learned style + cross-validation)")
     print(f"  peak memory (max RSS)        {peak_mb:8.1f} MB")
     print(f"  guards                       {result.guards}")
     print(json.dumps({"points": mesh.point_count, "triangles": mesh.triangle_count, "shapes": len(face.names),
                       "training": len(TRAINING), "factor_s": round(factor_s, 4),
-                      "transfer_s": round(transfer_s, 4), "mapped_s": round(mapped_s, 4),
+                      "transfer_s": round(transfer_s, 4), "mapped_s": round(mapped_s, 4), "default_s": round(default_s, 4),
                       "peak_mb": round(peak_mb, 1)}))
     return 0
 

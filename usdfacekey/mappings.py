@@ -288,23 +288,41 @@ class PolarMappings:
         k, m = self.sample_count, self.triangle_count
         if weights.shape[-1] != k or weights.shape[-2] != m:
             raise ValueError(f"weights must be (..., {m}, {k}), got {weights.shape}")
+        if rotation not in ("slerp", "log"):
+            raise ValueError(f"rotation blend must be 'slerp' or 'log', got {rotation!r}")
+        batch = weights.reshape(-1, m, k)
+        out = np.empty(batch.shape[:2] + (3, 3))
+        # One batch entry (e.g. one expression) at a time keeps the working set in
+        # cache; triangles where every weight is 0 keep the identity without work.
+        for entry in range(len(batch)):
+            active = np.flatnonzero(np.any(batch[entry] != 0, axis=1))
+            out[entry] = np.eye(3)
+            if len(active) == m:
+                out[entry] = self._blend_rows(batch[entry], slice(None), rotation)
+            elif len(active):
+                out[entry, active] = self._blend_rows(batch[entry, active], active, rotation)
+        return out.reshape(weights.shape[:-1] + (3, 3))
+
+    def _blend_rows(self, weights: np.ndarray, rows, rotation: str) -> np.ndarray:
+        """Blend ``(r, K)`` weights for the triangles ``rows`` (an index array or a slice)."""
+        k = self.sample_count
+        log_stretches = self.log_stretches[:, rows]
         log_stretch = np.zeros(weights.shape[:-1] + (3, 3))
         for sample in range(k):  # weighted sums: a loop over the K samples, vectorized over triangles
-            log_stretch += weights[..., sample, None, None] * self.log_stretches[sample]
+            log_stretch += weights[:, sample, None, None] * log_stretches[sample]
         stretch = symmetric_exp(log_stretch)
+        axes, angles = self.rotation_axes[:, rows], self.rotation_angles[:, rows]
         if rotation == "log":
             rotvec = np.zeros(weights.shape[:-1] + (3,))
             for sample in range(k):
-                rotvec += (weights[..., sample] * self.rotation_angles[sample])[..., None] * self.rotation_axes[sample]
+                rotvec += (weights[:, sample] * angles[sample])[:, None] * axes[sample]
             q = quaternion_from_rotation_vector(rotvec)
-        elif rotation == "slerp":
-            q = self._slerp_product(weights)
         else:
-            raise ValueError(f"rotation blend must be 'slerp' or 'log', got {rotation!r}")
+            q = self._slerp_product(weights, axes, angles)
         return rotation_from_quaternion(q) @ stretch
 
-    def _slerp_product(self, weights: np.ndarray) -> np.ndarray:
-        """prod_M slerp(I, q_M, w_M) in training order, as quaternions ``(..., m, 4)``.
+    def _slerp_product(self, weights: np.ndarray, axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+        """prod_M slerp(I, q_M, w_M) in training order, as quaternions ``(r, 4)``.
 
         Components are kept as separate arrays (structure of arrays): the
         product of two quaternions is then 16 contiguous multiplications.
@@ -312,9 +330,9 @@ class PolarMappings:
         shape = weights.shape[:-1]
         qw, qx, qy, qz = np.ones(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape)
         for sample in range(self.sample_count):
-            half = 0.5 * weights[..., sample] * self.rotation_angles[sample]
+            half = 0.5 * weights[:, sample] * angles[sample]
             bw, sin_half = np.cos(half), np.sin(half)
-            axis = self.rotation_axes[sample]
+            axis = axes[sample]
             bx, by, bz = sin_half * axis[:, 0], sin_half * axis[:, 1], sin_half * axis[:, 2]
             qw, qx, qy, qz = (qw * bw - qx * bx - qy * by - qz * bz,
                               qw * bx + qx * bw + qy * bz - qz * by,
