@@ -306,7 +306,7 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
     k = len(training_index)
     count = int(vertex_groups.max()) + 1
     num, den = np.zeros(count), np.zeros(count)
-    fold_num = np.zeros(k)
+    fold_num, fold_scale = np.zeros(k), np.zeros(k)
     if k >= 2:
         loo_grads = deformation_gradients(inverse, points[None] + loo_base, triangles)
         soft = soft_region_weights(triangles, triangle_regions, region_count, soft_rings) if soft_rings > 0 else None
@@ -322,9 +322,11 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
             delta, target = q - loo_base[j], artist[j] - loo_base[j]
             fold = np.bincount(vertex_groups, weights=np.sum(delta * target, axis=1), minlength=count)
             fold_num[j] = fold.sum()
+            fold_scale[j] = np.sum(target * target)
             num += fold
             den += np.bincount(vertex_groups, weights=np.sum(delta * delta, axis=1), minlength=count)
-    beta_groups, beta_global, _ = shrinkage_from_evidence(num, den, 1.0, fold_num, DEFAULT_CONFIDENCE)
+    beta_groups, beta_global, _ = shrinkage_from_evidence(num, den, 1.0, fold_num, DEFAULT_CONFIDENCE,
+                                                                 fold_scale)
     laplacian = vertex_laplacian(triangles, len(points))
     beta = np.clip(smooth_vertex_field(beta_groups[vertex_groups], laplacian, 3), 0.0, 1.0)
     return beta, beta_global

@@ -185,6 +185,7 @@ def cross_validated_alpha(transfer: np.ndarray, artist: np.ndarray, laplacian: s
     num = np.zeros(count)
     den = np.zeros(count)
     fold_num = np.zeros(k)
+    fold_scale = np.zeros(k)
     loo = np.zeros_like(transfer)
     for left in range(k):
         w = np.ones(k)
@@ -195,25 +196,39 @@ def cross_validated_alpha(transfer: np.ndarray, artist: np.ndarray, laplacian: s
         target = artist[left] - transfer[left]
         fold = np.bincount(groups, weights=np.sum(delta * target, axis=1), minlength=count)
         fold_num[left] = fold.sum()
+        fold_scale[left] = np.sum(target * target)
         num += fold
         den += np.bincount(groups, weights=np.sum(delta * delta, axis=1), minlength=count)
-    alpha, alpha_global, evidence = shrinkage_from_evidence(num, den, pooling, fold_num, confidence)
+    alpha, alpha_global, evidence = shrinkage_from_evidence(num, den, pooling, fold_num, confidence, fold_scale)
     evidence["loo_raw"] = loo
     return alpha, alpha_global, evidence
 
 
 def shrinkage_from_evidence(num: np.ndarray, den: np.ndarray, pooling: float = 1.0,
-                            fold_num: np.ndarray | None = None, confidence: float = 0.0):
-    """Closed-form alphas from the cross-validation sums (see ``cross_validated_alpha``)."""
+                            fold_num: np.ndarray | None = None, confidence: float = 0.0,
+                            fold_scale: np.ndarray | None = None):
+    """Closed-form alphas from the cross-validation sums (see ``cross_validated_alpha``).
+
+    ``fold_scale`` (per fold, e.g. the squared residual ``|artist - base|^2`` the
+    fold tries to explain) makes the confidence test scale-free: each fold's
+    gain is taken relative to it, so one large training shape (jawOpen) that
+    happens to gain cannot outvote several small ones that lose.
+    """
     total_den = den.sum()
     total_num = num.sum()
     if fold_num is not None and confidence > 0 and len(fold_num) > 1:
         # Under "no consistent style" the fold gains are symmetric about 0, so twice the
         # squared losing folds estimates the null variance of their sum (a downside
         # deviation: folds that all gain, however unequal, cost nothing).
-        spread = float(np.sqrt(2.0 * np.sum(np.minimum(fold_num, 0.0) ** 2)))
-        lowered = max(total_num - confidence * spread, 0.0)
-        factor = lowered / total_num if total_num > 0 else 0.0
+        gains = np.asarray(fold_num, dtype=np.float64)
+        if fold_scale is not None:
+            scale = np.asarray(fold_scale, dtype=np.float64)
+            gains = np.where(scale > 0, gains / np.maximum(scale, 1e-300), 0.0)
+        spread = float(np.sqrt(2.0 * np.sum(np.minimum(gains, 0.0) ** 2)))
+        total_gain = float(gains.sum())
+        lowered = max(total_gain - confidence * spread, 0.0)
+        factor = lowered / total_gain if total_gain > 0 else 0.0
+        lowered = factor * total_num
         num = num * factor
         total_num = lowered
     alpha_global = float(np.clip(total_num / total_den, 0.0, 1.0)) if total_den > 0 else 0.0
