@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .gradients import deformation_gradients, inverse_frames
+from .guards import DEFAULT_CHANGE_FLOOR, change_gate, flip_guard
 from .mappings import PolarMappings, mappings_from_gradients
 from .mesh import degenerate_triangles
 from .transfer import TransferSolver, gradients_on_target
@@ -30,7 +31,8 @@ STYLES = ("none", "gain", "linear", "affine")
 
 #: Options that give the published method exactly (Sumner-style transfer, the
 #: paper's NNLS weights on hard regions, no learned style, no shrinkage).
-PUBLISHED_BLEND = {"style": "none", "weight_model": "auto", "soft_rings": 0, "blend_shrink": False}
+PUBLISHED_BLEND = {"style": "none", "weight_model": "auto", "soft_rings": 0, "blend_shrink": False,
+                   "change_floor": 0.0, "guard_flips": False}
 ROTATION_BLENDS = ("slerp", "log")
 
 
@@ -128,7 +130,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                     solver: TransferSolver | None = None, style: str = "gain",
                     style_options: Mapping | None = None, weight_model: str = "auto-r2",
                     weight_bound: str = "clip", soft_rings: int = 2,
-                    source_triangle_regions=None, blend_shrink: bool = True) -> MethodResult:
+                    source_triangle_regions=None, blend_shrink: bool = True,
+                    change_floor: float = DEFAULT_CHANGE_FLOOR, guard_flips: bool = True) -> MethodResult:
     """Plain transfer and mapped key shapes of every source expression.
 
     Parameters
@@ -173,6 +176,13 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     blend_shrink : bool
         Shrink the blend's change (over the styled or plain transfer) per region by
         leave-one-training-sample-out cross-validation, like the style.
+    change_floor : float
+        Per-shape gate (``guards.change_gate``): a generated shape's change over its
+        plain transfer is shrunk toward 0 when it is below about this fraction of
+        the shape's motion (0: off). Styled and mapped methods only.
+    guard_flips : bool
+        Blend generated shapes back toward their plain transfer around triangles
+        they flip and the transfer does not (``guards.flip_guard``).
     """
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
@@ -240,6 +250,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         result.offsets = base.copy()
         result.offsets[training_index] = artist
         guards["invalid_mappings"] = 0
+        _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips)
         return result
 
     inverse = inverse_frames(target_points, target_triangles, solver.degenerate)
@@ -289,7 +300,25 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     result.offsets = mapped
     result.weights = {name: weights_as_mapping(region_weights[e], region_names, training_names)
                       for e, name in enumerate(names)}
+    _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips)
     return result
+
+
+def _safety(result: MethodResult, points, triangles, training_index, change_floor, guard_flips):
+    """Per-shape change gate and flip guard on the generated (non-training) shapes, in place."""
+    todo = np.array([e for e in range(len(result.names)) if e not in set(training_index)], dtype=np.int64)
+    if not len(todo):
+        return
+    offsets, transfer = result.offsets[todo], result.transfer[todo]
+    if change_floor > 0:
+        offsets, factors = change_gate(offsets, transfer, change_floor)
+        result.guards["gated_shapes"] = int(np.sum(factors < 1.0))
+        result.style["change_kept"] = dict(zip([result.names[e] for e in todo], factors.tolist()))
+    if guard_flips:
+        offsets, before, after = flip_guard(points, triangles, offsets, transfer)
+        result.guards["flips_before_guard"] = int(before.sum())
+        result.guards["flips_after_guard"] = int(after.sum())
+    result.offsets[todo] = offsets
 
 
 def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solver, inverse, transfer,

@@ -1,0 +1,62 @@
+"""Properties of the per-shape safety guards (synthetic, fast)."""
+
+import numpy as np
+import pytest
+
+from usdfacekey.evaluation import flipped_triangles
+from usdfacekey.guards import change_gate, flip_guard
+from usdfacekey.method import generate_shapes
+
+from test_style import expressions, grid
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_flip_guard_never_increases_flips_and_clears_local_ones(seed):
+    points, mesh = grid(12)
+    transfer = expressions(points, 3)
+    rng = np.random.default_rng(seed)
+    noisy = transfer + rng.normal(scale=0.12, size=transfer.shape) * (rng.random(transfer.shape[:2])[..., None] > 0.9)
+    guarded, before, after = flip_guard(points, mesh.triangles, noisy, transfer)
+    base = flipped_triangles(points, mesh.triangles, transfer)
+    recount = (flipped_triangles(points, mesh.triangles, guarded) & ~base).sum(axis=1)
+    assert np.array_equal(recount, after)
+    assert np.all(after <= before)
+    assert before.sum() > 0 and after.sum() < before.sum()
+    # Shapes without excess flips are untouched.
+    clean = before == 0
+    assert np.array_equal(guarded[clean], noisy[clean])
+
+
+def test_flip_guard_keeps_the_transfers_own_flips():
+    points, mesh = grid(8)
+    transfer = expressions(points, 2)
+    transfer[0, 20, 2] += 0.5   # fold something in the reference itself
+    guarded, before, after = flip_guard(points, mesh.triangles, transfer.copy(), transfer)
+    assert before.sum() == 0 and after.sum() == 0
+    assert np.array_equal(guarded, transfer)
+
+
+def test_change_gate_shrinks_small_changes_only():
+    rng = np.random.default_rng(0)
+    transfer = rng.normal(size=(3, 50, 3))
+    change = np.stack([0.01 * rng.normal(size=(50, 3)), 0.5 * rng.normal(size=(50, 3)), np.zeros((50, 3))])
+    gated, factors = change_gate(transfer + change, transfer, 0.02)
+    assert np.all((factors >= 0) & (factors <= 1))
+    assert factors[0] == 0.0 and factors[1] > 0.99 and factors[2] == 0.0
+    assert np.allclose(gated[0], transfer[0]) and np.allclose(gated[2], transfer[2])
+    same, ones = change_gate(transfer + change, transfer, 0.0)
+    assert np.array_equal(same, transfer + change) and np.all(ones == 1)
+
+
+@pytest.mark.parametrize("options", [{}, {"method": "styled"}, {"change_floor": 0.5}, {"guard_flips": False}])
+def test_guards_leave_training_shapes_exact(options):
+    points, mesh = grid(10)
+    offsets = expressions(points, 6)
+    train = {f"e{i}": 1.3 * offsets[i] for i in range(3)}
+    names = [f"e{i}" for i in range(6)]
+    regions = (points[mesh.triangles].mean(axis=1)[:, 0] > 0).astype(np.int64)
+    res = generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names, train, regions,
+                          ["right", "left"], **options)
+    for i in range(3):
+        assert np.array_equal(res.offsets[i], train[f"e{i}"])
+    assert np.all(np.isfinite(res.offsets))

@@ -1,0 +1,136 @@
+"""Per-shape safety guards applied to generated key shapes (beyond the paper).
+
+Both fall back toward the plain deformation transfer D^E of the same
+expression, which is the method's "do no harm" reference:
+
+``change_gate``
+    James-Stein-like shrinkage of a shape's learned change c = P - D toward 0
+    when it is small relative to the shape's own motion:
+    ``P' = D + max(0, 1 - (tau |D| / |c|)^2) c``. A change of a few percent of
+    the motion can gain at most a few percent and is as likely noise as style
+    (tiny eye-look shapes, the weak side of an asymmetric character); large,
+    consistent changes pass almost untouched (at |c| = 3 tau |D| 89% is kept).
+``flip_guard``
+    Triangles that the generated shape flips (normal reversed against the
+    neutral) but the plain transfer does not are blended back toward the
+    transfer, per vertex, with a weight that is 1 on their corners and fades
+    over a few rings (scaled by the smallest of ``STEPS`` that clears them);
+    repeated while new such triangles appear. A triangle
+    whose three corners have weight 1 is exactly the transfer's, so it is not
+    flipped unless the transfer flips it. The guarded shape is kept only if it
+    has no more such triangles than the unguarded one (never increases flips).
+
+Neither touches training shapes (the caller applies them to generated
+expressions only).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .evaluation import flipped_triangles
+
+#: tau of ``change_gate``: changes below ~2% of the shape's motion are treated as noise
+#: (chosen on split-a of the style pair and the random proxy; see benchmarks/bench_style.py).
+DEFAULT_CHANGE_FLOOR = 0.02
+#: Rings over which the flip guard's fallback weight fades to 0.
+DEFAULT_FLIP_RINGS = 2
+DEFAULT_FLIP_ITERATIONS = 2
+#: Fractions of the full fallback tried in turn (the last, 1, always clears a triangle
+#: whose corners all get weight 1 unless the transfer flips it too).
+STEPS = (0.25, 0.5, 1.0)
+
+
+def change_gate(offsets: np.ndarray, transfer: np.ndarray, tau: float = DEFAULT_CHANGE_FLOOR):
+    """Shrink each shape's change over ``transfer`` when it is small relative to the motion.
+
+    Parameters
+    ----------
+    offsets, transfer : (k, n, 3)
+    tau : float >= 0 (0: no gate)
+
+    Returns
+    -------
+    gated : (k, n, 3)
+    factors : (k,) kept fraction of each shape's change, in [0, 1]
+    """
+    offsets = np.asarray(offsets, dtype=np.float64)
+    transfer = np.asarray(transfer, dtype=np.float64)
+    change = offsets - transfer
+    c2 = np.sum(change ** 2, axis=(1, 2))
+    d2 = np.sum(transfer ** 2, axis=(1, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factors = np.where(c2 > 0, 1.0 - tau ** 2 * d2 / c2, 0.0)
+    factors = np.clip(np.nan_to_num(factors, nan=0.0), 0.0, 1.0) if tau > 0 else np.ones(len(offsets))
+    return transfer + factors[:, None, None] * change, factors
+
+
+def _vertex_adjacency(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
+    tri = np.asarray(triangles, dtype=np.int64)
+    rows = np.repeat(tri, 3, axis=1).ravel()
+    cols = np.tile(tri, (1, 3)).ravel()
+    adj = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(point_count, point_count))
+    adj.data[:] = 1.0
+    return adj
+
+
+def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray, transfer: np.ndarray,
+               rings: int = DEFAULT_FLIP_RINGS, iterations: int = DEFAULT_FLIP_ITERATIONS):
+    """Blend shapes back toward the transfer where they flip triangles the transfer does not.
+
+    Parameters
+    ----------
+    rest_points : (n, 3)
+    triangles : (m, 3)
+    offsets, transfer : (k, n, 3)
+
+    Returns
+    -------
+    guarded : (k, n, 3)
+    before : (k,) int, triangles flipped by ``offsets`` and not by ``transfer``
+    after : (k,) int, the same for ``guarded`` (``after <= before`` always)
+    """
+    rest_points = np.asarray(rest_points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    offsets = np.asarray(offsets, dtype=np.float64)
+    transfer = np.asarray(transfer, dtype=np.float64)
+    n = len(rest_points)
+    base_flips = flipped_triangles(rest_points, tri, transfer)                 # (k, m)
+    bad0 = flipped_triangles(rest_points, tri, offsets) & ~base_flips
+    before = bad0.sum(axis=1)
+    guarded = offsets.copy()
+    after = before.copy()
+    todo = np.flatnonzero(before > 0)
+    if not todo.size:
+        return guarded, before, after
+    adj = _vertex_adjacency(tri, n)
+    norm = 1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1.0)
+    for e in todo:
+        weight = np.zeros(n)
+        bad = bad0[e]
+        shape = offsets[e]
+        for _ in range(iterations):
+            # Weight 1 on the corners of the offending triangles, halving per ring of edges.
+            reached = np.zeros(n, dtype=bool)
+            reached[tri[bad].ravel()] = True
+            spread = reached.astype(np.float64)
+            for ring in range(1, rings + 1):
+                grown = (adj @ reached.astype(np.float64)) > 0
+                spread[grown & ~reached] = 0.5 ** ring
+                reached |= grown
+            # The smallest step toward the transfer that clears the current triangles.
+            for step in STEPS:
+                trial = np.maximum(weight, step * spread)
+                shape = offsets[e] + trial[:, None] * (transfer[e] - offsets[e])
+                now = flipped_triangles(rest_points, tri, shape) & ~base_flips[e]
+                if not np.any(now & bad):
+                    break
+            weight, bad = trial, now
+            if not bad.any():
+                break
+        count = int(bad.sum())
+        if count <= before[e]:
+            guarded[e] = shape
+            after[e] = count
+    return guarded, before, after
