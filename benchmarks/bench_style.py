@@ -1,6 +1,7 @@
 """Leave-out evaluation of transfer, the published blend and the learned style models.
 
-    PYTHONPATH=. python benchmarks/bench_style.py [--pairs style,identity,random,outlier] [--variants ...]
+    PYTHONPATH=. python benchmarks/bench_style.py [--pairs style,random,outlier,split-a,split-b]
+        [--variants transfer,published,default]
 
 Pairs (all on the MakeHuman mesh, identity correspondence, 8 training shapes):
 
@@ -16,7 +17,11 @@ Pairs (all on the MakeHuman mesh, identity correspondence, 8 training shapes):
   scaled by 1.5 and rotated 10 degrees about x; the held-out truth is unchanged.
 - ``split-a`` / ``split-b``: the style pair with the 43 held-out shapes split
   in two fixed halves (alphabetical order, even / odd): constants were chosen
-  on ``split-a`` and confirmed on ``split-b``.
+  on ``split-a`` (and ``random``) and confirmed on ``split-b`` (and ``outlier``).
+  Generated once with the style pair and scored on each half.
+
+A shape counts as more than 10% worse than its plain transfer when its RMS
+exceeds 1.1x the transfer's plus ``NOISE_MM`` (1e-6 mm, solver noise).
 
 Prints a table per pair and ends with one JSON line.
 """
@@ -129,48 +134,78 @@ def load_pair(pair: str):
     return src, tgt, tm, training, truth, held
 
 
-def run_pair(pair: str, variants: list[str]):
+#: Differences below this (mm RMS) are solver noise: a shape is not "worse" by them
+#: (on the outlier proxy plain transfer is exact to ~1e-14 mm).
+NOISE_MM = 1e-6
+
+
+def _held_subsets(pair: str, held: list, wanted: list) -> dict:
+    """Held-out subsets evaluated from one generation (split-a/b reuse the style pair's)."""
+    if pair == "style":
+        subsets = {"style": held, "split-a": sorted(held)[0::2], "split-b": sorted(held)[1::2]}
+        return {name: subsets[name] for name in subsets if name in wanted}
+    return {pair: held}
+
+
+def run_pair(pair: str, variants: list[str], wanted: list[str] | None = None):
+    """Generate once per variant and score every requested subset of held-out shapes."""
     start = time.perf_counter()
     src, tgt, tm, training, truth, held = load_pair(pair)
     regions = tgt.face_regions[tm.triangle_face]
     solver = TransferSolver(tgt.points, tm.triangles)
-    index = [src.names.index(n) for n in held]
-    true = np.stack([truth[n] for n in held])
+    subsets = _held_subsets(pair, held, wanted or [pair])
     kw = dict(rest_points=tgt.points, triangles=tm.triangles)
-    results, timing, extra = {}, {}, {}
+    results, timing, extra = {s: {} for s in subsets}, {}, {}
     for name in ["transfer"] + [v for v in variants if v != "transfer"]:
         t0 = time.perf_counter()
         res = generate_shapes(tgt.points, tm.triangles, src.points, tm.triangles, src.offsets, src.names,
                               training, regions, tgt.region_names, solver=solver, **VARIANTS[name])
-        exact = max(float(np.abs(res.offsets[src.names.index(n)] - training[n]).max()) for n in training)
-        results[name] = ev.evaluate(res.offsets[index], true, held, tgt.meters_per_unit, **kw)
         timing[name] = time.perf_counter() - t0
+        exact = max(float(np.abs(res.offsets[src.names.index(n)] - training[n]).max()) for n in training)
         extra[name] = {"training_exact": exact == 0.0, "alpha": res.style.get("alpha_global")}
-    zero = ev.zero_shape(true, held, tgt.meters_per_unit, **kw)
+        for sub, names in subsets.items():
+            index = [src.names.index(n) for n in names]
+            true = np.stack([truth[n] for n in names])
+            results[sub][name] = ev.evaluate(res.offsets[index], true, names, tgt.meters_per_unit, **kw)
     total = time.perf_counter() - start
-    base = results["transfer"]
-    rows = {"zero": ev.summary(zero, base)}
-    for name, e in results.items():
-        rows[name] = ev.summary(e, base)
-        rows[name].update(time_s=timing[name], **extra[name])
-    print(f"\n== {pair}: {len(held)} held-out shapes, {len(training)} training; whole evaluation {total:.1f} s")
-    print(f"{'method':22s} {'rms mm':>7s} {'x tr':>6s} {'moving':>7s} {'leak':>6s} {'cosine':>7s} "
-          f"{'peak':>6s} {'>10%':>5s} {'flips':>5s} {'alpha':>5s} {'time':>5s}")
-    for name, row in rows.items():
-        alpha = row.get("alpha")
-        print(f"{name:22s} {row['rms']:7.3f} {row.get('rms_ratio', float('nan')):6.3f} {row['moving']:7.3f} "
-              f"{row['leak']:6.3f} {row['cosine']:7.4f} {row['peak']:6.3f} {row.get('worse10', 0):5d} "
-              f"{row['flips']:5d} {'' if alpha is None else f'{alpha:.2f}':>5s} {row.get('time_s', 0):5.1f}")
-    sys.stdout.flush()
-    return {"pair": pair, "held_out": len(held), "seconds": total, "methods": rows}
+    out = []
+    for sub, names in subsets.items():
+        true = np.stack([truth[n] for n in names])
+        zero = ev.zero_shape(true, names, tgt.meters_per_unit, **kw)
+        base = results[sub]["transfer"]
+        rows = {"zero": ev.summary(zero, base)}
+        for name, e in results[sub].items():
+            rows[name] = ev.summary(e, base)
+            a, b = e.column("rms"), base.column("rms")
+            rows[name]["worse10"] = int(np.sum(a > 1.10 * b + NOISE_MM))
+            rows[name].update(time_s=timing[name], **extra[name])
+        print(f"\n== {sub}: {len(names)} held-out shapes, {len(training)} training; "
+              f"all variants generated + scored in {total:.1f} s")
+        print(f"{'method':22s} {'rms mm':>7s} {'x tr':>6s} {'moving':>7s} {'leak':>6s} {'cosine':>7s} "
+              f"{'peak':>6s} {'pk/tr':>6s} {'>10%':>5s} {'flips':>5s} {'alpha':>5s} {'gen s':>5s}")
+        for name, row in rows.items():
+            alpha = row.get("alpha")
+            print(f"{name:22s} {row['rms']:7.3f} {row.get('rms_ratio', float('nan')):6.3f} {row['moving']:7.3f} "
+                  f"{row['leak']:6.3f} {row['cosine']:7.4f} {row['peak']:6.3f} "
+                  f"{row.get('peak_vs_baseline', float('nan')):6.3f} {row.get('worse10', 0):5d} "
+                  f"{row['flips']:5d} {'' if alpha is None else f'{alpha:.2f}':>5s} {row.get('time_s', 0):5.1f}")
+        sys.stdout.flush()
+        out.append({"pair": sub, "held_out": len(names), "seconds": total, "methods": rows})
+    return out
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", default="style,identity,random,outlier")
-    parser.add_argument("--variants", default="transfer,published,gain,default")
+    parser.add_argument("--pairs", default="style,random,outlier,split-a,split-b")
+    parser.add_argument("--variants", default="transfer,published,default")
     args = parser.parse_args(argv)
-    out = [run_pair(p, args.variants.split(",")) for p in args.pairs.split(",")]
+    wanted = args.pairs.split(",")
+    families = []
+    for p in wanted:   # split-a / split-b are scored from the style pair's generation
+        family = "style" if p in ("split-a", "split-b") else p
+        if family not in families:
+            families.append(family)
+    out = [row for f in families for row in run_pair(f, args.variants.split(","), wanted)]
     print(json.dumps({"benchmark": "bench_style", "pairs": out}, default=float), flush=True)
 
 
