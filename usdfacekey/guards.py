@@ -22,6 +22,20 @@ expression, which is the method's "do no harm" reference:
 
 Neither touches training shapes (the caller applies them to generated
 expressions only).
+
+How the constants were chosen (style pair held-out shapes split in two fixed
+halves, alphabetical even/odd; see benchmarks/bench_style.py): tau was swept
+over 0, 0.01, ..., 0.05 on split-a and the random proxy only. On split-a the
+count of shapes >10% worse than transfer drops from 3 to 2 at tau = 0.01 and
+stays there, the RMS ratio rises slowly (0.517x -> 0.519x at 0.02 -> 0.528x at
+0.05); on random the default returns to plain transfer (ratio 1.000, flips
+equal to transfer's) from tau = 0.02. 0.02 is the smallest value meeting both.
+Confirmed afterwards on split-b (1 worse, 0.558x) and the outlier proxy
+(exact). The flip guard's rings/rounds were set by the flips on the whole
+style pair (flips are not among the split goals): 8 rounds cleared every
+excess flip but pulled the lips of mouthClose (where the artist's own shape
+flips more than the transfer) back to the transfer (its RMS 0.34x -> 0.46x of
+transfer's); 2 rounds leave that shape alone and clear the others.
 """
 
 from __future__ import annotations
