@@ -125,3 +125,14 @@ def test_segmentation_is_deterministic_and_covers_faces():
     b = segment_regions(points, mesh.triangles, mesh.triangle_face, mesh.face_count, grads, count=3)
     assert np.array_equal(a[0], b[0]) and a[1] == b[1]
     assert a[0].shape == (mesh.face_count,) and a[0].max() < len(a[1])
+
+
+def test_scale_free_confidence_one_big_fold_cannot_outvote_small_losing_ones():
+    num, den = np.array([10.0]), np.array([12.0])
+    folds = np.array([10.5, -0.1, -0.1, -0.1, -0.1, -0.1])        # jawOpen-like fold gains, the rest lose
+    scale = np.array([100.0, 1.0, 1.0, 1.0, 1.0, 1.0])             # residual each fold tries to explain
+    _, raw, _ = st.shrinkage_from_evidence(num, den, 1.0, folds, 1.0)
+    _, free, _ = st.shrinkage_from_evidence(num, den, 1.0, folds, 1.0, scale)
+    assert raw > 0.5 and free == 0.0
+    _, same, _ = st.shrinkage_from_evidence(num, den, 1.0, np.abs(folds), 1.0, scale)   # all gain: no penalty
+    assert same == pytest.approx(10.0 / 12.0)
