@@ -3,12 +3,16 @@
     usdfacekey generate SOURCE TARGET -o OUT [--method mapped|transfer] [--weights auto|W.json]
                         [--markers M.json] [--region-primvar NAME] [--mesh PRIMPATH]
                         [--source-mesh PRIMPATH] [--shapes A,B,...] [--json] [--debug]
+                        [--force] [--no-payloads]
+    usdfacekey check FILE [FILE2] [--markers M.json] [--json] [--region-primvar NAME]
     usdfacekey inspect FILE [--source SOURCE] [--json]
     usdfacekey cat FILE [--flatten]
     usdfacekey diff A B [--flatten] [--tolerance T]
 
-Exit codes: 0 success; 1 ``diff`` found differences; 2 bad input or usage
-(one line on stderr naming file, prim and problem); 3 internal error.
+Exit codes: 0 success; 1 ``diff`` found differences, ``check`` found problems;
+2 bad input or usage (one line on stderr naming file, prim and problem; for
+``check``: a file could not be read); 3 internal error; 130 interrupted
+(nothing written, a previous output left as it was).
 Progress goes to stderr, results (and ``--json`` summaries) to stdout.
 """
 
@@ -19,6 +23,7 @@ import json
 import sys
 
 from . import __version__
+from .cli_check import add_check_parser, run_check
 
 EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -61,7 +66,14 @@ def _parser():
     g.add_argument("--source-mesh", metavar="PRIMPATH", help="source face mesh, if it has several")
     g.add_argument("--shapes", metavar="NAME,...", help="generate only these source shapes")
     g.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    g.add_argument("--force", action="store_true",
+                   help="replace an existing output that usdfacekey did not write, or write "
+                        "through a symbolic link at the output path")
+    g.add_argument("--no-payloads", action="store_true",
+                   help="open the inputs without loading their payloads (Usd.Stage.LoadNone)")
     g.add_argument("--debug", action="store_true", help="show tracebacks")
+
+    add_check_parser(sub)
 
     i = sub.add_parser("inspect", help="describe a character and what generate would do")
     i.add_argument("file")
@@ -87,16 +99,39 @@ def _parser():
 
 
 def _cmd_generate(args):
+    import time
     from .errors import Diagnostics
-    from .pipeline import generate_file
+    from .pipeline import run
+    from .usdio.safety import guard_output
+    from .usdio.write import save_layer
+    from .cli_check import preflight
     diag = Diagnostics(echo=_progress)
     shapes = [s.strip() for s in args.shapes.split(",") if s.strip()] if args.shapes else None
-    result = generate_file(args.source, args.target, args.output, method=args.method,
-                           weights=args.weights, markers=args.markers,
-                           region_primvar=args.region_primvar, target_mesh=args.mesh,
-                           source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag,
-                           progress=_progress)
+    inputs = [args.source, args.target, args.markers,
+              None if args.weights == "auto" else args.weights]
+    # Before any work: the output path, then the same validation as `usdfacekey check`.
+    guard_output(args.output, inputs, force=args.force)
+    report = preflight(args.source, args.target, markers=args.markers,
+                       region_primvar=args.region_primvar, source_mesh=args.source_mesh,
+                       target_mesh=args.mesh, load_payloads=not args.no_payloads,
+                       method=args.method, shapes=shapes, warn=_progress)
+    source_stage, target_stage = report.stages
+    write_path = guard_output(args.output, inputs, report.stages, force=args.force)
+    t = time.perf_counter()
+    result = run(source_stage, target_stage, write_path, method=args.method,
+                 weights=args.weights, markers=args.markers,
+                 region_primvar=args.region_primvar, target_mesh=args.mesh,
+                 source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag,
+                 progress=_progress)
+    # Again just before writing: the output may have appeared meanwhile.
+    write_path = guard_output(args.output, inputs, report.stages, force=args.force)
+    save_layer(result.layer, write_path)
     s = result.summary
+    s["output"] = args.output
+    s["timings"]["write"] = round(time.perf_counter() - t - sum(s["timings"].values()), 3)
+    s["check"] = {"errors": 0, "warnings": len(report.warnings),
+                  "warning_messages": [w.headline() for w in report.warnings],
+                  "warning_codes": sorted({w.code for w in report.warnings})}
     _progress(f"wrote {args.output}")
     if args.json:
         print(json.dumps(s, indent=2, sort_keys=True))
@@ -210,7 +245,20 @@ def _cmd_diff(args):
 
 
 _COMMANDS = {"generate": _cmd_generate, "inspect": _cmd_inspect, "cat": _cmd_cat,
-             "diff": _cmd_diff}
+             "diff": _cmd_diff, "check": run_check}
+
+
+def _terminate_as_interrupt():
+    """SIGTERM unwinds like Ctrl-C, so that temporary files are removed on the way out."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        signal.signal(signal.SIGTERM, handler)
+    except (ValueError, OSError):  # not in the main thread
+        pass
 
 
 def main(argv=None) -> int:
@@ -221,6 +269,7 @@ def main(argv=None) -> int:
         return int(e.code or 0) if not isinstance(e.code, str) else EXIT_BAD_INPUT
     debug = getattr(args, "debug", False)
     from .errors import UsdFaceKeyError
+    _terminate_as_interrupt()
     try:
         return _COMMANDS[args.command](args)
     except UsdFaceKeyError as e:
@@ -228,7 +277,10 @@ def main(argv=None) -> int:
             raise
         return _fail(str(e))
     except KeyboardInterrupt:
-        print("usdfacekey: interrupted", file=sys.stderr)
+        if debug:
+            raise
+        print("usdfacekey: interrupted; nothing was written (an existing output is left as it "
+              "was)", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return EXIT_OK

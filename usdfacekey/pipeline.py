@@ -334,11 +334,27 @@ def generate(source, target, output_path=None, **kwargs):
     return run(source, target, output_path, **kwargs).layer
 
 
-def generate_file(source, target, output_path, **kwargs) -> GenerateResult:
-    """Run the job and save the layer atomically at ``output_path``; returns the result."""
+def generate_file(source, target, output_path, force=False, **kwargs) -> GenerateResult:
+    """Run the job and save the layer atomically at ``output_path``; returns the result.
+
+    An existing ``output_path`` is replaced only when usdfacekey wrote it (its
+    customLayerData provenance says so) or with ``force``; an output that is
+    an input (or a layer the inputs use) is refused; a symbolic link at
+    ``output_path`` is followed only with ``force`` (see ``usdio.safety``).
+    """
+    from .usdio.safety import guard_output
     t = time.perf_counter()
-    result = run(source, target, output_path, **kwargs)
-    save_layer(result.layer, output_path)
+    paths = [p for p in (source, target, kwargs.get("markers")) if isinstance(p, (str, os.PathLike))]
+    weights = kwargs.get("weights")
+    if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
+        paths.append(weights)
+    stages = [p for p in (source, target) if not isinstance(p, (str, os.PathLike))]
+    write_path = guard_output(output_path, paths, stages, force=force)
+    result = run(source, target, write_path, **kwargs)
+    write_path = guard_output(output_path, paths,
+                              [c.stage for c in (result.source, result.target) if c is not None],
+                              force=force)
+    save_layer(result.layer, write_path)
     result.summary["timings"]["write"] = round(time.perf_counter() - t - sum(
         result.summary["timings"].values()), 3)
     return result

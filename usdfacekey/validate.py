@@ -196,16 +196,24 @@ def captured_stderr_fd():
 
 
 def _usd_detail(text):
-    """The useful sentence of a USD error message (drop 'Error in ...' / file:line noise)."""
+    """The useful sentences of a USD error (drop "Error in 'pxr...' at line N in file ..." noise).
+
+    USD raises one line per error, ``... : 'message'``; the first is the cause
+    (e.g. "Sdf crate file corrupt"), the last is usually "Failed to open layer".
+    """
+    messages = []
     for ln in str(text).splitlines():
         ln = ln.strip()
-        if not ln or ln.startswith(("Error", "Warning", "Coding Error", "Runtime Error")) \
-                and " -- " not in ln:
+        if not ln:
             continue
-        if ln.startswith("Error in") or ln.startswith("Warning: in"):
-            continue
-        return ln.split(" -- ", 1)[-1].strip(" '")
-    return str(text).strip().splitlines()[-1] if str(text).strip() else "unreadable"
+        if " : " in ln and ln.startswith(("Error in", "Warning in", "Coding Error in", "Runtime Error in",
+                                          "Warning: in", "Error: in")):
+            ln = ln.split(" : ", 1)[1]
+        ln = ln.strip().strip("'").strip()
+        if ln and ln not in messages:
+            messages.append(ln)
+    causes = [m for m in messages if not m.startswith("Failed to open layer")] or messages
+    return "; ".join(causes[:2]) if causes else "unreadable"
 
 
 def open_stage_checked(path_or_stage, report, load_payloads=True, role="input"):

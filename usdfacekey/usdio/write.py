@@ -187,6 +187,15 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
                                   f"(shape {offsets.shape}, finite={np.all(np.isfinite(offsets))})",
                                   target.file, str(bs.path), code="output")
         inbetweens = [(n, float(w), np.asarray(o, dtype=np.float64)) for n, w, o in shape.inbetweens]
+        for ib_name, weight, ib_off in inbetweens:
+            if ib_off.shape != target.points.shape or not np.all(np.isfinite(ib_off)) \
+                    or not np.isfinite(weight):
+                raise UsdFaceKeyError(f"generated shape '{shape.name}' has a bad inbetween "
+                                      f"'{ib_name}' (non-finite or wrongly sized); refusing to "
+                                      f"write it", target.file, str(bs.path), code="output")
+        if not _finite_weights(shape.region_weights):
+            raise UsdFaceKeyError(f"generated shape '{shape.name}' has non-finite region weights; "
+                                  f"refusing to write it", target.file, str(bs.path), code="output")
         keep = _sparse(offsets, inbetweens, threshold)
         _attr(bs, "offsets", Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(offsets[keep]))
         _attr(bs, "pointIndices", Sdf.ValueTypeNames.IntArray,
@@ -214,6 +223,14 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
     data[PROVENANCE_KEY] = _vt_dict(provenance or {})
     layer.customLayerData = data
     return layer
+
+
+def _finite_weights(weights):
+    """True when every region weight is a finite number (the output never holds NaN/inf)."""
+    try:
+        return all(np.isfinite(float(w)) for tw in (weights or {}).values() for w in tw.values())
+    except (TypeError, ValueError, AttributeError):
+        return False
 
 
 def _vt_dict(value):
