@@ -110,7 +110,7 @@ def _cmd_generate(args):
     inputs = [args.source, args.target, args.markers,
               None if args.weights == "auto" else args.weights]
     # Before any work: the output path, then the same validation as `usdfacekey check`.
-    guard_output(args.output, inputs, force=args.force)
+    guard_output(args.output, inputs, force=args.force, existing=False)
     report = preflight(args.source, args.target, markers=args.markers,
                        region_primvar=args.region_primvar, source_mesh=args.source_mesh,
                        target_mesh=args.mesh, load_payloads=not args.no_payloads,

@@ -70,8 +70,12 @@ def input_layer_paths(inputs=(), stages=()):
     return paths
 
 
-def guard_output(output, inputs=(), stages=(), force=False) -> str:
+def guard_output(output, inputs=(), stages=(), force=False, existing=True) -> str:
     """Check the output path; return the path to write (a symlink's target with ``force``).
+
+    ``existing=False`` leaves out the check of a file already at the path (for
+    an early call made before the input stages, whose layers may include it,
+    are open).
 
     Raises
     ------
@@ -97,7 +101,8 @@ def guard_output(output, inputs=(), stages=(), force=False) -> str:
     if os.path.lexists(write_path) and not os.path.isfile(write_path):
         raise UsdFaceKeyError("output path exists and is not a regular file", file=output,
                               code="output")
-    if os.path.isfile(write_path) and not force and not written_by_usdfacekey(write_path):
+    if existing and os.path.isfile(write_path) and not force \
+            and not written_by_usdfacekey(write_path):
         raise UsdFaceKeyError("output file exists and was not written by usdfacekey (no usdfacekey "
                               "provenance in its customLayerData); refusing to replace it without "
                               "--force", file=output, code="output")
