@@ -148,6 +148,52 @@ def _correspondence_for(source_char: Character, target_char: Character, markers)
 # -------------------------------------------------------------------------------------------
 
 
+#: Working memory the engine may use per batch of expressions (bytes). The
+#: engine holds a few (expressions, triangles, 3, 3) float64 arrays at once, so
+#: a 150k-point target (295k triangles) with every shape at once needs more
+#: than 4 GB; batches keep the peak bounded. Results do not depend on the
+#: batching (every expression is solved on its own; the training samples are
+#: in every batch, in the same order).
+BATCH_MEMORY_BYTES = 5 << 29
+#: Bytes the engine needs per expression and target triangle (measured, with margin).
+BYTES_PER_EXPRESSION_TRIANGLE = 10 * 9 * 8
+#: Guards that count per expression are summed over batches; the others (counts
+#: over the target mesh or the training samples) are the same in every batch.
+SUMMED_GUARDS = ("non_finite_shapes",)
+
+
+def _expressions_of(src, name):
+    return [name] + [f"{name}{INBETWEEN_SEPARATOR}{ib.name}" for ib in src.shape(name).inbetweens]
+
+
+def expression_batches(wanted, src, training_count, triangle_count,
+                       budget=None):
+    """Split the shapes to generate into batches that fit ``BATCH_MEMORY_BYTES``."""
+    budget = BATCH_MEMORY_BYTES if budget is None else budget
+    per = max(1, triangle_count) * BYTES_PER_EXPRESSION_TRIANGLE
+    capacity = max(1, int(budget // per) - training_count)
+    batches, current, size = [], [], 0
+    for name in wanted:
+        n = len(_expressions_of(src, name))
+        if current and size + n > capacity:
+            batches.append(current)
+            current, size = [], 0
+        current.append(name)
+        size += n
+    if current:
+        batches.append(current)
+    return batches
+
+
+def merge_guards(total, guards):
+    """Combine the guards of one batch into the running totals (see SUMMED_GUARDS)."""
+    out = dict(total)
+    for k, v in dict(guards).items():
+        v = int(v)
+        out[k] = out.get(k, 0) + v if k in SUMMED_GUARDS else max(out.get(k, 0), v)
+    return out
+
+
 def _input_record(char_or_path, output_path, sha=None):
     path = char_or_path.file if isinstance(char_or_path, Character) else char_or_path
     rec = {}
@@ -269,24 +315,42 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     guards = {}
     used_weights = {}
     if wanted:
-        result = (engine or _default_engine())(
-            tgt.points, tgt.mesh.triangles, src.points * scale, src.mesh.triangles, exp_offsets,
-            expressions, train, tgt.triangle_regions, list(tgt.region_names),
-            correspondence=corr["correspondence"],
-            vertex_correspondence=corr["vertex_correspondence"],
-            weights=weights if isinstance(weights, dict) else "auto", method=method)
-        index = {n: i for i, n in enumerate(result.names)}
-        offsets = np.asarray(result.offsets, dtype=np.float64)
-        if not np.all(np.isfinite(offsets)):
-            raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
-                                  prim_path=tgt.mesh_path, code="numerics")
-        guards = {k: int(v) for k, v in dict(getattr(result, "guards", {}) or {}).items()}
-        used_weights = dict(getattr(result, "weights", {}) or {})
-        for name in wanted:
-            ibs = [(ib.name, ib.weight, offsets[index[f"{name}{INBETWEEN_SEPARATOR}{ib.name}"]])
-                   for ib in src.shape(name).inbetweens]
-            generated.append(GeneratedShape(name, offsets[index[name]], ibs, method,
-                                            used_weights.get(name, {}) if method == "mapped" else {}))
+        engine_fn = engine or _default_engine()
+        training_exprs = [e for e in expressions if e in train]
+        batches = expression_batches(wanted, src, len(training_exprs), tgt.mesh.triangle_count)
+        extra = {}
+        if engine is None and len(batches) > 1:
+            # One factorization of the target, reused by every batch.
+            from .transfer import TransferSolver
+            extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)
+        position = {e: i for i, e in enumerate(expressions)}
+        for b, batch in enumerate(batches):
+            if len(batches) > 1:
+                say(f"  batch {b + 1}/{len(batches)}: {', '.join(batch)}")
+            batch_exprs = training_exprs + [e for name in batch for e in _expressions_of(src, name)
+                                            if e not in train]
+            result = engine_fn(
+                tgt.points, tgt.mesh.triangles, src.points * scale, src.mesh.triangles,
+                exp_offsets[[position[e] for e in batch_exprs]], batch_exprs, train,
+                tgt.triangle_regions, list(tgt.region_names),
+                correspondence=corr["correspondence"],
+                vertex_correspondence=corr["vertex_correspondence"],
+                weights=weights if isinstance(weights, dict) else "auto", method=method, **extra)
+            index = {n: i for i, n in enumerate(result.names)}
+            offsets = np.asarray(result.offsets, dtype=np.float64)
+            if not np.all(np.isfinite(offsets)):
+                raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
+                                      prim_path=tgt.mesh_path, code="numerics")
+            guards = merge_guards(guards, getattr(result, "guards", {}) or {})
+            used_weights = dict(getattr(result, "weights", {}) or {})
+            for name in batch:
+                ibs = [(ib.name, ib.weight,
+                        offsets[index[f"{name}{INBETWEEN_SEPARATOR}{ib.name}"]].copy())
+                       for ib in src.shape(name).inbetweens]
+                generated.append(GeneratedShape(name, offsets[index[name]].copy(), ibs, method,
+                                                used_weights.get(name, {}) if method == "mapped"
+                                                else {}))
+            del result, offsets
     timings["generate"] = time.perf_counter() - t2
 
     t3 = time.perf_counter()

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -209,6 +210,9 @@ def _usd_detail(text):
         if " : " in ln and ln.startswith(("Error in", "Warning in", "Coding Error in", "Runtime Error in",
                                           "Warning: in", "Error: in")):
             ln = ln.split(" : ", 1)[1]
+        if " -- " in ln and ln.startswith(("Warning", "Error", "Coding Error", "Runtime Error")):
+            ln = ln.split(" -- ", 1)[1]
+        ln = re.sub(r"\s*\(instantiating stage on stage @[^)]*\)\s*$", "", ln)
         ln = ln.strip().strip("'").strip()
         if ln and ln not in messages:
             messages.append(ln)
@@ -506,7 +510,7 @@ def _check_shapes(stage, prim, points, file, report, facts):
             w = ib.GetWeight()
             what = f"'{name}' inbetween {attr.GetName().split(':', 1)[-1]}"
             if w is None or not np.isfinite(w):
-                report.error("inbetween.weight", f"{what} has no finite weight ({w})", file, target)
+                report.error("inbetween.weight", f"{what} has no finite weight", file, target)
             else:
                 if not 0.0 < w < 1.0:
                     report.warning("inbetween.weight_range", f"{what} has weight {w}, outside (0, 1) "
@@ -660,6 +664,9 @@ def _check_asset(path_or_stage, region_primvar="faceRegion", mesh_path=None, loa
         facts.meters_per_unit = DEFAULT_METERS_PER_UNIT
     prim = _choose_mesh(stage, file, mesh_path, report)
     if prim is None:
+        composed = [f for f in report if f.code.startswith("stage.")]
+        if composed and report.errors:   # say why the mesh may be missing
+            report.errors[-1].message += f" (note: {composed[0].message})"
         return report, facts
     facts.mesh_path = str(prim.GetPath())
     points = _check_mesh(prim, file, report, facts)

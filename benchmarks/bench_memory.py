@@ -1,0 +1,205 @@
+"""Peak memory of ``usdfacekey generate`` on a ~150k-point target (issue 6: < 4 GB).
+
+    PYTHONPATH=. python benchmarks/bench_memory.py [--rounds 2] [--keep DIR] [--method mapped]
+
+Builds, in a temporary folder, a source and a target of the same topology by
+subdividing ``../shared/data/ict_source.usdc`` (9409 points, 9230 quads)
+twice with linear 1->4 quad subdivision (new points at edge midpoints and
+face centres; the shapes' offsets are interpolated the same way): about
+148k points and 147k quads (295k triangles). The source carries all 53 ICT
+shapes; the target is a smoothly warped copy of the neutral carrying 8
+training shapes (the source's, warped by the same map's Jacobian, i.e. a
+character with its own proportions). Then it runs ``python -m usdfacekey.cli
+generate SOURCE TARGET -o OUT --json`` for every shape in a child process and
+reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
+the wall time and the guards of the JSON summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+DATA = (REPO / ".." / "shared" / "data").resolve()
+LIMIT_BYTES = 4 * 1024 ** 3
+TRAINING = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel",
+            "mouthPucker", "mouthSmileLeft", "mouthSmileRight"]
+
+
+def subdivide_quads(points, quads, fields=()):
+    """One round of linear 1->4 subdivision of a quad mesh.
+
+    Parameters
+    ----------
+    points : (n, 3)
+    quads : (f, 4) int
+    fields : sequence of (n, 3) arrays interpolated like the points (offsets)
+
+    Returns
+    -------
+    points : (n + e + f, 3), quads : (4f, 4), fields : list of (n + e + f, 3)
+    """
+    n, f = len(points), len(quads)
+    edges = np.stack([quads, np.roll(quads, -1, axis=1)], axis=2).reshape(-1, 2)   # (4f, 2)
+    key = np.sort(edges, axis=1)
+    uniq, inverse = np.unique(key[:, 0] * n + key[:, 1], return_inverse=True)
+    ea, eb = uniq // n, uniq % n
+    e = len(uniq)
+    edge_id = (n + inverse).reshape(f, 4)          # midpoint of edge (q[i], q[i+1])
+    face_id = n + e + np.arange(f)
+
+    def lift(a):
+        return np.concatenate([a, 0.5 * (a[ea] + a[eb]), a[quads].mean(axis=1)])
+
+    new = []
+    for i in range(4):
+        new.append(np.stack([quads[:, i], edge_id[:, i], face_id, edge_id[:, (i - 1) % 4]], axis=1))
+    return lift(points), np.concatenate(new), [lift(x) for x in fields]
+
+
+def warp(points):
+    """A smooth, injective warp (wider lower face, narrower top) and its Jacobian per point."""
+    c = points.mean(axis=0)
+    scale = np.ptp(points, axis=0).max()
+    y = (points[:, 1] - c[1]) / scale
+    sx = 1.0 + 0.15 * np.tanh(-2 * y)              # x scaled by sx(y)
+    out = points.copy()
+    out[:, 0] = c[0] + (points[:, 0] - c[0]) * sx
+    jac = np.zeros((len(points), 3, 3))
+    jac[:, 0, 0] = sx
+    jac[:, 0, 1] = (points[:, 0] - c[0]) * 0.15 * (-2 / scale) / np.cosh(-2 * y) ** 2
+    jac[:, 1, 1] = 1
+    jac[:, 2, 2] = 1
+    return out, jac
+
+
+def read_source():
+    from pxr import Usd, UsdGeom, UsdSkel
+    stage = Usd.Stage.Open(str(DATA / "ict_source.usdc"))
+    prim = stage.GetPrimAtPath("/IctFace/Geom/Face")
+    mesh = UsdGeom.Mesh(prim)
+    points = np.array(mesh.GetPointsAttr().Get(), dtype=np.float64)
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
+    assert (counts == 4).all()
+    quads = np.array(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 4)
+    binding = UsdSkel.BindingAPI(prim)
+    names = list(binding.GetBlendShapesAttr().Get())
+    offsets = []
+    for t in binding.GetBlendShapeTargetsRel().GetTargets():
+        bs = UsdSkel.BlendShape(stage.GetPrimAtPath(t))
+        d = np.zeros_like(points)
+        d[np.array(bs.GetPointIndicesAttr().Get())] = np.array(bs.GetOffsetsAttr().Get())
+        offsets.append(d)
+    return points, quads, names, offsets, UsdGeom.GetStageMetersPerUnit(stage)
+
+
+def write_asset(path, root, points, quads, names, offsets, mpu, regions):
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, mpu)
+    skel_root = UsdSkel.Root.Define(stage, f"/{root}")
+    stage.SetDefaultPrim(skel_root.GetPrim())
+    skel = UsdSkel.Skeleton.Define(stage, f"/{root}/Skel")
+    skel.CreateJointsAttr(["root"])
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
+    mesh = UsdGeom.Mesh.Define(stage, f"/{root}/Geom/Face")
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(quads), 4, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(quads.ravel().astype(np.int32)))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
+    targets = []
+    for name, d in zip(names, offsets):
+        bs = UsdSkel.BlendShape.Define(stage, f"/{root}/Geom/Face/{name}")
+        keep = np.flatnonzero(np.linalg.norm(d, axis=1) > 1e-7 * diag)
+        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(d[keep].astype(np.float32)))
+        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(keep.astype(np.int32)))
+        targets.append(bs.GetPath())
+    binding.CreateBlendShapesAttr(names)
+    binding.CreateBlendShapeTargetsRel().SetTargets(targets)
+    if regions is not None:
+        region_names, face_regions = regions
+        pv = UsdGeom.PrimvarsAPI(mesh.GetPrim()).CreatePrimvar(
+            "faceRegion", Sdf.ValueTypeNames.TokenArray, UsdGeom.Tokens.uniform)
+        pv.Set(region_names)
+        pv.SetIndices(Vt.IntArray.FromNumpy(face_regions.astype(np.int32)))
+    stage.GetRootLayer().Save()
+
+
+def read_regions():
+    from pxr import Usd, UsdGeom
+    stage = Usd.Stage.Open(str(DATA / "ict_source.usdc"))
+    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/IctFace/Geom/Face")).GetPrimvar("faceRegion")
+    return list(pv.Get()), np.array(pv.GetIndices())
+
+
+def build(folder, rounds=2):
+    points, quads, names, offsets, mpu = read_source()
+    region_names, face_regions = read_regions()
+    for _ in range(rounds):
+        points, quads, offsets = subdivide_quads(points, quads, offsets)
+        face_regions = np.tile(face_regions, 4)      # child i of face f is at i*f + f
+    tpoints, jac = warp(points)
+    toffsets = [np.einsum("nij,nj->ni", jac, offsets[names.index(t)]) for t in TRAINING]
+    src = os.path.join(folder, "source.usdc")
+    tgt = os.path.join(folder, "target.usdc")
+    write_asset(src, "Source", points, quads, names, offsets, mpu, None)
+    write_asset(tgt, "Target", tpoints, quads, TRAINING, toffsets, mpu, (region_names, face_regions))
+    return src, tgt, len(points), len(quads), len(names)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rounds", type=int, default=2, help="subdivision rounds (2: ~148k points)")
+    ap.add_argument("--method", default="mapped", choices=["mapped", "transfer"])
+    ap.add_argument("--keep", help="build the assets in this folder and keep them")
+    args = ap.parse_args(argv)
+    folder = args.keep or tempfile.mkdtemp(prefix="usdfacekey-bench-")
+    os.makedirs(folder, exist_ok=True)
+    t = time.perf_counter()
+    src, tgt, n, f, k = build(folder, args.rounds)
+    print(f"built {n} points, {f} quads ({2 * f} triangles), {k} source shapes, "
+          f"{len(TRAINING)} training shapes in {time.perf_counter() - t:.1f} s", flush=True)
+    out = os.path.join(folder, "out.usdc")
+    if os.path.exists(out):
+        os.remove(out)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "usdfacekey.cli", "generate", src, tgt, "-o", out,
+                           "--method", args.method, "--json"], env=env, capture_output=True,
+                          text=True)
+    wall = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024     # kB on Linux
+    if proc.returncode != 0:
+        print(proc.stderr, file=sys.stderr)
+        raise SystemExit(f"generate failed with exit code {proc.returncode}")
+    summary = json.loads(proc.stdout)
+    result = {"points": n, "triangles": 2 * f, "source_shapes": k,
+              "generated": len(summary["generated"]), "method": args.method,
+              "peak_rss_bytes": peak, "peak_rss_gib": round(peak / 1024 ** 3, 3),
+              "wall_seconds": round(wall, 1), "timings": summary["timings"],
+              "guards": summary["guards"], "limit_gib": 4, "within_limit": peak < LIMIT_BYTES}
+    print(json.dumps(result, indent=2))
+    if not args.keep:
+        import shutil
+        shutil.rmtree(folder, ignore_errors=True)
+    return 0 if peak < LIMIT_BYTES else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
