@@ -250,6 +250,8 @@ def open_stage_checked(path_or_stage, report, load_payloads=True, role="input"):
             problem = f"{type(e).__name__}: {e}"
     if stage is None:
         detail = problem or (printed and _usd_detail(printed[-1])) or "unreadable"
+        for p in sorted({os.path.abspath(path), os.path.realpath(path), path}, key=len, reverse=True):
+            detail = detail.replace(p + ":", "line ").replace(f"@{p}@", "the file")
         report.error("file.unreadable", f"cannot open as a USD stage ({detail})", path)
         return None, path
     try:
@@ -824,7 +826,7 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
     if not training:
         (report.error if method == "mapped" else report.info)(
             "pair.no_common_shapes", "no shape names in common: no target BlendShape is named like a "
-            "source shape, so there are no training samples"
+            "source shape, so there are no training shapes"
             + (" (use --method transfer for plain deformation transfer)" if method == "mapped" else ""),
             tgt.file, tgt.mesh_path)
     else:
