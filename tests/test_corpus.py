@@ -146,10 +146,12 @@ def test_valid_pair_generates_and_reruns(pair, capfd):
     snap = _snapshot(folder)
     snap.pop("out.usda")
     assert snap == before                     # inputs untouched
-    from pxr import Usd
-    text = out.read_text()
-    assert "nan" not in text.lower().replace("nan", "nan ") or "NaN" not in text
-    assert Usd.Stage.Open(str(out))
+    from pxr import Usd, UsdSkel
+    stage = Usd.Stage.Open(str(out))
+    shapes = [UsdSkel.BlendShape(p) for p in stage.Traverse() if p.IsA(UsdSkel.BlendShape)]
+    assert len(shapes) == len(make_corpus.SOURCE_SHAPES)
+    for bs in shapes:
+        assert np.all(np.isfinite(np.array(bs.GetOffsetsAttr().Get())))
 
 
 def test_summary_reports_guards_and_warnings(pair, capfd):
@@ -329,7 +331,6 @@ def test_sigint_during_generate_leaves_no_partial_file(tmp_path, capfd):
         seen.append(line)
         if "generating" in line or time.time() > deadline:
             break
-    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     rest, _ = proc.communicate(timeout=60)[1], None
     err = "".join(seen) + (rest or "")
