@@ -2,9 +2,10 @@
 
     python tests/make_corpus.py DIR        # writes DIR/<case>/... and DIR/cases.json
 
-Every case starts from a small VALID same-topology pair built here with pxr
-(a 9x9-point grid face, two regions, four source shapes, two of them on the
-target as training samples), and breaks one thing. Each case lives in its
+Every case starts from a small VALID same-topology pair, the project's
+sample assets (``sample_assets/sample_source.usda`` and
+``sample_target.usda``; if they are missing, a 9x9-point grid pair built here
+with pxr), and breaks one thing. Each case lives in its
 own folder with its own copies of the inputs, so a test can check that every
 input byte stays as it was. ``CASES`` lists them with the problem each one
 exercises (the note the issue asks for).
@@ -23,6 +24,8 @@ import os
 import shutil
 import sys
 from dataclasses import asdict, dataclass, field
+
+from pathlib import Path
 
 import numpy as np
 
@@ -191,8 +194,8 @@ def _subsets(overlap=False, gap=False):
         idx = np.array(pv.GetIndices())
         m.GetPrim().RemoveProperty(pv.GetAttr().GetName())
         m.GetPrim().RemoveProperty(pv.GetAttr().GetName() + ":indices")
-        left = np.flatnonzero(idx == 1)
-        right = np.flatnonzero(idx == 0)
+        left = np.flatnonzero(idx == idx[0])
+        right = np.flatnonzero(idx != idx[0])
         if overlap:
             left = np.concatenate([left, right[:3]])
         if gap:
@@ -203,6 +206,18 @@ def _subsets(overlap=False, gap=False):
                                             Vt.IntArray([int(f) for f in faces]), "faceRegion",
                                             UsdGeom.Tokens.partition)
     return edit
+
+
+def _drop_last_face(stage):
+    from pxr import Vt
+    m = _mesh(stage)
+    counts = list(m.GetFaceVertexCountsAttr().Get())
+    indices = list(m.GetFaceVertexIndicesAttr().Get())
+    m.GetFaceVertexCountsAttr().Set(Vt.IntArray(counts[:-1]))
+    m.GetFaceVertexIndicesAttr().Set(Vt.IntArray(indices[:-counts[-1]]))
+    pv = _region_pv(stage)
+    if pv:
+        pv.SetIndices(Vt.IntArray(list(pv.GetIndices())[:-1]))
 
 
 def _text_replace(path, old, new):
@@ -235,12 +250,54 @@ def _gen(*extra, src="src.usda", tgt="tgt.usda", out="out.usda"):
     return ["generate", src, tgt, "-o", out, *extra]
 
 
-def build_corpus(root):
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_assets"
+
+
+def base_pair(folder, use_samples=True):
+    """The valid pair every case starts from: the sample assets, else the grid pair."""
+    os.makedirs(folder, exist_ok=True)
+    s, t = SAMPLES / "sample_source.usda", SAMPLES / "sample_target.usda"
+    if use_samples and s.is_file() and t.is_file():
+        shutil.copy(s, os.path.join(folder, "src.usda"))
+        shutil.copy(t, os.path.join(folder, "tgt.usda"))
+        return os.path.join(folder, "src.usda"), os.path.join(folder, "tgt.usda")
+    return write_valid_pair(folder)
+
+
+@dataclass
+class BaseInfo:
+    """What the mutations need to know about the base pair."""
+
+    src_mesh: str
+    tgt_mesh: str
+    src_names: list
+    tgt_names: list
+    generated: list
+    training: list
+    faces: int
+    points: int
+
+
+def describe(src, tgt):
+    from pxr import Usd
+    s, t = Usd.Stage.Open(src), Usd.Stage.Open(tgt)
+    sm, tm = _mesh(s), _mesh(t)
+    sn = list(_binding(s).GetBlendShapesAttr().Get())
+    tn = list(_binding(t).GetBlendShapesAttr().Get())
+    return BaseInfo(str(sm.GetPath()), str(tm.GetPath()), sn, tn, [x for x in sn if x not in tn],
+                    [x for x in sn if x in tn], len(tm.GetFaceVertexCountsAttr().Get()),
+                    len(tm.GetPointsAttr().Get()))
+
+
+def build_corpus(root, use_samples=True):
     """Write every case under ``root``; return the list of :class:`Case`."""
     from pxr import Sdf, UsdGeom, Vt
     root = os.path.abspath(root)
     base = os.path.join(root, "_base")
-    src0, tgt0 = write_valid_pair(base)
+    src0, tgt0 = base_pair(base, use_samples)
+    info = describe(src0, tgt0)
+    G1, G2, T1 = info.generated[0], info.generated[1], info.training[0]
+    BIG = 10 ** 6
     with open(src0, "rb") as f:
         src_bytes = f.read()
     # A crate copy of the target, for byte-level truncation.
@@ -329,8 +386,8 @@ def build_corpus(root):
          tgt_edit(lambda s: _mesh(s).GetFaceVertexCountsAttr().Set(
              Vt.IntArray(list(_mesh(s).GetFaceVertexCountsAttr().Get()) + [4]))), "topology")
     case("several_face_meshes", "two bound meshes with shapes and no --mesh", None,
-         tgt_edit(lambda s: s.GetPrimAtPath("/Target/Geom/Face2").GetReferences().AddInternalReference(
-             "/Target/Geom/Face") if s.DefinePrim("/Target/Geom/Face2") else None), "several")
+         tgt_edit(lambda s: s.DefinePrim(info.tgt_mesh + "2").GetReferences().AddInternalReference(
+             info.tgt_mesh)), "several")
     case("mesh_path_missing", "--mesh names a prim that does not exist", _gen("--mesh", "/Nope"),
          None, "no prim")
 
@@ -342,50 +399,50 @@ def build_corpus(root):
 
     # --- blend shape lists
     case("names_targets_length", "skel:blendShapes has one name more than skel:blendShapeTargets",
-         None, src_edit(lambda s: _binding(s).GetBlendShapesAttr().Set(SOURCE_SHAPES + ["extra"])),
+         None, src_edit(lambda s: _binding(s).GetBlendShapesAttr().Set(info.src_names + ["extra"])),
          "names but")
     case("missing_target_prim", "skel:blendShapeTargets points at a prim that does not exist", None,
          src_edit(lambda s: _binding(s).GetBlendShapeTargetsRel().SetTargets(
              list(_binding(s).GetBlendShapeTargetsRel().GetTargets()[:-1])
-             + [Sdf.Path("/Source/Geom/Face/ghost")])), "missing prim")
+             + [Sdf.Path(info.src_mesh + "/ghost")])), "missing prim")
     case("target_not_blendshape", "a blend shape target is an Xform", None,
          src_edit(lambda s: _binding(s).GetBlendShapeTargetsRel().SetTargets(
              list(_binding(s).GetBlendShapeTargetsRel().GetTargets()[:-1])
-             + [Sdf.Path("/Source/Geom")])), "not a BlendShape")
+             + [Sdf.Path(info.src_mesh).GetParentPath()])), "not a BlendShape")
     case("duplicate_names", "skel:blendShapes names one shape twice", None,
          src_edit(lambda s: _binding(s).GetBlendShapesAttr().Set(
-             ["jawOpen", "smile", "blink", "jawOpen"])), "duplicate")
+             info.src_names[:-1] + [info.src_names[0]])), "duplicate")
 
     # --- offsets
     case("point_indices_out_of_range", "pointIndices holds an index >= point count", None,
-         src_edit(lambda s: _set_offsets(s, "blink", lambda o: o,
-                                         lambda pi: np.concatenate([pi[:-1], [100000]]))),
+         src_edit(lambda s: _set_offsets(s, G1, lambda o: o,
+                                         lambda pi: np.concatenate([pi[:-1], [BIG]]))),
          "out of range")
     case("point_indices_negative", "pointIndices holds -1", None,
-         src_edit(lambda s: _set_offsets(s, "browUp", lambda o: o,
+         src_edit(lambda s: _set_offsets(s, G2, lambda o: o,
                                          lambda pi: np.concatenate([[-1], pi[1:]]))), "out of range")
     case("offsets_shorter_than_indices", "offsets has fewer entries than pointIndices", None,
-         src_edit(lambda s: _set_offsets(s, "blink", lambda o: o[:-3])), "entries but")
+         src_edit(lambda s: _set_offsets(s, G1, lambda o: o[:-3])), "entries but")
     case("dense_offsets_wrong_length", "offsets without pointIndices, not one per point", None,
-         src_edit(lambda s: (_shape(s, "blink").GetPrim().RemoveProperty("pointIndices"),
-                             _set_offsets(s, "blink", lambda o: o[:10]))), "entries but")
+         src_edit(lambda s: (_shape(s, G1).GetPrim().RemoveProperty("pointIndices"),
+                             _set_offsets(s, G1, lambda o: o[:10]))), "entries but")
     case("nan_offsets", "a source offset is NaN", None,
-         src_edit(lambda s: _set_offsets(s, "blink", lambda o: np.where(
+         src_edit(lambda s: _set_offsets(s, G1, lambda o: np.where(
              np.arange(len(o))[:, None] == 0, np.nan, o))), "NaN")
     case("inf_offsets_training", "a target training offset is inf", None,
-         tgt_edit(lambda s: _set_offsets(s, "smile", lambda o: np.where(
+         tgt_edit(lambda s: _set_offsets(s, T1, lambda o: np.where(
              np.arange(len(o))[:, None] == 0, np.inf, o))), "NaN or infinite")
     case("absurd_offsets", "an offset 1e6 units long (10^5 mesh diagonals)", None,
-         src_edit(lambda s: _set_offsets(s, "browUp", lambda o: np.where(
+         src_edit(lambda s: _set_offsets(s, G2, lambda o: np.where(
              np.arange(len(o))[:, None] == 0, 1e6, o))), "diagonal")
     case("inbetween_nan_weight", "an inbetween with a NaN weight", None,
-         src_edit(lambda s: _shape(s, "blink").CreateInbetween("half").SetOffsets(
-             _shape(s, "blink").GetOffsetsAttr().Get()) or
-             _shape(s, "blink").GetInbetween("half").SetWeight(float("nan"))), "weight")
+         src_edit(lambda s: _shape(s, G1).CreateInbetween("corpusHalf").SetOffsets(
+             _shape(s, G1).GetOffsetsAttr().Get()) or
+             _shape(s, G1).GetInbetween("corpusHalf").SetWeight(float("nan"))), "weight")
     case("inbetween_wrong_length", "an inbetween's offsets do not match pointIndices", None,
-         src_edit(lambda s: (_shape(s, "blink").CreateInbetween("half").SetWeight(0.5),
-                             _shape(s, "blink").GetInbetween("half").SetOffsets(
-                                 list(_shape(s, "blink").GetOffsetsAttr().Get())[:2]))),
+         src_edit(lambda s: (_shape(s, G1).CreateInbetween("corpusHalf").SetWeight(0.5),
+                             _shape(s, G1).GetInbetween("corpusHalf").SetOffsets(
+                                 list(_shape(s, G1).GetOffsetsAttr().Get())[:2]))),
          "entries but")
 
     # --- regions
@@ -399,28 +456,27 @@ def build_corpus(root):
     case("region_primvar_vertex_interp", "region primvar with vertex interpolation", None,
          tgt_edit(lambda s: _region_pv(s).SetInterpolation(UsdGeom.Tokens.vertex)), "interpolation")
     case("region_index_out_of_range", "region primvar index past its value list", None,
-         tgt_edit(lambda s: _region_pv(s).SetIndices(Vt.IntArray([7] + list(_region_pv(s).GetIndices())[1:]))),
+         tgt_edit(lambda s: _region_pv(s).SetIndices(Vt.IntArray([BIG] + list(_region_pv(s).GetIndices())[1:]))),
          "no region")
     case("region_primvar_float", "region primvar (chosen by --region-primvar) of type float[]",
          _gen("--region-primvar", "zones"),
          tgt_edit(lambda s: UsdGeom.PrimvarsAPI(_mesh(s).GetPrim()).CreatePrimvar(
              "zones", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform).Set(
-             Vt.FloatArray([0.5] * (GRID - 1) ** 2))), "type")
+             Vt.FloatArray([0.5] * info.faces))), "type")
 
     # --- pair
-    case("no_common_names", "target shapes named unlike any source shape", None,
-         lambda d: write_face(os.path.join(d, "tgt.usda"), "Target", names=["grin", "frown"]),
-         "no shape names in common")
-    case("topology_mismatch_no_markers", "target is a 7x7 grid, no --markers", None,
-         lambda d: write_face(os.path.join(d, "tgt.usda"), "Target", names=TRAINING, n=7),
-         "topologies differ")
+    case("no_common_names", "target shapes renamed unlike any source shape", None,
+         tgt_edit(lambda s: _binding(s).GetBlendShapesAttr().Set(
+             [f"artist{i}" for i in range(len(info.tgt_names))])), "no shape names in common")
+    case("topology_mismatch_no_markers", "target has one face fewer, no --markers", None,
+         tgt_edit(_drop_last_face), "topologies differ")
     case("unknown_shapes_option", "--shapes names a shape the source lacks", _gen("--shapes", "nope"),
          None, "source does not have")
 
     # --- markers
     case("markers_out_of_range", "a marker's target index is past the point count",
          _gen("--markers", "m.json"),
-         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (40, 999)]),
+         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (40, BIG)]),
          "out of range")
     case("markers_negative", "a marker's source index is negative", _gen("--markers", "m.json"),
          lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (-3, 40)]),

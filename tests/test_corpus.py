@@ -38,6 +38,8 @@ REPO = Path(__file__).resolve().parents[1]
 _ROOT = tempfile.mkdtemp(prefix="usdfacekey-corpus-")
 atexit.register(shutil.rmtree, _ROOT, True)
 CASES = {c.name: c for c in make_corpus.build_corpus(_ROOT)}
+BASE = make_corpus.describe(os.path.join(_ROOT, "_base", "src.usda"),
+                           os.path.join(_ROOT, "_base", "tgt.usda"))
 SUBPROCESS = {"truncated_usdc", "nan_points", "output_handmade_exists", "no_common_names",
               "point_indices_negative"}
 IS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
@@ -228,7 +230,7 @@ def test_check_exit_codes(pair, capfd):
     codes = {f["code"] for f in report["findings"]}
     assert "offsets.point_indices_range" in codes
     finding = next(f for f in report["findings"] if f["code"] == "offsets.point_indices_range")
-    assert finding["prim"].endswith("/browUp") and finding["location"]["items"] == [-1]
+    assert finding["prim"].endswith("/" + BASE.generated[1]) and finding["location"]["items"] == [-1]
     rc, _ = _run_inprocess(["check", os.path.join(_ROOT, "garbage_usdc", "tgt.usdc")], folder, capfd)
     assert rc == 2
     rc, err = _run_inprocess(["check", os.path.join(_ROOT, "names_targets_length", "src.usda")],
