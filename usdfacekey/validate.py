@@ -637,6 +637,12 @@ def _check_regions(prim, face_count, file, region_primvar, report):
         if none.size:
             report.error("regions.unassigned_faces", f"{none.size} face(s) are in no region of "
                          f"GeomSubset family '{region_primvar}'", file, path, locate("faces", none))
+        if not twice and not none.size:
+            valid, reason = UsdGeom.Subset.ValidateFamily(UsdGeom.Imageable(prim),
+                                                          UsdGeom.Tokens.face, region_primvar)
+            if not valid:
+                report.error("regions.subset_family", f"GeomSubset family '{region_primvar}' is "
+                             f"not valid: {' '.join(str(reason).split())}", file, path)
         report.info("regions.summary", f"{len(per_name)} regions from GeomSubset family "
                     f"'{region_primvar}': " + ", ".join(f"{k} {c}" for k, c in per_name.items()),
                     file, path)
