@@ -111,11 +111,13 @@ def _cmd_generate(args):
               None if args.weights == "auto" else args.weights]
     # Before any work: the output path, then the same validation as `usdfacekey check`.
     guard_output(args.output, inputs, force=args.force, existing=False)
+    t_check = time.perf_counter()
     report = preflight(args.source, args.target, markers=args.markers,
                        region_primvar=args.region_primvar, source_mesh=args.source_mesh,
                        target_mesh=args.mesh, load_payloads=not args.no_payloads,
                        method=args.method, shapes=shapes, warn=_progress)
     source_stage, target_stage = report.stages
+    check_seconds = time.perf_counter() - t_check
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
     t = time.perf_counter()
     result = run(source_stage, target_stage, write_path, method=args.method,
@@ -129,6 +131,7 @@ def _cmd_generate(args):
     s = result.summary
     s["output"] = args.output
     s["timings"]["write"] = round(time.perf_counter() - t - sum(s["timings"].values()), 3)
+    s["timings"]["check"] = round(check_seconds, 3)
     s["check"] = {"errors": 0, "warnings": len(report.warnings),
                   "warning_messages": [w.headline() for w in report.warnings],
                   "warning_codes": sorted({w.code for w in report.warnings})}
