@@ -13,6 +13,10 @@ character with its own proportions). Then it runs ``python -m usdfacekey.cli
 generate SOURCE TARGET -o OUT --json`` for every shape in a child process and
 reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
 the wall time and the guards of the JSON summary.
+
+Result (2-core machine, mapped, 45 shapes in 12 batches): peak RSS 2.99 GiB
+(3.21 GB) < 4 GB, 585 s wall. Without the pipeline's batching the same job
+passed 11.8 GB.
 """
 
 from __future__ import annotations
