@@ -340,3 +340,28 @@ def test_sigint_during_generate_leaves_no_partial_file(tmp_path, capfd):
     assert "interrupted" in err and "Traceback" not in err
     assert (tmp_path / "out.usda").read_bytes() == previous
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".out.usda")]
+
+
+def test_payloads_followed_unless_no_payloads(tmp_path, capfd):
+    """The target's face is in a payload: followed by default, not with --no-payloads."""
+    src, tgt = make_corpus.base_pair(tmp_path)
+    info = make_corpus.describe(src, tgt)
+    root = info.tgt_mesh.split("/")[1]
+    (tmp_path / "shell.usda").write_text(
+        f'#usda 1.0\n(\n    defaultPrim = "{root}"\n    metersPerUnit = 0.1\n    upAxis = "Y"\n)\n'
+        f'def SkelRoot "{root}" (\n    prepend payload = @./tgt.usda@</{root}>\n)\n{{\n}}\n')
+    before = _snapshot(tmp_path)
+    # The payload's layer is protected even when it is not loaded.
+    from pxr import Usd
+    from usdfacekey.errors import UsdFaceKeyError
+    from usdfacekey.usdio.safety import guard_output
+    unloaded = Usd.Stage.Open(str(tmp_path / "shell.usda"), Usd.Stage.LoadNone)
+    with pytest.raises(UsdFaceKeyError, match="one of the inputs"):
+        guard_output(str(tmp_path / "tgt.usda"), [], [unloaded])
+    rc, err = _run_inprocess(["generate", "src.usda", "shell.usda", "-o", "out.usda",
+                              "--no-payloads"], tmp_path, capfd)
+    assert rc == 2 and "no Mesh" in err and not (tmp_path / "out.usda").exists()
+    assert _snapshot(tmp_path) == before
+    rc, err = _run_inprocess(["generate", "src.usda", "shell.usda", "-o", "out.usda"],
+                             tmp_path, capfd)
+    assert rc == 0, err

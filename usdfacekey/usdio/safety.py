@@ -67,6 +67,15 @@ def input_layer_paths(inputs=(), stages=()):
         for layer in stage.GetUsedLayers():
             if layer.realPath:
                 paths.add(_real(layer.realPath))
+            # Also what the layer names but the stage did not load (payloads under
+            # --no-payloads, unresolved references): never overwrite those either.
+            try:
+                for asset in layer.GetCompositionAssetDependencies():
+                    resolved = layer.ComputeAbsolutePath(asset)
+                    if resolved and not resolved.startswith("anon:"):
+                        paths.add(_real(resolved))
+            except Exception:  # noqa: BLE001 - best effort on exotic layers
+                pass
     return paths
 
 
