@@ -751,12 +751,18 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
         report.error("markers.too_few", f"{len(arr)} marker(s); at least {MIN_MARKERS} are needed",
                      path)
     for col, side, n in ((0, "source", source_points), (1, "target", target_points)):
-        if n is None or not len(arr):
+        if not len(arr):
             continue
-        out = np.flatnonzero((arr[:, col] < 0) | (arr[:, col] >= n))
-        if out.size:
-            report.error("markers.range", f"{out.size} marker(s) have {side} point indices out of "
-                         f"range [0, {n})", path, location=locate(
+        if n is not None:
+            out = np.flatnonzero((arr[:, col] < 0) | (arr[:, col] >= n))
+            if out.size:
+                report.error("markers.range", f"{out.size} marker(s) have {side} point indices out "
+                             f"of range [0, {n})", path, location=locate(
+                                 "markers", [f"{names[i]}={arr[i, col]}" for i in out]))
+        elif (arr[:, col] < 0).any():
+            out = np.flatnonzero(arr[:, col] < 0)
+            report.error("markers.range", f"{out.size} marker(s) have negative {side} point "
+                         f"indices", path, location=locate(
                              "markers", [f"{names[i]}={arr[i, col]}" for i in out]))
         vals, cnt = np.unique(arr[:, col], return_counts=True)
         dup = vals[cnt > 1]
