@@ -22,6 +22,7 @@ to be generated, where the regions come from).
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -818,6 +819,10 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
             report.error("pair.topology_mismatch_no_markers", f"topologies differ ({what}); pass "
                          f"--markers MARKERS.json for a marker-guided correspondence",
                          tgt.file, tgt.mesh_path)
+        elif importlib.util.find_spec("usdfacekey.correspondence") is None:
+            report.error("pair.correspondence_unavailable", f"topologies differ ({what}) and "
+                         f"different-topology support (usdfacekey.correspondence) is not "
+                         f"available in this build", tgt.file, tgt.mesh_path)
         else:
             report.info("pair.topology_marker_guided", f"topologies differ ({what}); the markers "
                         f"guide the correspondence", tgt.file, tgt.mesh_path)
