@@ -365,3 +365,25 @@ def test_payloads_followed_unless_no_payloads(tmp_path, capfd):
     rc, err = _run_inprocess(["generate", "src.usda", "shell.usda", "-o", "out.usda"],
                              tmp_path, capfd)
     assert rc == 0, err
+
+
+def test_batched_engine_runs_agree_with_one_batch(tmp_path, monkeypatch):
+    """Memory batching (pipeline.BATCH_MEMORY_BYTES) does not change the results."""
+    import usdfacekey.pipeline as pl
+    src, tgt = make_corpus.base_pair(tmp_path)
+    one = pl.run(src, tgt, str(tmp_path / "o.usda"))
+    info = make_corpus.describe(src, tgt)
+    per = info.faces * 2 * pl.BYTES_PER_EXPRESSION_TRIANGLE
+    monkeypatch.setattr(pl, "BATCH_MEMORY_BYTES", per * (len(info.training) + 3))
+    messages = []
+    many = pl.run(src, tgt, str(tmp_path / "o.usda"), progress=messages.append)
+    assert sum("batch" in m for m in messages) >= 3
+    assert one.summary["generated"] == many.summary["generated"]
+    assert one.summary["guards"] == many.summary["guards"]
+    from pxr import Sdf
+    a, b = one.layer, many.layer
+    for name in one.summary["generated"]:
+        path = Sdf.Path(info.tgt_mesh).AppendChild(name).AppendProperty("offsets")
+        x = np.array(a.GetAttributeAtPath(path).default)
+        y = np.array(b.GetAttributeAtPath(path).default)
+        assert x.shape == y.shape and np.allclose(x, y, rtol=1e-5, atol=1e-6 * np.abs(x).max())
