@@ -290,6 +290,10 @@ class CorrespondenceParams:
     fade_band : float
         Width of the band beyond the covered region over which the nearest
         covered triangle's row is carried while fading to the identity.
+    vertex_fade_band : float
+        Geodesic width over which ``Correspondence.vertex_fade`` falls from 1
+        (covered vertices) to 0, so that target parts the source lacks
+        (mouth interior, eye sockets, back of the head) keep still.
     candidates : int
         Candidate triangles per closest-point query.
     robust_markers : bool
@@ -305,6 +309,7 @@ class CorrespondenceParams:
     match_max_distance: float = 1.0
     match_min_cos: float = 0.0
     fade_band: float = 3.0
+    vertex_fade_band: float = 2.0
     candidates: int = 12
     robust_markers: bool = False
 
@@ -449,6 +454,35 @@ def deform_to_target(source_points: np.ndarray, source_triangles: np.ndarray,
 
 # --------------------------------------------------------------------------- correspondence
 
+def boundary_loops(triangles: np.ndarray, point_count: int):
+    """Boundary vertices grouped by loop (connected boundary component).
+
+    Returns
+    -------
+    vertices : (b,) int64
+        Vertices on a boundary edge (an edge of exactly one triangle).
+    loop : (b,) int64
+        Loop label of each, 0 = the longest loop (a face mesh's outer border);
+        the others are holes (open eyes, mouth).
+    """
+    e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    key, count = np.unique(e, axis=0, return_counts=True)
+    edges = key[count == 1]
+    if len(edges) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    vertices = np.unique(edges)
+    local = np.searchsorted(vertices, edges)
+    b = len(vertices)
+    g = sp.coo_matrix((np.ones(len(edges)), (local[:, 0], local[:, 1])), shape=(b, b))
+    from scipy.sparse.csgraph import connected_components
+    _, labels = connected_components(g, directed=False)
+    sizes = np.bincount(labels)
+    order = np.argsort(-sizes, kind="stable")              # longest first
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return vertices, rank[labels].astype(np.int64)
+
+
 def _smooth_fade(u: np.ndarray) -> np.ndarray:
     """1 at u <= 0 falling to 0 at u >= 1 with zero slope at both ends (C1)."""
     u = np.clip(u, 0.0, 1.0)
@@ -525,19 +559,15 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     covered = row_sum > 0
     weights = sp.diags(np.divide(1.0, row_sum, out=np.zeros(m_t), where=covered)) @ pairs
 
-    # Carry the nearest covered row a little beyond the footprint, fading to the identity.
-    band = params.fade_band * h
-    if band > 0 and covered.any() and not covered.all():
-        dist, _, nearest = dijkstra(_triangle_graph(tp, ttris), directed=False,
-                                    indices=np.flatnonzero(covered), limit=band,
-                                    min_only=True, return_predecessors=True)
-        ext = np.flatnonzero(~covered & np.isfinite(dist) & (nearest >= 0))
-        source_row = np.arange(m_t)
-        source_row[ext] = nearest[ext]
-        scale = np.where(covered, 1.0, 0.0)
-        scale[ext] = _smooth_fade(dist[ext] / band)
-        weights = (sp.diags(scale) @ weights[source_row]).tocsr()
-        weights.eliminate_zeros()
+    # Fade only across the source's outer border: beyond a hole (open mouth, open eyes) lie parts
+    # the source lacks (mouth bag, sockets) and carrying the rim's strongly stretched gradients
+    # into them distorts them; there the rows stay empty (and ``vertex_fade`` keeps them still).
+    allowed = None
+    bverts, loop = boundary_loops(stris, n_s)
+    if len(bverts) and loop.max() > 0:
+        _, nearest = cKDTree(ds[bverts]).query(t_cen)
+        allowed = loop[nearest] == 0
+    weights = fade_beyond_footprint(weights, covered, tp, ttris, params.fade_band * h, allowed)
 
     # Vertex map: target vertex -> closest compatible point on the deformed source.
     tri, bary, _, _ = src_q.query(tp, vertex_normals(tp, ttris), cap, params.match_min_cos)
@@ -545,6 +575,74 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     vmap = sp.csr_matrix((bary[has].ravel(), (np.repeat(has, 3), stris[tri[has]].ravel())),
                          shape=(n_t, n_s))
     return weights.tocsr(), vmap, covered
+
+
+def fade_beyond_footprint(weights: sp.csr_matrix, covered: np.ndarray, target_points: np.ndarray,
+                          target_triangles: np.ndarray, band: float,
+                          allowed: np.ndarray | None = None) -> sp.csr_matrix:
+    """Carry the nearest covered row beyond the footprint, fading to the identity.
+
+    Parameters
+    ----------
+    weights : csr_matrix (m_t, m_s)
+        Rows of covered triangles (summing to 1); other rows empty.
+    covered : (m_t,) bool
+    band : float
+        Geodesic width (target units, along the triangle graph) over which
+        the carried row's scale falls smoothly (C1) from 1 to 0.
+    allowed : (m_t,) bool, optional
+        Uncovered triangles that may receive a carried row (default: all).
+
+    Returns
+    -------
+    csr_matrix (m_t, m_s)
+        Rows sum to at most 1; covered rows unchanged.
+    """
+    m_t = len(target_triangles)
+    if band <= 0 or not covered.any() or covered.all():
+        return weights
+    dist, _, nearest = dijkstra(_triangle_graph(target_points, target_triangles), directed=False,
+                                indices=np.flatnonzero(covered), limit=band,
+                                min_only=True, return_predecessors=True)
+    ext = ~covered & np.isfinite(dist) & (nearest >= 0)
+    if allowed is not None:
+        ext &= allowed
+    ext = np.flatnonzero(ext)
+    source_row = np.arange(m_t)
+    source_row[ext] = nearest[ext]
+    scale = covered.astype(np.float64)
+    scale[ext] = _smooth_fade(dist[ext] / band)
+    out = (sp.diags(scale) @ weights[source_row]).tocsr()
+    out.eliminate_zeros()
+    return out
+
+
+def vertex_fade(covered_vertices: np.ndarray, target_points: np.ndarray, target_triangles: np.ndarray,
+                band: float) -> np.ndarray:
+    """Per-vertex factor ``(n_t,)``: 1 on covered vertices, falling smoothly (C1) to 0.
+
+    The distance is geodesic along the target's edges from the nearest
+    covered vertex; ``band`` is in target units (0: a step).
+    """
+    covered = np.asarray(covered_vertices, dtype=bool)
+    if band <= 0 or covered.all() or not covered.any():
+        return covered.astype(np.float64)
+    p = np.asarray(target_points, dtype=np.float64)
+    t = np.asarray(target_triangles, dtype=np.int64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    length = np.linalg.norm(p[e[:, 0]] - p[e[:, 1]], axis=1) + 1e-12
+    graph = _min_edge_graph(e, length, len(p))
+    dist = dijkstra(graph, directed=False, indices=np.flatnonzero(covered), limit=band, min_only=True)
+    return _smooth_fade(dist / band)
+
+
+def _min_edge_graph(edges: np.ndarray, length: np.ndarray, n: int) -> sp.csr_matrix:
+    """Symmetric vertex graph with one entry per undirected edge."""
+    key = np.sort(edges, axis=1)
+    key, first = np.unique(key, axis=0, return_index=True)
+    w = length[first]
+    return sp.coo_matrix((np.concatenate([w, w]), (np.concatenate([key[:, 0], key[:, 1]]),
+                                                   np.concatenate([key[:, 1], key[:, 0]]))), shape=(n, n)).tocsr()
 
 
 # --------------------------------------------------------------------------- result
@@ -602,6 +700,9 @@ class Correspondence:
         Barycentric map of target vertices onto the deformed source.
     covered_triangles : (m_t,) bool
     covered_vertices : (n_t,) bool
+    vertex_fade : (n_t,) float
+        1 on covered vertices, falling smoothly to 0 within
+        ``vertex_fade_band`` of them (see ``fade_uncovered``).
     stats : dict
         ``coverage`` (fraction of target triangles with a counterpart),
         ``vertex_coverage``, ``fit_mean`` / ``fit_p95`` (distance of the
@@ -619,6 +720,7 @@ class Correspondence:
     vertices: sp.csr_matrix
     covered_triangles: np.ndarray
     covered_vertices: np.ndarray
+    vertex_fade: np.ndarray
     stats: dict = field(default_factory=dict)
     key: str = ""
 
@@ -649,13 +751,24 @@ class Correspondence:
         out = out.reshape(-1, k, 3).transpose(1, 0, 2)
         return out[0] if single else out
 
+    def fade_uncovered(self, offsets: np.ndarray) -> np.ndarray:
+        """Target offsets ``(k, n_t, 3)`` times ``vertex_fade``.
+
+        A gradient solve cannot hold still the target parts the source lacks
+        (the mouth bag, eye sockets): with identity gradients they follow
+        their border like a rigid cul-de-sac. Scaling a solved shape's
+        offsets by ``vertex_fade`` keeps them at rest, blending smoothly
+        (C1) from the covered border.
+        """
+        return np.asarray(offsets, dtype=np.float64) * self.vertex_fade[:, None]
+
     def to_arrays(self) -> dict:
         """Plain ``{name: numpy array}`` (e.g. for ``np.savez``); inverse of ``from_arrays``."""
         sim = self.similarity
         out = {"similarity_scale": np.array(sim.scale), "similarity_rotation": sim.rotation,
                "similarity_translation": sim.translation, "similarity_reflected": np.array(sim.reflected),
                "deformed_source": self.deformed_source, "covered_triangles": self.covered_triangles,
-               "covered_vertices": self.covered_vertices,
+               "covered_vertices": self.covered_vertices, "vertex_fade": self.vertex_fade,
                "stats_json": np.array(json.dumps(self.stats, sort_keys=True)), "key": np.array(self.key)}
         out.update(_csr_to_arrays("triangles", self.triangles))
         out.update(_csr_to_arrays("vertices", self.vertices))
@@ -667,7 +780,8 @@ class Correspondence:
                          np.asarray(arrays["similarity_translation"]), bool(arrays["similarity_reflected"]))
         return cls(sim, np.asarray(arrays["deformed_source"]), _csr_from_arrays("triangles", arrays),
                    _csr_from_arrays("vertices", arrays), np.asarray(arrays["covered_triangles"], bool),
-                   np.asarray(arrays["covered_vertices"], bool), json.loads(str(arrays["stats_json"])),
+                   np.asarray(arrays["covered_vertices"], bool), np.asarray(arrays["vertex_fade"], float),
+                   json.loads(str(arrays["stats_json"])),
                    str(arrays["key"]))
 
 
@@ -717,5 +831,6 @@ def compute_correspondence(source_points: np.ndarray, source_triangles: np.ndarr
              "fit_fraction": float(near.mean()),
              "marker_rms": float(np.sqrt((residual ** 2).mean())), "markers_used": int(inliers.sum()),
              "seconds": time.perf_counter() - start}
-    return Correspondence(sim, deformed, tri_map, vmap, covered, covered_vertices, stats,
+    fade = vertex_fade(covered_vertices, tgt, ttris, params.vertex_fade_band * h)
+    return Correspondence(sim, deformed, tri_map, vmap, covered, covered_vertices, fade, stats,
                           content_key(src, stris, tgt, ttris, markers, params))
