@@ -50,16 +50,23 @@ def setup():
     return src, tgt, smesh, tmesh, markers
 
 
-def transfer_shapes(corr, src, smesh, tmesh, names, solver=None):
-    """Plain deformation transfer of the named source shapes, ``(k, n_t, 3)`` target offsets."""
+def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="resting", fade=True):
+    """Plain deformation transfer of the named source shapes, ``(k, n_t, 3)`` target offsets.
+
+    The translation is fixed against the carried source offsets on the
+    ``anchor`` vertices: "resting" (the solver's default: vertices all of
+    whose target gradients are the identity) or "covered" (vertices with a
+    correspondent). ``fade`` applies ``Correspondence.fade_uncovered``.
+    """
     offsets = np.stack([src.shapes[n] for n in names])
     grads = gradients_between(src.points, src.points[None] + offsets, smesh.triangles,
                               degenerate_triangles(src.points, smesh.triangles))
     target_grads = corr.source_to_target_gradients(grads)
     carried = corr.source_to_target_offsets(offsets)
     solver = solver or TransferSolver(tmesh.points, tmesh.triangles)
-    return solver.solve(target_grads, reference_offsets=carried,
-                        anchor_weights=corr.covered_vertices.astype(float))
+    weights = corr.covered_vertices.astype(float) if anchor == "covered" else None
+    out = solver.solve(target_grads, reference_offsets=carried, anchor_weights=weights)
+    return corr.fade_uncovered(out) if fade else out
 
 
 def flipped(rest, shapes, triangles):
@@ -73,6 +80,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fade-band", type=float, default=None)
     ap.add_argument("--match-distance", type=float, default=None)
+    ap.add_argument("--anchor", choices=("resting", "covered"), default="resting",
+                    help="vertices on which the translation of each shape is fixed")
+    ap.add_argument("--no-fade", action="store_true", help="do not keep uncovered target vertices at rest")
     args = ap.parse_args(argv)
     params = CorrespondenceParams()
     over = {}
@@ -97,8 +107,14 @@ def main(argv=None):
 
     names = [n for n in tgt.shapes if n not in TRAINING and n in src.shapes]
     t1 = time.perf_counter()
-    result = transfer_shapes(corr, src, smesh, tmesh, names)
+    result = transfer_shapes(corr, src, smesh, tmesh, names, anchor=args.anchor, fade=not args.no_fade)
     transfer_seconds = time.perf_counter() - t1
+    variants = {}
+    for anchor in ("resting", "covered"):
+        for fade in (True, False):
+            r = transfer_shapes(corr, src, smesh, tmesh, names, anchor=anchor, fade=fade)
+            e = np.linalg.norm(r - np.stack([tgt.shapes[n] for n in names]), axis=2) * mm
+            variants[f"{anchor}{'+fade' if fade else ''}"] = float(np.sqrt((e ** 2).mean(axis=1)).mean())
     truth = np.stack([tgt.shapes[n] for n in names])
     flips = flipped(tgt.points, result, tmesh.triangles)
     err = np.linalg.norm(result - truth, axis=2) * mm                 # (k, n)
@@ -121,7 +137,9 @@ def main(argv=None):
           f"(source vertices within match distance: {100 * s['fit_fraction']:.1f}%)")
     print(f"coverage: {100 * coverage:.1f}% of non-rest target faces "
           f"({100 * s['coverage']:.1f}% of all target triangles)")
-    print(f"transfer of {len(names)} shapes: {transfer_seconds:.2f} s")
+    print(f"transfer of {len(names)} shapes: {transfer_seconds:.2f} s   anchor={args.anchor} "
+          f"fade_uncovered={not args.no_fade}")
+    print("mean RMS by variant: " + ", ".join(f"{k} {v:.3f}" for k, v in variants.items()) + " mm")
     print(f"{'shape':<22}{'rms':>8}{'zero':>8}{'meanMov':>9}{'leak':>8}{'p95':>8}{'flips':>7}")
     for r in rows:
         print(f"{r['shape']:<22}{r['rms']:8.3f}{r['zero_rms']:8.3f}{r['mean_moving']:9.3f}"
@@ -135,7 +153,9 @@ def main(argv=None):
                "coverage_non_rest": round(coverage, 4), "shapes": len(names),
                "rms_mm": round(mean["rms"], 4), "zero_rms_mm": round(mean["zero_rms"], 4),
                "mean_moving_mm": round(mean["mean_moving"], 4), "leak_mm": round(mean["leak"], 4),
-               "p95_mm": round(mean["p95"], 4), "flips": total_flips,
+               "p95_mm": round(mean["p95"], 4), "flips": total_flips, "anchor": args.anchor,
+               "fade_uncovered": not args.no_fade,
+               "rms_by_variant_mm": {k: round(v, 4) for k, v in variants.items()},
                "params": json.loads(params.to_json())}
     print(json.dumps(summary, sort_keys=True))
     return summary

@@ -290,6 +290,9 @@ class CorrespondenceParams:
     fade_band : float
         Width of the band beyond the covered region over which the nearest
         covered triangle's row is carried while fading to the identity.
+    rim_rings : int
+        Source triangles within this many vertex rings of a hole's rim
+        (not the outer border) take no part in the matching.
     vertex_fade_band : float
         Geodesic width over which ``Correspondence.vertex_fade`` falls from 1
         (covered vertices) to 0, so that target parts the source lacks
@@ -309,6 +312,7 @@ class CorrespondenceParams:
     match_max_distance: float = 1.0
     match_min_cos: float = 0.0
     fade_band: float = 3.0
+    rim_rings: int = 0
     vertex_fade_band: float = 2.0
     candidates: int = 12
     robust_markers: bool = False
@@ -549,6 +553,17 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     # Target -> source and source -> target, by closest points on the other surface.
     s_of_t, _, _, _ = src_q.query(t_cen, t_nrm, cap, params.match_min_cos)
     t_of_s, _, _, _ = tgt_q.query(s_cen, s_nrm, cap, params.match_min_cos)
+    bverts, loop = boundary_loops(stris, n_s)
+    if params.rim_rings > 0 and len(bverts) and loop.max() > 0:
+        near_rim = np.zeros(n_s, dtype=bool)
+        near_rim[bverts[loop > 0]] = True
+        incidence = sp.csr_matrix((np.ones(3 * m_s), (stris.ravel(), np.repeat(np.arange(m_s), 3))),
+                                  shape=(n_s, m_s))
+        for _ in range(params.rim_rings - 1):
+            near_rim |= np.asarray(incidence @ (incidence.T @ near_rim.astype(float))).ravel() > 0
+        rim_tri = near_rim[stris].any(axis=1)
+        s_of_t = np.where((s_of_t >= 0) & rim_tri[np.maximum(s_of_t, 0)], -1, s_of_t)
+        t_of_s = np.where(rim_tri, -1, t_of_s)
     a = np.flatnonzero(s_of_t >= 0)
     b = np.flatnonzero(t_of_s >= 0)
     rows = np.concatenate([a, t_of_s[b]])
@@ -563,7 +578,6 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     # the source lacks (mouth bag, sockets) and carrying the rim's strongly stretched gradients
     # into them distorts them; there the rows stay empty (and ``vertex_fade`` keeps them still).
     allowed = None
-    bverts, loop = boundary_loops(stris, n_s)
     if len(bverts) and loop.max() > 0:
         _, nearest = cKDTree(ds[bverts]).query(t_cen)
         allowed = loop[nearest] == 0
