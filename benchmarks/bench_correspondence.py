@@ -50,13 +50,14 @@ def setup():
     return src, tgt, smesh, tmesh, markers
 
 
-def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="resting", fade=True):
+def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static", fade=True):
     """Plain deformation transfer of the named source shapes, ``(k, n_t, 3)`` target offsets.
 
     The translation is fixed against the carried source offsets on the
     ``anchor`` vertices: "resting" (the solver's default: vertices all of
-    whose target gradients are the identity) or "covered" (vertices with a
-    correspondent). ``fade`` applies ``Correspondence.fade_uncovered``.
+    whose target gradients are the identity), "covered" (vertices with a
+    correspondent) or "static" (resting plus covered vertices the source
+    keeps still, ``Correspondence.transfer_anchors``). ``fade`` applies ``Correspondence.fade_uncovered``.
     """
     offsets = np.stack([src.shapes[n] for n in names])
     grads = gradients_between(src.points, src.points[None] + offsets, smesh.triangles,
@@ -64,7 +65,9 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="resting
     target_grads = corr.source_to_target_gradients(grads)
     carried = corr.source_to_target_offsets(offsets)
     solver = solver or TransferSolver(tmesh.points, tmesh.triangles)
-    weights = corr.covered_vertices.astype(float) if anchor == "covered" else None
+    weights = {"covered": corr.covered_vertices.astype(float), "resting": None,
+               "static": corr.transfer_anchors(carried, solver.resting_vertices(target_grads))
+               if anchor == "static" else None}[anchor]
     out = solver.solve(target_grads, reference_offsets=carried, anchor_weights=weights)
     return corr.fade_uncovered(out) if fade else out
 
@@ -80,7 +83,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fade-band", type=float, default=None)
     ap.add_argument("--match-distance", type=float, default=None)
-    ap.add_argument("--anchor", choices=("resting", "covered"), default="resting",
+    ap.add_argument("--anchor", choices=("static", "resting", "covered"), default="static",
                     help="vertices on which the translation of each shape is fixed")
     ap.add_argument("--no-fade", action="store_true", help="do not keep uncovered target vertices at rest")
     args = ap.parse_args(argv)
@@ -110,9 +113,10 @@ def main(argv=None):
     result = transfer_shapes(corr, src, smesh, tmesh, names, anchor=args.anchor, fade=not args.no_fade)
     transfer_seconds = time.perf_counter() - t1
     variants = {}
-    for anchor in ("resting", "covered"):
+    solver = TransferSolver(tmesh.points, tmesh.triangles)
+    for anchor in ("static", "resting", "covered"):
         for fade in (True, False):
-            r = transfer_shapes(corr, src, smesh, tmesh, names, anchor=anchor, fade=fade)
+            r = transfer_shapes(corr, src, smesh, tmesh, names, solver, anchor=anchor, fade=fade)
             e = np.linalg.norm(r - np.stack([tgt.shapes[n] for n in names]), axis=2) * mm
             variants[f"{anchor}{'+fade' if fade else ''}"] = float(np.sqrt((e ** 2).mean(axis=1)).mean())
     truth = np.stack([tgt.shapes[n] for n in names])

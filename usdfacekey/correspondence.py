@@ -765,6 +765,32 @@ class Correspondence:
         out = out.reshape(-1, k, 3).transpose(1, 0, 2)
         return out[0] if single else out
 
+    def transfer_anchors(self, carried_offsets: np.ndarray, resting: np.ndarray | None = None,
+                         static_fraction: float = 0.02) -> np.ndarray:
+        """Anchor weights ``(k, n_t)`` for ``TransferSolver.solve`` (translation fix).
+
+        Covered target vertices whose carried source offset is at most
+        ``static_fraction`` of that shape's largest carried offset (the parts
+        the source keeps still), together with ``resting`` (e.g.
+        ``solver.resting_vertices(target_gradients)``). Pinning the
+        translation where the source does not move keeps those parts at
+        rest in the target, instead of matching the mean motion of the
+        whole covered region.
+
+        Parameters
+        ----------
+        carried_offsets : (k, n_t, 3)
+            From ``source_to_target_offsets``.
+        resting : (k, n_t) bool, optional
+        """
+        c = np.asarray(carried_offsets, dtype=np.float64)
+        length = np.linalg.norm(c, axis=-1)
+        limit = static_fraction * length.max(axis=-1, keepdims=True)
+        weights = (self.covered_vertices & (length <= limit)).astype(np.float64)
+        if resting is not None:
+            weights = np.maximum(weights, np.asarray(resting, dtype=np.float64))
+        return weights
+
     def fade_uncovered(self, offsets: np.ndarray) -> np.ndarray:
         """Target offsets ``(k, n_t, 3)`` times ``vertex_fade``.
 
