@@ -306,10 +306,10 @@ class CorrespondenceParams:
     smoothness_weight: float = 1.0
     identity_weight: float = 0.001
     closest_weights: tuple = (1.0, 17.1, 292.4, 5000.0)
-    updates_per_round: int = 1
+    updates_per_round: int = 2
     fit_max_distance: tuple = (3.0, 2.5, 2.0, 1.5)
     fit_min_cos: float = 0.0
-    match_max_distance: float = 1.0
+    match_max_distance: float = 0.5
     match_min_cos: float = 0.0
     fade_band: float = 3.0
     rim_rings: int = 0
@@ -435,6 +435,7 @@ def deform_to_target(source_points: np.ndarray, source_triangles: np.ndarray,
         rhs[cp_vertices] += wc * cp_points
         k = (base_ff + sp.diags(diag[free])).tocsc()
         b = rhs[free] - base_fc @ x[fixed]
+        # Symmetric positive definite: SuperLU in symmetric mode with a fill-reducing ordering.
         lu = spla.splu(k, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
         out = x.copy()
