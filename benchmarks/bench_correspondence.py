@@ -134,6 +134,10 @@ def main(argv=None):
                      "p95": float(np.percentile(err[i][moving], 95)) if moving.any() else 0.0,
                      "flips": int(flips[i])})
 
+    train = [n for n in TRAINING if n in src.shapes and n in tgt.shapes]
+    train_flips = flipped(tgt.points, transfer_shapes(corr, src, smesh, tmesh, train, solver,
+                                                      anchor=args.anchor, fade=not args.no_fade),
+                          tmesh.triangles)
     s = corr.stats
     print(f"correspondence: {corr_seconds:.2f} s   similarity scale {corr.similarity.scale:.5f}   "
           f"marker RMS {s['marker_rms'] * mm:.2f} mm")
@@ -144,6 +148,8 @@ def main(argv=None):
     print(f"transfer of {len(names)} shapes: {transfer_seconds:.2f} s   anchor={args.anchor} "
           f"fade_uncovered={not args.no_fade}")
     print("mean RMS by variant: " + ", ".join(f"{k} {v:.3f}" for k, v in variants.items()) + " mm")
+    print("flips in the transferred training shapes (not scored): "
+          + ", ".join(f"{n} {int(c)}" for n, c in zip(train, train_flips)))
     print(f"{'shape':<22}{'rms':>8}{'zero':>8}{'meanMov':>9}{'leak':>8}{'p95':>8}{'flips':>7}")
     for r in rows:
         print(f"{r['shape']:<22}{r['rms']:8.3f}{r['zero_rms']:8.3f}{r['mean_moving']:9.3f}"
@@ -157,7 +163,8 @@ def main(argv=None):
                "coverage_non_rest": round(coverage, 4), "shapes": len(names),
                "rms_mm": round(mean["rms"], 4), "zero_rms_mm": round(mean["zero_rms"], 4),
                "mean_moving_mm": round(mean["mean_moving"], 4), "leak_mm": round(mean["leak"], 4),
-               "p95_mm": round(mean["p95"], 4), "flips": total_flips, "anchor": args.anchor,
+               "p95_mm": round(mean["p95"], 4), "flips": total_flips,
+               "training_shape_flips": int(train_flips.sum()), "anchor": args.anchor,
                "fade_uncovered": not args.no_fade,
                "rms_by_variant_mm": {k: round(v, 4) for k, v in variants.items()},
                "params": json.loads(params.to_json())}

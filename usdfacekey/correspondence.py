@@ -313,7 +313,7 @@ class CorrespondenceParams:
     match_min_cos: float = 0.0
     fade_band: float = 3.0
     rim_rings: int = 0
-    vertex_fade_band: float = 2.0
+    vertex_fade_band: float = 6.0
     candidates: int = 12
     robust_markers: bool = False
 
