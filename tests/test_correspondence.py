@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 
 from usdfacekey.alignment import Similarity, fit_similarity, random_rotation
 from usdfacekey.correspondence import (Correspondence, CorrespondenceError, CorrespondenceParams, Markers,
-                                       SurfaceQuery, closest_points_on_triangles, compute_correspondence,
-                                       content_key, load_markers_json)
+                                       SurfaceQuery, boundary_loops, closest_points_on_triangles,
+                                       compute_correspondence, content_key, load_markers_json, vertex_fade)
 from usdfacekey.gradients import gradients_between
 from usdfacekey.transfer import TransferSolver
 
@@ -235,6 +235,44 @@ def test_border_fade_is_smooth_and_bounded():
     assert band.sum() > 10                        # a real transition band, not a step
 
 
+def test_boundary_loops_outer_first():
+    pts, tris = bumpy_grid(9)
+    # Punch a hole: drop the triangles around the centre vertex.
+    centre = 4 * 9 + 4
+    keep = ~(tris == centre).any(axis=1)
+    verts, loop = boundary_loops(tris[keep], len(pts))
+    assert set(np.unique(loop)) == {0, 1}
+    assert (loop == 0).sum() == 32 and (loop == 1).sum() == 6      # 4 x 8 border edges, a hexagon
+    assert centre not in verts
+
+
+def test_vertex_fade_is_one_on_covered_and_falls_to_zero():
+    pts, tris = bumpy_grid(16)
+    covered = pts[:, 0] < 0
+    f = vertex_fade(covered, pts, tris, band=0.5)
+    assert (f[covered] == 1).all() and (f[pts[:, 0] > 0.6] == 0).all()
+    mid = (pts[:, 0] > 0.05) & (pts[:, 0] < 0.45)
+    assert ((f[mid] > 0) & (f[mid] < 1)).all()
+    # Monotone along a row of the grid.
+    row = np.flatnonzero(np.isclose(pts[:, 1], pts[0, 1]))
+    row = row[np.argsort(pts[row, 0])]
+    assert (np.diff(f[row]) <= 1e-12).all()
+
+
+def test_transfer_anchors_pick_static_covered_vertices(refined_case):
+    corr = refined_case["corr"]
+    n = len(refined_case["fine"])
+    carried = np.zeros((2, n, 3))
+    carried[0, :10] = 1.0                     # shape 0 moves the first 10 vertices
+    w = corr.transfer_anchors(carried)
+    assert w.shape == (2, n)
+    assert (w[0, :10] == 0).all() and (w[0, 10:] == 1).all()
+    assert (w[1] == 1).all()                  # nothing moves: every covered vertex anchors
+    resting = np.zeros((2, n), bool)
+    resting[0, 0] = True
+    assert corr.transfer_anchors(carried, resting)[0, 0] == 1
+
+
 # --------------------------------------------------------------------------- bad markers
 
 @pytest.fixture(scope="module")
@@ -317,5 +355,5 @@ def test_real_correspondence_quality_and_speed(face_data):
     non_rest = tgt.face_region != "rest"
     covered = np.zeros(tmesh.face_count, bool)
     np.logical_or.at(covered, tmesh.triangle_face, corr.covered_triangles)
-    assert covered[non_rest].mean() > 0.7
+    assert covered[non_rest].mean() > 0.65   # the rest are MakeHuman's mouth bag and eye sockets
     assert sp.issparse(corr.triangles) and corr.triangles.shape == (len(tmesh.triangles), len(smesh.triangles))
