@@ -50,14 +50,20 @@ def setup():
     return src, tgt, smesh, tmesh, markers
 
 
-def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static", fade=True):
+def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static", fade=True,
+                    repair_flips=0):
     """Plain deformation transfer of the named source shapes, ``(k, n_t, 3)`` target offsets.
 
     The translation is fixed against the carried source offsets on the
     ``anchor`` vertices: "resting" (the solver's default: vertices all of
     whose target gradients are the identity), "covered" (vertices with a
     correspondent) or "static" (resting plus covered vertices the source
-    keeps still, ``Correspondence.transfer_anchors``). ``fade`` applies ``Correspondence.fade_uncovered``.
+    keeps still, ``Correspondence.transfer_anchors``).
+
+    ``repair_flips`` > 0 (an experiment, not plain transfer): that many
+    rounds of pulling the target gradients of flipped triangles and a
+    growing ring around them halfway to the identity, then solving again.
+     ``fade`` applies ``Correspondence.fade_uncovered``.
     """
     offsets = np.stack([src.shapes[n] for n in names])
     grads = gradients_between(src.points, src.points[None] + offsets, smesh.triangles,
@@ -65,11 +71,40 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static"
     target_grads = corr.source_to_target_gradients(grads)
     carried = corr.source_to_target_offsets(offsets)
     solver = solver or TransferSolver(tmesh.points, tmesh.triangles)
-    weights = {"covered": corr.covered_vertices.astype(float), "resting": None,
-               "static": corr.transfer_anchors(carried, solver.resting_vertices(target_grads))
-               if anchor == "static" else None}[anchor]
-    out = solver.solve(target_grads, reference_offsets=carried, anchor_weights=weights)
-    return corr.fade_uncovered(out) if fade else out
+
+    def solve(grads):
+        weights = {"covered": corr.covered_vertices.astype(float), "resting": None,
+                   "static": corr.transfer_anchors(carried, solver.resting_vertices(grads))
+                   if anchor == "static" else None}[anchor]
+        out = solver.solve(grads, reference_offsets=carried, anchor_weights=weights)
+        return corr.fade_uncovered(out) if fade else out
+
+    out = solve(target_grads)
+    if repair_flips:
+        adjacency = _triangle_adjacency_matrix(tmesh.triangles)
+        rest_cross = triangle_cross(tmesh.points, tmesh.triangles)
+        for round_ in range(repair_flips):
+            flip = np.einsum("mi,kmi->km", rest_cross,
+                             triangle_cross(tmesh.points[None] + out, tmesh.triangles)) < 0
+            if not flip.any():
+                break
+            grow = flip.astype(float)
+            for _ in range(1 + round_ // 2):
+                grow = grow @ adjacency + grow
+            grow = grow > 0
+            target_grads = target_grads.copy()
+            target_grads[grow] = 0.5 * target_grads[grow] + 0.5 * np.eye(3)
+            out = solve(target_grads)
+    return out
+
+
+def _triangle_adjacency_matrix(triangles):
+    import scipy.sparse as sp
+    from usdfacekey.mesh import triangle_adjacency
+    adj = triangle_adjacency(triangles)
+    m = len(triangles)
+    return sp.csr_matrix((np.ones(2 * len(adj)), (np.r_[adj[:, 0], adj[:, 1]], np.r_[adj[:, 1], adj[:, 0]])),
+                         shape=(m, m))
 
 
 def flipped(rest, shapes, triangles):
@@ -86,6 +121,8 @@ def main(argv=None):
     ap.add_argument("--anchor", choices=("static", "resting", "covered"), default="static",
                     help="vertices on which the translation of each shape is fixed")
     ap.add_argument("--no-fade", action="store_true", help="do not keep uncovered target vertices at rest")
+    ap.add_argument("--repair-flips", type=int, default=0, metavar="ROUNDS",
+                    help="experiment: rounds of relaxing flipped triangles' gradients towards the identity")
     args = ap.parse_args(argv)
     params = CorrespondenceParams()
     over = {}
@@ -110,7 +147,8 @@ def main(argv=None):
 
     names = [n for n in tgt.shapes if n not in TRAINING and n in src.shapes]
     t1 = time.perf_counter()
-    result = transfer_shapes(corr, src, smesh, tmesh, names, anchor=args.anchor, fade=not args.no_fade)
+    result = transfer_shapes(corr, src, smesh, tmesh, names, anchor=args.anchor, fade=not args.no_fade,
+                             repair_flips=args.repair_flips)
     transfer_seconds = time.perf_counter() - t1
     variants = {}
     solver = TransferSolver(tmesh.points, tmesh.triangles)
@@ -136,7 +174,8 @@ def main(argv=None):
 
     train = [n for n in TRAINING if n in src.shapes and n in tgt.shapes]
     train_flips = flipped(tgt.points, transfer_shapes(corr, src, smesh, tmesh, train, solver,
-                                                      anchor=args.anchor, fade=not args.no_fade),
+                                                      anchor=args.anchor, fade=not args.no_fade,
+                                                      repair_flips=args.repair_flips),
                           tmesh.triangles)
     s = corr.stats
     print(f"correspondence: {corr_seconds:.2f} s   similarity scale {corr.similarity.scale:.5f}   "
@@ -146,7 +185,7 @@ def main(argv=None):
     print(f"coverage: {100 * coverage:.1f}% of non-rest target faces "
           f"({100 * s['coverage']:.1f}% of all target triangles)")
     print(f"transfer of {len(names)} shapes: {transfer_seconds:.2f} s   anchor={args.anchor} "
-          f"fade_uncovered={not args.no_fade}")
+          f"fade_uncovered={not args.no_fade} repair_flips={args.repair_flips}")
     print("mean RMS by variant: " + ", ".join(f"{k} {v:.3f}" for k, v in variants.items()) + " mm")
     print("flips in the transferred training shapes (not scored): "
           + ", ".join(f"{n} {int(c)}" for n, c in zip(train, train_flips)))
@@ -165,7 +204,7 @@ def main(argv=None):
                "mean_moving_mm": round(mean["mean_moving"], 4), "leak_mm": round(mean["leak"], 4),
                "p95_mm": round(mean["p95"], 4), "flips": total_flips,
                "training_shape_flips": int(train_flips.sum()), "anchor": args.anchor,
-               "fade_uncovered": not args.no_fade,
+               "fade_uncovered": not args.no_fade, "repair_flips": args.repair_flips,
                "rms_by_variant_mm": {k: round(v, 4) for k, v in variants.items()},
                "params": json.loads(params.to_json())}
     print(json.dumps(summary, sort_keys=True))
