@@ -11,8 +11,30 @@ Sumner & Popovic (2004), section 5:
 3. target and source triangles whose deformed positions are close, with
    compatible normals, correspond (``triangle_correspondence``): a sparse
    ``(m_t, m_s)`` matrix of weights that ``transfer.gradients_on_target``
-   consumes. Near the border of the source's footprint the rows fade to the
-   identity over a distance band so that no crease appears there.
+   consumes. Across the source's outer border the rows fade to the identity
+   over a distance band so that no crease appears there; beyond its holes
+   (open mouth, open eyes) they stay empty;
+4. a vertex map (closest points on the deformed source) carries source
+   offsets to target vertices, to fix each transferred shape's translation
+   (``Correspondence.transfer_anchors``) and, beyond the paper, to keep the
+   target parts the source lacks (MakeHuman's mouth bag and eye sockets,
+   back of the head) still (``Correspondence.fade_uncovered``): a gradient
+   solve alone lets them follow their border like a rigid cul-de-sac.
+
+The source is brought into the target frame by the similarity
+``x -> s R x + t``: points transform as that, offsets as ``s R d`` and
+deformation gradients as ``R S R^T`` (``Correspondence.source_to_target_*``).
+
+Typical use::
+
+    corr = compute_correspondence(src_points, src_tris, tgt_points, tgt_tris,
+                                  load_markers_json(path))
+    grads = corr.source_to_target_gradients(source_gradients)    # (k, m_t, 3, 3)
+    carried = corr.source_to_target_offsets(source_offsets)      # (k, n_t, 3)
+    solver = TransferSolver(tgt_points, tgt_tris)
+    offsets = solver.solve(grads, reference_offsets=carried,
+                           anchor_weights=corr.transfer_anchors(carried, solver.resting_vertices(grads)))
+    offsets = corr.fade_uncovered(offsets)
 
 Everything here is array-in / array-out and never imports pxr. Lengths given
 as parameters are in units of the target's mean edge length, so the same
@@ -289,11 +311,14 @@ class CorrespondenceParams:
     fit_min_cos : float
         Normal compatibility of closest-point pairs (0 = angle below 90 degrees).
     match_max_distance : float
-        Distance cap of triangle / vertex correspondences.
+        Distance cap of triangle / vertex correspondences (0.5 edge: tight,
+        the fit lands within ~1% of an edge; looser caps reach into the
+        mouth bag and transfer worse).
     match_min_cos : float
     fade_band : float
-        Width of the band beyond the covered region over which the nearest
-        covered triangle's row is carried while fading to the identity.
+        Width of the band beyond the covered region, across the source's
+        outer border only, over which the nearest covered triangle's row is
+        carried while fading (C1) to the identity.
     rim_rings : int
         Source triangles within this many vertex rings of a hole's rim
         (not the outer border) take no part in the matching.
