@@ -180,7 +180,12 @@ def test_refined_copy_maps_each_triangle_to_its_parent(refined_case):
 
 
 def test_transfer_across_refined_copy_reproduces_source_shape(refined_case):
-    """Tolerance: 1e-4 of the patch size (the exact answer is the midpoint refinement of the shape)."""
+    """Tolerance 1e-8 (patch size 2, largest offset 0.29).
+
+    The exact answer is the midpoint refinement of the deformed coarse mesh,
+    whose children have their parent's gradient; the refined copy lies on
+    the source surface, so the correspondence is exact too (observed ~4e-15).
+    """
     c = refined_case
     coarse, tris, fine, fine_tris, corr = c["coarse"], c["tris"], c["fine"], c["fine_tris"], c["corr"]
     x, y = coarse[:, 0], coarse[:, 1]
@@ -196,7 +201,7 @@ def test_transfer_across_refined_copy_reproduces_source_shape(refined_case):
                           reference_offsets=corr.source_to_target_offsets(src_offsets[None]),
                           anchor_weights=corr.covered_vertices.astype(float))[0]
     err = np.linalg.norm(result - expected, axis=1).max()
-    assert err < 1e-4 * 2.0, err
+    assert err < 1e-8, err
 
 
 def test_arrays_roundtrip_and_content_key(refined_case):
