@@ -179,6 +179,16 @@ def test_refined_copy_maps_each_triangle_to_its_parent(refined_case):
     np.testing.assert_array_equal(np.asarray(v[:n].argmax(axis=1)).ravel(), np.arange(n))
 
 
+def test_coarse_target_of_refined_source_uses_only_children(refined_case):
+    c = refined_case
+    corr = compute_correspondence(c["fine"], c["fine_tris"], c["coarse"], c["tris"],
+                                  grid_markers(c["coarse"], seed=2))
+    w = corr.triangles.tocoo()
+    assert (c["parent"][w.col] == w.row).all()          # every weight sits on a child of its row
+    np.testing.assert_allclose(np.asarray(corr.triangles.sum(axis=1)).ravel(), 1.0)
+    assert np.bincount(w.row, minlength=len(c["tris"])).min() >= 2
+
+
 def test_transfer_across_refined_copy_reproduces_source_shape(refined_case):
     """Tolerance 1e-8 (patch size 2, largest offset 0.29).
 
