@@ -296,7 +296,9 @@ class CorrespondenceParams:
     Attributes
     ----------
     smoothness_weight, identity_weight : float
-        Sumner's w_s and w_i.
+        Sumner's w_s and w_i (he uses 1 and 0.001; the identity term only
+        keeps the system well posed, and 1e-4 lets the smooth fit bend a
+        little more freely: 0.869 vs 0.872 mm RMS on ICT -> MakeHuman).
     closest_weights : tuple of float
         w_c per round of closest-point fitting (after a first, markers-only
         solve); each round recomputes the closest points
@@ -333,7 +335,7 @@ class CorrespondenceParams:
     """
 
     smoothness_weight: float = 1.0
-    identity_weight: float = 0.001
+    identity_weight: float = 0.0001
     closest_weights: tuple = (0.3, 3.0, 30.0, 300.0)
     updates_per_round: int = 2
     fit_max_distance: tuple = (3.0, 2.5, 2.0, 1.5)
