@@ -214,12 +214,16 @@ def test_transfer_across_refined_copy_reproduces_source_shape(refined_case):
     assert err < 1e-8, err
 
 
-def test_arrays_roundtrip_and_content_key(refined_case):
+def test_arrays_roundtrip_and_content_key(refined_case, tmp_path):
     c = refined_case
     corr = c["corr"]
-    back = Correspondence.from_arrays(corr.to_arrays())
+    np.savez(tmp_path / "corr.npz", **corr.to_arrays())
+    with np.load(tmp_path / "corr.npz") as npz:          # plain arrays: no pickle needed
+        back = Correspondence.from_arrays(dict(npz))
     assert (back.triangles != corr.triangles).nnz == 0 and (back.vertices != corr.vertices).nnz == 0
     np.testing.assert_array_equal(back.deformed_source, corr.deformed_source)
+    np.testing.assert_array_equal(back.vertex_fade, corr.vertex_fade)
+    np.testing.assert_array_equal(back.similarity.rotation, corr.similarity.rotation)
     assert back.similarity.scale == corr.similarity.scale and back.key == corr.key and back.stats == corr.stats
     key = content_key(c["source"], c["tris"], c["fine"], c["fine_tris"], c["markers"])
     assert key == corr.key
