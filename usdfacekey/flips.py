@@ -1,0 +1,265 @@
+"""Flip repair of transferred shapes (beyond the paper).
+
+Deformation transfer reproduces the source's gradients as well as least
+squares allows; where the source itself folds (ICT's mouthClose presses the
+lips through each other: 416 folded triangles) or the carried gradients are
+incompatible, the solved target shape has triangles whose normal points
+against the neutral's. They are repaired in the gradient domain, with the
+solver's one factorization:
+
+1. Orientation restricted to the surface. Only the in-plane part of a target
+   gradient G enters the solve (``transfer``: the energy uses ``G B`` with
+   ``B`` an orthonormal tangent basis of the rest triangle). Write
+   ``G B = B P + n q`` (``n`` the rest normal); the solved triangle's normal
+   points along the rest normal iff ``det P > 0``, so ``P`` (2x2) is the map
+   whose orientation is checked and repaired.
+2. Projection. ``P = U diag(s1, s2) V^T`` with U, V rotations and ``s2``
+   signed (negative when the map folds). The repaired map raises the signed
+   smallest singular value to at least ``margin * s1``: the closest map
+   (Frobenius, keeping U, V and s1) whose in-plane determinant is positive
+   with that margin. The normal part ``q`` is kept.
+3. Local-global rounds. Solve; on every triangle the solved shape flips, the
+   repair level rises one step (larger margin, then a growing pull of the
+   in-plane map toward the rest, ``LEVELS``); a ring of neighbours gets a
+   fading share of that level, so the change blends smoothly into the
+   untouched field. Each triangle's target is the projection of the blend of
+   its ORIGINAL target gradient (never of a previous repair) and the
+   identity. All flipped shapes are solved together (one multi-RHS solve per
+   round); rounds stop when no flip is left or the count stops falling for
+   ``patience`` rounds, and the round with the fewest flips (ties: the
+   earliest) is kept.
+4. Persistent flips. A triangle still flipped at the top level (tiny
+   slivers at the lip corners, whose small area weighs little against their
+   neighbours) joins a patch that grows one ring per round while such
+   triangles remain. Inside the patch the source's gradients are dropped and
+   each target is the orientation projection (margin ``PATCH_MARGIN``) of the
+   CURRENT solved gradient: a local/global iteration of the energy "distance
+   of the gradients to the unfolded set" on the patch and "distance to the
+   transferred gradients" elsewhere, so unflipped patch triangles are free to
+   give way and flipped ones are pushed open.
+
+Shapes without flips are never touched (their result is bit-identical), and
+the identity target is always orientation preserving, so at the top level a
+triangle's target is the rest map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+#: (margin, pull toward the rest) per repair level; level 0 = untouched.
+LEVELS = ((0.0, 0.0), (0.1, 0.0), (0.25, 0.0), (0.5, 0.0), (0.5, 0.25), (0.5, 0.5), (0.5, 0.75),
+          (1.0, 1.0))
+#: In-plane margin of the local step inside the patch around persistent flips.
+PATCH_MARGIN = 0.25
+DEFAULT_RINGS = 2
+DEFAULT_ROUNDS = 30
+DEFAULT_PATIENCE = 30
+
+
+def tangent_frames(points: np.ndarray, triangles: np.ndarray):
+    """Orthonormal tangent basis ``B`` (m, 3, 2) and unit normal ``n`` (m, 3) of each triangle.
+
+    Degenerate triangles get an arbitrary orthonormal frame.
+    """
+    c = points[triangles]
+    e1 = c[:, 1] - c[:, 0]
+    e2 = c[:, 2] - c[:, 0]
+    n = np.cross(e1, e2)
+    nl = np.linalg.norm(n, axis=1, keepdims=True)
+    l1 = np.linalg.norm(e1, axis=1, keepdims=True)
+    bad = (nl[:, 0] <= 0) | (l1[:, 0] <= 0)
+    n = np.where(bad[:, None], [0.0, 0.0, 1.0], n / np.where(nl > 0, nl, 1.0))
+    b1 = np.where(bad[:, None], [1.0, 0.0, 0.0], e1 / np.where(l1 > 0, l1, 1.0))
+    b2 = np.cross(n, b1)
+    return np.stack([b1, b2], axis=-1), n
+
+
+def in_plane_determinant(gradients: np.ndarray, basis: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``det(B^T G B)``, ``(..., m)``: negative where G folds the triangle against its rest normal."""
+    p = np.swapaxes(basis, -1, -2) @ gradients @ basis
+    return p[..., 0, 0] * p[..., 1, 1] - p[..., 0, 1] * p[..., 1, 0]
+
+
+def project_orientation(gradients: np.ndarray, basis: np.ndarray, normal: np.ndarray,
+                        margin: np.ndarray) -> np.ndarray:
+    """Closest gradients whose in-plane map keeps orientation with a margin.
+
+    Parameters
+    ----------
+    gradients : (N, 3, 3)
+    basis : (N, 3, 2), normal : (N, 3)
+        Rest tangent frames of the triangles (``tangent_frames``).
+    margin : (N,) in [0, 1]
+        Smallest signed singular value of the in-plane map as a fraction of the
+        largest (0: only unfold; 1: in-plane similarity).
+
+    Returns
+    -------
+    (N, 3, 3) with the in-plane part changed only where the margin is violated.
+    """
+    m_in = gradients @ basis                                   # (N, 3, 2)
+    bt = np.swapaxes(basis, -1, -2)
+    p = bt @ m_in                                              # (N, 2, 2)
+    u, s, vt = np.linalg.svd(p)
+    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+    d = np.where(d == 0, 1.0, d)
+    u[:, :, 1] *= d[:, None]                                   # now U, V^T rotations
+    signed = s[:, 1] * d
+    floor = margin * s[:, 0]
+    change = signed < floor
+    new2 = np.where(change, floor, signed)
+    p_new = (u * np.stack([s[:, 0], new2], axis=-1)[:, None, :]) @ vt
+    delta = basis @ (p_new - p) @ bt                           # in-plane change, (N, 3, 3)
+    out = gradients + np.where(change[:, None, None], delta, 0.0)
+    return out
+
+
+def _triangle_neighbours(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
+    """Triangles sharing a vertex, ``(m, m)`` 0/1 (diagonal included)."""
+    m = len(triangles)
+    inc = sp.csr_matrix((np.ones(3 * m), (triangles.ravel(), np.repeat(np.arange(m), 3))),
+                        shape=(point_count, m))
+    adj = (inc.T @ inc).tocsr()
+    adj.data[:] = 1.0
+    return adj
+
+
+def _spread(level: np.ndarray, neighbours: sp.csr_matrix, rings: int) -> np.ndarray:
+    """Per-triangle level field ``(k, m)`` float: max over rings of level * (1 - r/(rings+1))."""
+    out = level.astype(np.float64)
+    front = out.copy()
+    for r in range(1, rings + 1):
+        # max over neighbours of the (ring-0) level, one ring further each time
+        front = _neighbour_max(front, neighbours)
+        out = np.maximum(out, front * (1.0 - r / (rings + 1.0)))
+    return out
+
+
+def _neighbour_max(values: np.ndarray, neighbours: sp.csr_matrix) -> np.ndarray:
+    rows = np.repeat(np.arange(neighbours.shape[0]), np.diff(neighbours.indptr))
+    out = np.zeros_like(values)
+    for e in range(len(values)):                      # over shapes, not triangles
+        np.maximum.at(out[e], rows, values[e][neighbours.indices])
+    return out
+
+
+def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np.ndarray:
+    """Repaired target gradients for a fractional level field (linear between LEVELS)."""
+    table = np.asarray(LEVELS)
+    lo = np.clip(np.floor(level_field).astype(np.int64), 0, len(table) - 1)
+    hi = np.clip(lo + 1, 0, len(table) - 1)
+    t = np.clip(level_field - lo, 0.0, 1.0)
+    params = table[lo] * (1 - t)[..., None] + table[hi] * t[..., None]   # (k, m, 2)
+    out = original.copy()
+    touched = level_field > 0
+    if not touched.any():
+        return out
+    e_idx, j_idx = np.nonzero(touched)
+    margin, pull = params[e_idx, j_idx, 0], params[e_idx, j_idx, 1]
+    g = (1 - pull)[:, None, None] * original[e_idx, j_idx] + pull[:, None, None] * np.eye(3)
+    out[e_idx, j_idx] = project_orientation(g, basis[j_idx], normal[j_idx], margin)
+    return out
+
+
+def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_points: np.ndarray,
+                 triangles: np.ndarray, live: np.ndarray | None = None, rings: int = DEFAULT_RINGS,
+                 rounds: int = DEFAULT_ROUNDS, patience: int = DEFAULT_PATIENCE):
+    """Repair the flipped triangles of solved shapes in the gradient domain.
+
+    Parameters
+    ----------
+    solve : callable
+        ``solve(gradients (k', m, 3, 3), index (k',) int) -> offsets (k', n, 3)``: the
+        same solve (translation fix, fades) that produced ``offsets`` for those shapes.
+    target_gradients : (k, m, 3, 3)
+        The target gradients ``offsets`` were solved from.
+    offsets : (k, n, 3)
+    rest_points : (n, 3), triangles : (m, 3)
+    live : (m,) bool, optional
+        Triangles that count (default: non-degenerate at rest).
+
+    Returns
+    -------
+    repaired : (k, n, 3)
+        ``offsets`` where a shape had no flip (the same array values), the
+        best repair elsewhere.
+    info : dict
+        ``flips_before`` (k,), ``flips_after`` (k,), ``repaired_triangles`` (k,)
+        triangles whose target gradient was changed in the kept round, ``rounds``.
+    """
+    from .evaluation import flipped_triangles
+    from .gradients import deformation_gradients, inverse_frames
+
+    rest_points = np.asarray(rest_points, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    offsets = np.asarray(offsets, dtype=np.float64)
+    k = len(offsets)
+    rest_cross = np.cross(rest_points[tri[:, 1]] - rest_points[tri[:, 0]],
+                          rest_points[tri[:, 2]] - rest_points[tri[:, 0]])
+    if live is None:
+        live = np.linalg.norm(rest_cross, axis=1) > 0
+    flips = flipped_triangles(rest_points, tri, offsets) & live
+    before = flips.sum(axis=1)
+    repaired = offsets.copy()
+    after = before.copy()
+    touched = np.zeros(k, dtype=np.int64)
+    info = {"flips_before": before, "flips_after": after, "repaired_triangles": touched, "rounds": 0}
+    todo = np.flatnonzero(before > 0)
+    if not todo.size:
+        return repaired, info
+    basis, normal = tangent_frames(rest_points, tri)
+    neighbours = _triangle_neighbours(tri, len(rest_points))
+    original = np.asarray(target_gradients, dtype=np.float64)[todo]
+    level = np.zeros((len(todo), len(tri)), dtype=np.int64)
+    current = flips[todo]
+    patch = np.zeros_like(current)
+    last = offsets[todo].copy()
+    inverse = inverse_frames(rest_points, tri, ~live)
+    best = before[todo].copy()
+    best_touched = np.zeros(len(todo), dtype=np.int64)
+    stall = np.zeros(len(todo), dtype=np.int64)
+    active = np.ones(len(todo), dtype=bool)
+    top = len(LEVELS) - 1
+    done = 0
+    for round_ in range(rounds):
+        if not active.any():
+            break
+        a = np.flatnonzero(active)
+        stuck = current[a] & (level[a] >= top)
+        level[a] = np.where(current[a], np.minimum(level[a] + 1, top), level[a])
+        if stuck.any():
+            # Still flipped at the top level: the patch around it grows one ring.
+            patch[a] = _neighbour_max((patch[a] | stuck).astype(np.float64), neighbours) > 0
+            level[a] = np.where(patch[a], top, level[a])
+        field = _spread(level[a], neighbours, rings)
+        grads = _targets(original[a], field, basis, normal)
+        if patch[a].any():
+            # Local step inside the patch: the closest unfolded map to the current solved one.
+            e_idx, j_idx = np.nonzero(patch[a])
+            q = deformation_gradients(inverse, rest_points[None] + last[a], tri)
+            grads[e_idx, j_idx] = project_orientation(q[e_idx, j_idx], basis[j_idx], normal[j_idx],
+                                                      np.full(len(j_idx), PATCH_MARGIN))
+        solved = solve(grads, todo[a])
+        last[a] = solved
+        now = flipped_triangles(rest_points, tri, solved) & live
+        count = now.sum(axis=1)
+        done = round_ + 1
+        better = count < best[a]
+        for i, local in enumerate(a):                    # over shapes, not triangles
+            if better[i]:
+                best[local] = count[i]
+                best_touched[local] = int((field[i] > 0).sum())
+                repaired[todo[local]] = solved[i]
+                stall[local] = 0
+            else:
+                stall[local] += 1
+            current[local] = now[i]
+            if count[i] == 0 or stall[local] >= patience:
+                active[local] = False
+    after[todo] = best
+    touched[todo] = best_touched
+    info["rounds"] = done
+    return repaired, info
+
