@@ -39,6 +39,7 @@ from usdfacekey.mesh import TriangleMesh, degenerate_triangles, triangle_cross  
 from usdfacekey.transfer import TransferSolver  # noqa: E402
 
 MOVING_MM = 0.1
+LAST_REPAIR: dict = {}
 
 
 def setup():
@@ -51,7 +52,7 @@ def setup():
 
 
 def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static", fade=True,
-                    repair_flips=0):
+                    repair_flips=0, engine_repair=True):
     """Plain deformation transfer of the named source shapes, ``(k, n_t, 3)`` target offsets.
 
     The translation is fixed against the carried source offsets on the
@@ -63,7 +64,9 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static"
     ``repair_flips`` > 0 (an experiment, not plain transfer): that many
     rounds of pulling the target gradients of flipped triangles and a
     growing ring around them halfway to the identity, then solving again.
-     ``fade`` applies ``Correspondence.fade_uncovered``.
+    ``fade`` applies ``Correspondence.fade_uncovered``. ``engine_repair``
+    applies the engine's flip repair (``usdfacekey.flips.repair_flips``, the
+    default of ``method.plain_transfer``) with this same solve.
     """
     offsets = np.stack([src.shapes[n] for n in names])
     grads = gradients_between(src.points, src.points[None] + offsets, smesh.triangles,
@@ -72,14 +75,19 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static"
     carried = corr.source_to_target_offsets(offsets)
     solver = solver or TransferSolver(tmesh.points, tmesh.triangles)
 
-    def solve(grads):
+    def solve(grads, index=slice(None)):
         weights = {"covered": corr.covered_vertices.astype(float), "resting": None,
-                   "static": corr.transfer_anchors(carried, solver.resting_vertices(grads))
+                   "static": corr.transfer_anchors(carried[index], solver.resting_vertices(grads))
                    if anchor == "static" else None}[anchor]
-        out = solver.solve(grads, reference_offsets=carried, anchor_weights=weights)
+        out = solver.solve(grads, reference_offsets=carried[index], anchor_weights=weights)
         return corr.fade_uncovered(out) if fade else out
 
     out = solve(target_grads)
+    if engine_repair:
+        from usdfacekey.flips import repair_flips as engine_repair_flips
+        out, info = engine_repair_flips(solve, target_grads, out, tmesh.points, tmesh.triangles,
+                                        ~degenerate_triangles(tmesh.points, tmesh.triangles))
+        LAST_REPAIR.update({k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in info.items()})
     if repair_flips:
         adjacency = _triangle_adjacency_matrix(tmesh.triangles)
         rest_cross = triangle_cross(tmesh.points, tmesh.triangles)
@@ -123,7 +131,10 @@ def main(argv=None):
     ap.add_argument("--no-fade", action="store_true", help="do not keep uncovered target vertices at rest")
     ap.add_argument("--repair-flips", type=int, default=0, metavar="ROUNDS",
                     help="experiment: rounds of relaxing flipped triangles' gradients towards the identity")
+    ap.add_argument("--no-flip-repair", action="store_true",
+                    help="plain transfer without the engine's flip repair (the published transfer)")
     args = ap.parse_args(argv)
+    repair = not args.no_flip_repair
     params = CorrespondenceParams()
     over = {}
     if args.fade_band is not None:
@@ -148,13 +159,15 @@ def main(argv=None):
     names = [n for n in tgt.shapes if n not in TRAINING and n in src.shapes]
     t1 = time.perf_counter()
     result = transfer_shapes(corr, src, smesh, tmesh, names, anchor=args.anchor, fade=not args.no_fade,
-                             repair_flips=args.repair_flips)
+                             repair_flips=args.repair_flips, engine_repair=repair)
+    repair_info = dict(LAST_REPAIR)
     transfer_seconds = time.perf_counter() - t1
     variants = {}
     solver = TransferSolver(tmesh.points, tmesh.triangles)
     for anchor in ("static", "resting", "covered"):
         for fade in (True, False):
-            r = transfer_shapes(corr, src, smesh, tmesh, names, solver, anchor=anchor, fade=fade)
+            r = transfer_shapes(corr, src, smesh, tmesh, names, solver, anchor=anchor, fade=fade,
+                                engine_repair=repair)
             e = np.linalg.norm(r - np.stack([tgt.shapes[n] for n in names]), axis=2) * mm
             variants[f"{anchor}{'+fade' if fade else ''}"] = float(np.sqrt((e ** 2).mean(axis=1)).mean())
     truth = np.stack([tgt.shapes[n] for n in names])
@@ -175,7 +188,8 @@ def main(argv=None):
     train = [n for n in TRAINING if n in src.shapes and n in tgt.shapes]
     train_flips = flipped(tgt.points, transfer_shapes(corr, src, smesh, tmesh, train, solver,
                                                       anchor=args.anchor, fade=not args.no_fade,
-                                                      repair_flips=args.repair_flips),
+                                                      repair_flips=args.repair_flips,
+                                                      engine_repair=repair),
                           tmesh.triangles)
     s = corr.stats
     print(f"correspondence: {corr_seconds:.2f} s   similarity scale {corr.similarity.scale:.5f}   "
@@ -185,7 +199,11 @@ def main(argv=None):
     print(f"coverage: {100 * coverage:.1f}% of non-rest target faces "
           f"({100 * s['coverage']:.1f}% of all target triangles)")
     print(f"transfer of {len(names)} shapes: {transfer_seconds:.2f} s   anchor={args.anchor} "
-          f"fade_uncovered={not args.no_fade} repair_flips={args.repair_flips}")
+          f"fade_uncovered={not args.no_fade} repair_flips={args.repair_flips} flip_repair={repair}")
+    if repair:
+        print(f"flip repair: {sum(repair_info['flips_before'])} flipped triangles before, "
+              f"{sum(repair_info['repaired_triangles'])} targets changed, {sum(repair_info['flips_after'])} left, "
+              f"{repair_info['rounds']} rounds")
     print("mean RMS by variant: " + ", ".join(f"{k} {v:.3f}" for k, v in variants.items()) + " mm")
     print("flips in the transferred training shapes (not scored): "
           + ", ".join(f"{n} {int(c)}" for n, c in zip(train, train_flips)))
@@ -204,7 +222,8 @@ def main(argv=None):
                "mean_moving_mm": round(mean["mean_moving"], 4), "leak_mm": round(mean["leak"], 4),
                "p95_mm": round(mean["p95"], 4), "flips": total_flips,
                "training_shape_flips": int(train_flips.sum()), "anchor": args.anchor,
-               "fade_uncovered": not args.no_fade, "repair_flips": args.repair_flips,
+               "fade_uncovered": not args.no_fade, "repair_flips": args.repair_flips, "flip_repair": repair,
+               "flips_before_repair": int(sum(repair_info.get("flips_before", [0]))),
                "rms_by_variant_mm": {k: round(v, 4) for k, v in variants.items()},
                "params": json.loads(params.to_json())}
     print(json.dumps(summary, sort_keys=True))

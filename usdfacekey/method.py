@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .gradients import deformation_gradients, inverse_frames
+from .flips import repair_flips as repair_flips_of
 from .guards import DEFAULT_CHANGE_FLOOR, change_gate, flip_guard
 from .mappings import PolarMappings, mappings_from_gradients
 from .mesh import degenerate_triangles
@@ -32,7 +33,7 @@ STYLES = ("none", "gain", "linear", "affine")
 #: Options that give the published method exactly (Sumner-style transfer, the
 #: paper's NNLS weights on hard regions, no learned style, no shrinkage).
 PUBLISHED_BLEND = {"style": "none", "weight_model": "auto", "soft_rings": 0, "blend_shrink": False,
-                   "change_floor": 0.0, "guard_flips": False}
+                   "change_floor": 0.0, "guard_flips": False, "repair_flips": False}
 ROTATION_BLENDS = ("slerp", "log")
 
 
@@ -83,13 +84,17 @@ def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
 
 
 def plain_transfer(solver: TransferSolver, source_points, source_triangles, source_offsets,
-                   correspondence=None, vertex_correspondence=None):
+                   correspondence=None, vertex_correspondence=None, repair_flips: bool = True):
     """Deformation transfer of every source expression onto the solver's mesh.
 
     The translation of each result follows the source's own offsets, carried
     to the target vertices (identity, or ``vertex_correspondence``), on the
     vertices that rest and have a correspondent (all vertices when nothing
     rests, e.g. a rigid motion of the whole source).
+
+    ``repair_flips`` (beyond the paper): shapes whose solve flips triangles are
+    repaired in the gradient domain (``flips.repair_flips``); shapes without
+    flips are untouched. False gives the published transfer exactly.
 
     Returns
     -------
@@ -114,11 +119,24 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         else:
             reference, anchors = None, None
     # Where the source rests the transfer rests too, at the source's own offsets there.
+    vertex_weights = anchors
     resting = solver.resting_vertices(carried)
-    anchors = resting if anchors is None else resting * anchors[None, :]
+    anchors = resting if vertex_weights is None else resting * vertex_weights[None, :]
     offsets = solver.solve(carried, reference_offsets=reference, anchor_weights=anchors)
-    return offsets, {"degenerate_source_triangles": int(degenerate.sum()),
-                     "degenerate_target_triangles": int(solver.degenerate.sum())}
+    guards = {"degenerate_source_triangles": int(degenerate.sum()),
+              "degenerate_target_triangles": int(solver.degenerate.sum())}
+    if repair_flips:
+        def solve(grads, index):
+            ref = None if reference is None else reference[index]
+            anc = solver.resting_vertices(grads)
+            anc = anc if vertex_weights is None else anc * vertex_weights[None, :]
+            return solver.solve(grads, reference_offsets=ref, anchor_weights=anc)
+        offsets, info = repair_flips_of(solve, carried, offsets, solver.rest_points, solver.triangles,
+                                        ~solver.degenerate)
+        guards["flips_before_repair"] = int(info["flips_before"].sum())
+        guards["flip_repaired_triangles"] = int(info["repaired_triangles"].sum())
+        guards["flips_remaining"] = int(info["flips_after"].sum())
+    return offsets, guards
 
 
 def generate_shapes(target_points, target_triangles, source_points, source_triangles,
@@ -131,7 +149,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                     style_options: Mapping | None = None, weight_model: str = "auto-r2",
                     weight_bound: str = "clip", soft_rings: int = 2,
                     source_triangle_regions=None, blend_shrink: bool = True,
-                    change_floor: float = DEFAULT_CHANGE_FLOOR, guard_flips: bool = True) -> MethodResult:
+                    change_floor: float = DEFAULT_CHANGE_FLOOR, guard_flips: bool = True,
+                    repair_flips: bool = True) -> MethodResult:
     """Plain transfer and mapped key shapes of every source expression.
 
     Parameters
@@ -183,6 +202,9 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     guard_flips : bool
         Blend generated shapes back toward their plain transfer around triangles
         they flip and the transfer does not (``guards.flip_guard``).
+    repair_flips : bool
+        Repair the triangles the plain transfer flips (``flips.repair_flips``);
+        everything else builds on the repaired transfer. False: published transfer.
     """
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
@@ -216,7 +238,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     if solver is None:
         solver = TransferSolver(target_points, target_triangles)
     transfer, guards = plain_transfer(solver, source_points, source_triangles, source_offsets,
-                                      correspondence, vertex_correspondence)
+                                      correspondence, vertex_correspondence, repair_flips=repair_flips)
     training_names = [name for name in names if name in training_offsets]
     training_index = [names.index(name) for name in training_names]
     artist = np.stack([np.asarray(training_offsets[name], dtype=np.float64) for name in training_names]) \

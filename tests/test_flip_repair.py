@@ -1,0 +1,73 @@
+"""Flip repair of transferred shapes (usdfacekey.flips, method.plain_transfer)."""
+
+import numpy as np
+
+from synthetic import bump_offsets, grid_patch
+from usdfacekey.evaluation import flipped_triangles
+from usdfacekey.flips import project_orientation, tangent_frames, in_plane_determinant
+from usdfacekey.method import PUBLISHED_BLEND, generate_shapes, plain_transfer
+from usdfacekey.mesh import TriangleMesh
+from usdfacekey.transfer import TransferSolver
+
+
+def _case():
+    points, counts, indices = grid_patch(12, 14, quads=False)
+    mesh = TriangleMesh.from_polygons(points, counts, indices)
+    fold = bump_offsets(points, (0.0, 0.0, 0.3), 0.6, (0.6, 0.0, 0.0))      # pushes a patch through itself
+    calm = bump_offsets(points, (0.5, 0.4, 0.0), 0.5, (0.0, 0.0, 0.15))
+    lift = bump_offsets(points, (-0.5, -0.4, 0.0), 0.5, (0.05, 0.0, 0.1))
+    return points, mesh.triangles, np.stack([fold, calm, lift])
+
+
+def test_projection_unfolds_and_keeps_good_maps():
+    points, tri, _ = _case()
+    basis, normal = tangent_frames(points, tri)
+    g = np.broadcast_to(np.diag([-0.5, 1.0, 1.0]), (len(tri), 3, 3)).copy()
+    g = basis @ np.diag([-0.5, 1.0]) @ np.swapaxes(basis, 1, 2) + normal[:, :, None] * normal[:, None, :]
+    assert np.all(in_plane_determinant(g, basis, normal) < 0)
+    p = project_orientation(g, basis, normal, np.full(len(tri), 0.1))
+    assert np.all(in_plane_determinant(p, basis, normal) > 0)
+    good = np.broadcast_to(np.eye(3), (len(tri), 3, 3)).copy()
+    assert np.array_equal(project_orientation(good, basis, normal, np.full(len(tri), 0.5)), good)
+
+
+def test_folded_shape_is_repaired_and_others_are_bit_identical():
+    points, tri, offsets = _case()
+    solver = TransferSolver(points, tri)
+    plain, _ = plain_transfer(solver, points, tri, offsets, repair_flips=False)
+    flips = flipped_triangles(points, tri, plain).sum(axis=1)
+    assert flips[0] > 0 and flips[1] == 0 and flips[2] == 0
+    repaired, guards = plain_transfer(solver, points, tri, offsets)
+    assert flipped_triangles(points, tri, repaired).sum() == 0
+    assert guards["flips_before_repair"] == flips.sum() and guards["flips_remaining"] == 0
+    assert guards["flip_repaired_triangles"] > 0
+    assert np.array_equal(repaired[1:], plain[1:])
+    # the repair changes the folded shape only locally
+    assert np.linalg.norm(repaired[0] - plain[0], axis=1).max() < 1.0
+
+
+def test_repair_off_is_the_old_transfer():
+    points, tri, offsets = _case()
+    solver = TransferSolver(points, tri)
+    off, guards = plain_transfer(solver, points, tri, offsets, repair_flips=False)
+    assert "flips_remaining" not in guards
+    # old transfer = one solve of the carried gradients with resting anchors
+    from usdfacekey.method import source_gradients
+    grads, _ = source_gradients(points, tri, offsets)
+    old = solver.solve(grads, reference_offsets=offsets, anchor_weights=solver.resting_vertices(grads))
+    assert np.array_equal(off, old)
+    res = generate_shapes(points, tri, points, tri, offsets, ["fold", "calm", "lift"], {"calm": offsets[1]},
+                          method="transfer", **{k: v for k, v in PUBLISHED_BLEND.items()
+                                                if k in ("repair_flips",)})
+    assert np.array_equal(res.transfer, old)
+
+
+def test_training_shapes_stay_exact_with_repair():
+    points, tri, offsets = _case()
+    names = ["fold", "calm", "lift"]
+    train = {"fold": offsets[0] * 0.5, "calm": offsets[1]}
+    res = generate_shapes(points, tri, points, tri, offsets, names, train)
+    assert np.array_equal(res.offsets[0], train["fold"])
+    assert np.array_equal(res.offsets[1], train["calm"])
+    assert flipped_triangles(points, tri, res.transfer).sum() == 0
+    assert res.guards["flips_remaining"] == 0
