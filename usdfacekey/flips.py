@@ -54,6 +54,9 @@ LEVELS = ((0.0, 0.0), (0.1, 0.0), (0.25, 0.0), (0.5, 0.0), (0.5, 0.25), (0.5, 0.
 #: In-plane margin of the local step inside the patch around persistent flips.
 PATCH_MARGIN = 0.25
 DEFAULT_RINGS = 2
+#: Shapes flipping more than this share of the live triangles are not folds (e.g. a rigid
+#: rotation beyond 90 degrees, where "against the neutral" is meaningless): not repaired.
+MAX_FLIPPED_FRACTION = 0.5
 DEFAULT_ROUNDS = 30
 DEFAULT_PATIENCE = 30
 
@@ -206,7 +209,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     after = before.copy()
     touched = np.zeros(k, dtype=np.int64)
     info = {"flips_before": before, "flips_after": after, "repaired_triangles": touched, "rounds": 0}
-    todo = np.flatnonzero(before > 0)
+    # A shape that turns most of the surface over is a large rotation, not a fold: left alone.
+    todo = np.flatnonzero((before > 0) & (before <= MAX_FLIPPED_FRACTION * live.sum()))
     if not todo.size:
         return repaired, info
     basis, normal = tangent_frames(rest_points, tri)
