@@ -34,16 +34,28 @@ def test_projection_unfolds_and_keeps_good_maps():
 def test_folded_shape_is_repaired_and_others_are_bit_identical():
     points, tri, offsets = _case()
     solver = TransferSolver(points, tri)
-    plain, _ = plain_transfer(solver, points, tri, offsets, repair_flips=False)
+    # An explicit correspondence: the different-topology policy, where every flip is repaired.
+    identity = np.arange(len(tri))
+    plain, _ = plain_transfer(solver, points, tri, offsets, identity, repair_flips=False)
     flips = flipped_triangles(points, tri, plain).sum(axis=1)
     assert flips[0] > 0 and flips[1] == 0 and flips[2] == 0
-    repaired, guards = plain_transfer(solver, points, tri, offsets)
+    repaired, guards = plain_transfer(solver, points, tri, offsets, identity)
     assert flipped_triangles(points, tri, repaired).sum() == 0
     assert guards["flips_before_repair"] == flips.sum() and guards["flips_remaining"] == 0
     assert guards["flip_repaired_triangles"] > 0
     assert np.array_equal(repaired[1:], plain[1:])
     # the repair changes the folded shape only locally
     assert np.linalg.norm(repaired[0] - plain[0], axis=1).max() < 1.0
+
+
+def test_same_mesh_source_folds_are_reproduced():
+    """On the source's own topology a fold of the source shape is meant: it is kept."""
+    points, tri, offsets = _case()
+    solver = TransferSolver(points, tri)
+    kept, guards = plain_transfer(solver, points, tri, offsets)
+    diag = np.linalg.norm(np.ptp(points, axis=0))
+    assert np.abs(kept - offsets).max() < 1e-8 * diag
+    assert guards["flips_before_repair"] == 0 and guards["flips_remaining"] == 0
 
 
 def test_repair_off_is_the_old_transfer():
@@ -69,5 +81,6 @@ def test_training_shapes_stay_exact_with_repair():
     res = generate_shapes(points, tri, points, tri, offsets, names, train)
     assert np.array_equal(res.offsets[0], train["fold"])
     assert np.array_equal(res.offsets[1], train["calm"])
-    assert flipped_triangles(points, tri, res.transfer).sum() == 0
+    # Same mesh: the source's own fold is reproduced, nothing else flips.
+    assert np.array_equal(flipped_triangles(points, tri, res.transfer), flipped_triangles(points, tri, offsets))
     assert res.guards["flips_remaining"] == 0

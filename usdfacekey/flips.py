@@ -48,6 +48,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .mesh import triangle_cross
+
 #: (margin, pull toward the rest) per repair level; level 0 = untouched.
 LEVELS = ((0.0, 0.0), (0.1, 0.0), (0.25, 0.0), (0.5, 0.0), (0.5, 0.25), (0.5, 0.5), (0.5, 0.75),
           (1.0, 1.0))
@@ -166,8 +168,32 @@ def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np
     return out
 
 
+def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Triangles whose normal opposes the neutral's once the shape's overall rotation is removed.
+
+    ``offsets`` is ``(k, n, 3)``; returns ``(k, m) bool``. The best-fitting
+    rotation of each whole shape (Kabsch) turns the neutral's normals first, so
+    a rigid turn of the head folds nothing while a lip rolled inside out does.
+    For facial expressions the rotation is close to the identity and this is
+    the "normal reversed against the neutral" count.
+    """
+    rest = np.asarray(rest_points, dtype=np.float64)
+    deformed = rest[None] + np.asarray(offsets, dtype=np.float64)
+    centred_rest = rest - rest.mean(axis=0)
+    centred = deformed - deformed.mean(axis=1, keepdims=True)
+    u, _, vt = np.linalg.svd(np.einsum("ni,knj->kij", centred_rest, centred))   # (k, 3, 3)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
+    vt[:, 2, :] *= d[:, None]
+    rotation = np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)                   # deformed ~ R rest
+    rest_normals = triangle_cross(rest, triangles)
+    turned = np.einsum("kij,mj->kmi", rotation, rest_normals)
+    return (np.einsum("kmi,kmi->km", triangle_cross(deformed, triangles), turned) < 0) & \
+        (np.linalg.norm(rest_normals, axis=1) > 0)
+
+
 def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_points: np.ndarray,
-                 triangles: np.ndarray, live: np.ndarray | None = None, rings: int = DEFAULT_RINGS,
+                 triangles: np.ndarray, live: np.ndarray | None = None,
+                 accepted: np.ndarray | None = None, rings: int = DEFAULT_RINGS,
                  rounds: int = DEFAULT_ROUNDS, patience: int = DEFAULT_PATIENCE):
     """Repair the flipped triangles of solved shapes in the gradient domain.
 
@@ -182,6 +208,9 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     rest_points : (n, 3), triangles : (m, 3)
     live : (m,) bool, optional
         Triangles that count (default: non-degenerate at rest).
+    accepted : (k, m) bool, optional
+        Flips that are meant and must stay, e.g. where a same-mesh source
+        folds that very triangle itself (lips pressed together).
 
     Returns
     -------
@@ -192,7 +221,6 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         ``flips_before`` (k,), ``flips_after`` (k,), ``repaired_triangles`` (k,)
         triangles whose target gradient was changed in the kept round, ``rounds``.
     """
-    from .evaluation import flipped_triangles
     from .gradients import deformation_gradients, inverse_frames
 
     rest_points = np.asarray(rest_points, dtype=np.float64)
@@ -203,7 +231,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
                           rest_points[tri[:, 2]] - rest_points[tri[:, 0]])
     if live is None:
         live = np.linalg.norm(rest_cross, axis=1) > 0
-    flips = flipped_triangles(rest_points, tri, offsets) & live
+    wanted = live if accepted is None else live & ~np.asarray(accepted, dtype=bool)
+    flips = folded_triangles(rest_points, tri, offsets) & wanted
     before = flips.sum(axis=1)
     repaired = offsets.copy()
     after = before.copy()
@@ -247,7 +276,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
                                                       np.full(len(j_idx), PATCH_MARGIN))
         solved = solve(grads, todo[a])
         last[a] = solved
-        now = flipped_triangles(rest_points, tri, solved) & live
+        now = folded_triangles(rest_points, tri, solved) & (wanted[todo[a]] if wanted.ndim == 2 else wanted)
         count = now.sum(axis=1)
         done = round_ + 1
         better = count < best[a]

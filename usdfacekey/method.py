@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .gradients import deformation_gradients, inverse_frames
-from .flips import repair_flips as repair_flips_of
+from .flips import folded_triangles, repair_flips as repair_flips_of
 from .guards import DEFAULT_CHANGE_FLOOR, change_gate, flip_guard
 from .mappings import PolarMappings, mappings_from_gradients
 from .mesh import degenerate_triangles
@@ -84,7 +84,8 @@ def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
 
 
 def plain_transfer(solver: TransferSolver, source_points, source_triangles, source_offsets,
-                   correspondence=None, vertex_correspondence=None, repair_flips: bool = True):
+                   correspondence=None, vertex_correspondence=None, repair_flips: bool = True,
+                   counted=None):
     """Deformation transfer of every source expression onto the solver's mesh.
 
     The translation of each result follows the source's own offsets, carried
@@ -95,6 +96,8 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     ``repair_flips`` (beyond the paper): shapes whose solve flips triangles are
     repaired in the gradient domain (``flips.repair_flips``); shapes without
     flips are untouched. False gives the published transfer exactly.
+    ``counted`` (k,) bool: the expressions the flip guards count (default all;
+    ``generate_shapes`` counts the generated ones, not the training samples).
 
     Returns
     -------
@@ -131,11 +134,17 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             anc = solver.resting_vertices(grads)
             anc = anc if vertex_weights is None else anc * vertex_weights[None, :]
             return solver.solve(grads, reference_offsets=ref, anchor_weights=anc)
+        # On the source's own mesh a fold of the source's shape is the artist's (lips
+        # pressed together): it is reproduced, not repaired. Across topologies the
+        # source's folds have no counterpart and every flip is repaired.
+        accepted = folded_triangles(source_points, source_triangles, source_offsets) \
+            if correspondence is None else None
         offsets, info = repair_flips_of(solve, carried, offsets, solver.rest_points, solver.triangles,
-                                        ~solver.degenerate)
-        guards["flips_before_repair"] = int(info["flips_before"].sum())
-        guards["flip_repaired_triangles"] = int(info["repaired_triangles"].sum())
-        guards["flips_remaining"] = int(info["flips_after"].sum())
+                                        ~solver.degenerate, accepted)
+        counted = slice(None) if counted is None else np.asarray(counted, dtype=bool)
+        guards["flips_before_repair"] = int(info["flips_before"][counted].sum())
+        guards["flip_repaired_triangles"] = int(info["repaired_triangles"][counted].sum())
+        guards["flips_remaining"] = int(info["flips_after"][counted].sum())
     return offsets, guards
 
 
@@ -238,7 +247,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     if solver is None:
         solver = TransferSolver(target_points, target_triangles)
     transfer, guards = plain_transfer(solver, source_points, source_triangles, source_offsets,
-                                      correspondence, vertex_correspondence, repair_flips=repair_flips)
+                                      correspondence, vertex_correspondence, repair_flips=repair_flips,
+                                      counted=[name not in training_offsets for name in names])
     training_names = [name for name in names if name in training_offsets]
     training_index = [names.index(name) for name in training_names]
     artist = np.stack([np.asarray(training_offsets[name], dtype=np.float64) for name in training_names]) \

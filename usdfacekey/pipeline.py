@@ -161,7 +161,8 @@ BYTES_PER_EXPRESSION_TRIANGLE = 10 * 9 * 8
 #: over the target mesh or the training samples) are the same in every batch.
 #: Guards that count generated shapes (or their triangles): summed over batches.
 #: The others describe the target or the training samples, the same in every batch.
-SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard")
+SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard",
+                 "flips_before_repair", "flip_repaired_triangles", "flips_remaining")
 
 
 def _expressions_of(src, name):
