@@ -1,7 +1,7 @@
 """The ``usdfacekey`` command.
 
     usdfacekey generate SOURCE TARGET -o OUT [--method mapped|transfer] [--weights auto|W.json]
-                        [--markers M.json] [--region-primvar NAME] [--mesh PRIMPATH]
+                        [--markers M.json] [--no-cache] [--region-primvar NAME] [--mesh PRIMPATH]
                         [--source-mesh PRIMPATH] [--shapes A,B,...] [--json] [--debug]
     usdfacekey inspect FILE [--source SOURCE] [--json]
     usdfacekey cat FILE [--flatten]
@@ -54,7 +54,11 @@ def _parser():
                         "deformation transfer")
     g.add_argument("--weights", default="auto", metavar="auto|WEIGHTS.json",
                    help="region weights: automatic, or {shape: {region: {training: weight}}}")
-    g.add_argument("--markers", metavar="MARKERS.json", help="landmark pairs (different topology)")
+    g.add_argument("--markers", metavar="MARKERS.json",
+                   help="landmark pairs (different topology; default: facekey:marker* on the "
+                        "target mesh)")
+    g.add_argument("--no-cache", action="store_true",
+                   help="compute the correspondence afresh and write no OUT.facekey-corr.npz")
     g.add_argument("--region-primvar", metavar="NAME",
                    help="target's region primvar / GeomSubset family (default faceRegion)")
     g.add_argument("--mesh", metavar="PRIMPATH", help="target face mesh, if it has several")
@@ -95,7 +99,7 @@ def _cmd_generate(args):
                            weights=args.weights, markers=args.markers,
                            region_primvar=args.region_primvar, target_mesh=args.mesh,
                            source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag,
-                           progress=_progress)
+                           progress=_progress, cache=not args.no_cache)
     s = result.summary
     _progress(f"wrote {args.output}")
     if args.json:
@@ -127,6 +131,7 @@ def _describe(path, source=None, mesh=None, region_primvar=None):
                    for s in char.shapes],
         "regions": char.region_face_counts(), "region_source": char.region_source,
         "animation": char.animation_path,
+        "markers": None if char.markers is None else len(char.markers.source_indices),
         "generated_by_usdfacekey": PROVENANCE_KEY in dict(char.stage.GetRootLayer().customLayerData),
         "warnings": [str(w) for w in diag.warnings],
     }
@@ -180,7 +185,10 @@ def _cmd_inspect(args):
         if plan["target_only"]:
             print(f"    leave alone {len(plan['target_only'])}: {', '.join(plan['target_only'])}")
         if not plan["same_topology"]:
-            print("    topologies differ: --markers is needed")
+            print("    topologies differ: markers are needed (--markers, or facekey:marker* "
+                  "authored on the target mesh: " + (f"{info['markers']} present)"
+                                                     if info["markers"] is not None
+                                                     else "absent)"))
         if plan["unit_scale"] != 1:
             print(f"    scale the source by {plan['unit_scale']:g} into the target's units")
     else:

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import __version__
 from .errors import Diagnostics, UsdFaceKeyError
-from .usdio.read import Character, file_sha256, read_character
+from .usdio.read import Character, MarkerPairs, file_sha256, read_character
 from .usdio.write import (GeneratedShape, author_layer, check_output_path, relative_asset_path,
                           save_layer)
 
@@ -108,15 +108,25 @@ def load_weights(path, shapes, regions, training):
 
 
 def load_markers(path):
-    """Read MARKERS.json (format of ``markers_ict_makehuman.json``) -> ``(k, 2) int`` [source, target]."""
+    """Read MARKERS.json (format of ``markers_ict_makehuman.json``) -> ``MarkerPairs``."""
     data = load_json(path, "markers")
     try:
-        pairs = np.array([[int(m["source"]), int(m["target"])] for m in data["markers"]],
-                         dtype=np.int64).reshape(-1, 2)
-    except (KeyError, TypeError, ValueError):
-        raise UsdFaceKeyError('markers must be {"markers": [{"name", "source", "target"}, ...]}',
-                              file=path, code="markers") from None
-    return pairs
+        entries = data["markers"]
+        if not isinstance(entries, list):
+            raise TypeError
+        src = np.array([_marker_index(m["source"]) for m in entries], dtype=np.int64)
+        dst = np.array([_marker_index(m["target"]) for m in entries], dtype=np.int64)
+        names = tuple(str(m.get("name", f"marker{i}")) for i, m in enumerate(entries))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise UsdFaceKeyError('markers must be {"markers": [{"name", "source", "target"}, ...]} '
+                              'with integer point indices', file=path, code="markers") from None
+    return MarkerPairs(src, dst, names, os.fspath(path), None)
+
+
+def _marker_index(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+        raise ValueError(value)
+    return int(value)
 
 
 def same_topology(a: Character, b: Character) -> bool:
@@ -126,25 +136,120 @@ def same_topology(a: Character, b: Character) -> bool:
 
 
 # --- different-topology hook ------------------------------------------------------------
-def _correspondence_for(source_char: Character, target_char: Character, markers):
+#: Suffix of the correspondence cache written next to the output (``OUT.facekey-corr.npz``).
+CACHE_SUFFIX = ".facekey-corr.npz"
+
+
+def correspondence_cache_path(output_path):
+    """``keys.usdc`` -> ``keys.facekey-corr.npz`` (shared by .usda/.usdc outputs of one name)."""
+    return os.path.splitext(os.fspath(output_path))[0] + CACHE_SUFFIX
+
+
+def _load_cached(path, key):
+    from .correspondence import Correspondence
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "key" not in z.files or str(z["key"]) != key:
+                return None
+            return Correspondence.from_arrays({k: z[k] for k in z.files})
+    except Exception:   # unreadable, truncated or foreign: recompute (it is only a cache)
+        return None
+
+
+def _save_cache(path, corr):
+    import tempfile
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".npz", dir=folder)
+    os.close(fd)
+    try:
+        np.savez(tmp, **corr.to_arrays())
+        os.replace(tmp, path)
+    except OSError:
+        return False
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return True
+
+
+def _correspondence_for(source_char: Character, target_char: Character, markers,
+                        cache_path=None, say=None):
     """Triangle/vertex correspondence between source and target (the different-topology hook).
 
-    Returns ``{"correspondence": ..., "vertex_correspondence": ...}`` as the
-    engine takes them (None = identity). Same topology: identity. Different
-    topology: needs markers and ``usdfacekey.correspondence`` (branch
-    ``corr``); until it lands this is a clear error.
+    Parameters
+    ----------
+    markers : MarkerPairs or None
+        From --markers, else those authored on the target mesh (FaceKeySettingsAPI).
+    cache_path : str, optional
+        Sidecar ``.npz`` to reuse (when its content key matches) and refresh.
+
+    Returns
+    -------
+    dict with ``correspondence`` / ``vertex_correspondence`` as the engine
+    takes them (None = identity), ``corr`` (a ``Correspondence`` or None),
+    ``cached`` (bool) and ``seconds``.
     """
+    say = say or (lambda msg: None)
+    identity = {"correspondence": None, "vertex_correspondence": None, "corr": None,
+                "cached": False, "seconds": 0.0}
     if same_topology(source_char, target_char):
-        return {"correspondence": None, "vertex_correspondence": None}
+        return identity
     if markers is None:
         raise UsdFaceKeyError(
             f"topologies differ (source {source_char.point_count} points / "
             f"{source_char.face_count} faces, target {target_char.point_count} points / "
-            f"{target_char.face_count} faces); pass --markers (different-topology support)",
+            f"{target_char.face_count} faces); pass --markers MARKERS.json or author "
+            f"facekey:markerSourceIndices/markerTargetIndices on the target mesh",
             file=target_char.file, prim_path=target_char.mesh_path, code="topology")
-    raise UsdFaceKeyError("topologies differ and different-topology support "
-                          "(usdfacekey.correspondence) is not available in this build",
-                          file=target_char.file, prim_path=target_char.mesh_path, code="topology")
+    from .correspondence import (CorrespondenceError, CorrespondenceParams, Correspondence,
+                                 Markers, compute_correspondence, content_key)
+    t0 = time.perf_counter()
+    where = {"file": markers.file or target_char.file,
+             "prim_path": markers.prim_path or target_char.mesh_path}
+    try:
+        m = Markers(markers.source_indices, markers.target_indices, markers.names)
+        params = CorrespondenceParams()
+        src_pts, src_tris = source_char.points, source_char.mesh.triangles
+        tgt_pts, tgt_tris = target_char.points, target_char.mesh.triangles
+        key = content_key(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
+        corr = _load_cached(cache_path, key) if cache_path and os.path.isfile(cache_path) else None
+        cached = corr is not None
+        if cached:
+            say(f"  correspondence: reused {os.path.basename(cache_path)}")
+        else:
+            say(f"computing the correspondence ({len(m)} markers)")
+            fresh = compute_correspondence(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
+            # Round-trip through the stored form, so that a fresh and a cached run use
+            # exactly the same arrays (byte-identical output either way).
+            corr = Correspondence.from_arrays(fresh.to_arrays())
+            if cache_path:
+                _save_cache(cache_path, fresh)
+    except CorrespondenceError as e:
+        raise UsdFaceKeyError(f"bad markers: {e}", code="markers", **where) from None
+    return {"correspondence": corr.triangles, "vertex_correspondence": corr.vertices,
+            "corr": corr, "cached": cached, "seconds": time.perf_counter() - t0}
+
+
+def _correspondence_summary(info, target_char, mm_per_unit, marker_origin):
+    corr = info["corr"]
+    if corr is None:
+        return {"kind": "identity"}
+    st = corr.stats
+    face_covered = np.zeros(target_char.face_count, dtype=bool)
+    np.logical_or.at(face_covered, target_char.mesh.triangle_face, corr.covered_triangles)
+    names = list(target_char.region_names)
+    non_rest = np.array([names[r] != "rest" for r in target_char.face_regions], dtype=bool)
+    return {"kind": "markers", "markers": marker_origin, "marker_count": int(st.get("markers_used", 0)),
+            "key": corr.key, "cached": bool(info["cached"]),
+            "seconds": round(info["seconds"], 3),
+            "compute_seconds": round(float(st.get("seconds", 0.0)), 3),
+            "coverage_triangles": round(float(st["coverage"]), 4),
+            "coverage_non_rest_faces": round(float(face_covered[non_rest].mean()), 4)
+            if non_rest.any() else None,
+            "fit_mean_mm": round(float(st["fit_mean"]) * mm_per_unit, 4),
+            "fit_p95_mm": round(float(st["fit_p95"]) * mm_per_unit, 4),
+            "marker_rms_mm": round(float(st["marker_rms"]) * mm_per_unit, 4),
+            "similarity_scale": float(corr.similarity.scale)}
 # -------------------------------------------------------------------------------------------
 
 
@@ -160,7 +265,8 @@ def _input_record(char_or_path, output_path, sha=None):
 
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
-        diagnostics=None, progress=None, engine=None) -> GenerateResult:
+        diagnostics=None, progress=None, engine=None, cache=True,
+        fade_uncovered=True) -> GenerateResult:
     """Read, generate, author; return the unsaved layer and a summary.
 
     Parameters
@@ -170,7 +276,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         Where the layer will be saved (anchors the relative sublayer path).
     method : "mapped" or "transfer"
     weights : "auto", a path to WEIGHTS.json, or a dict {shape: {region: {training: w}}}
-    markers : path to MARKERS.json, optional (different topology)
+    markers : path to MARKERS.json or ``MarkerPairs``, optional (different topology)
+        Default: the pairs authored on the target mesh (``facekey:marker*``), if any.
     region_primvar : str, optional
         Region primvar / GeomSubset family name on the target (default faceRegion).
     source_mesh, target_mesh : str, optional
@@ -181,6 +288,13 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     progress : callable(str), optional
     engine : callable, optional
         Replaces ``usdfacekey.method.generate_shapes`` (same signature).
+    cache : bool or path
+        Different topology: reuse / refresh the correspondence in a sidecar
+        file (True: ``OUT.facekey-corr.npz`` beside ``output_path``; a path:
+        that file; False: always compute, write nothing).
+    fade_uncovered : bool
+        Different topology: scale generated offsets by the correspondence's
+        ``vertex_fade`` so target parts the source lacks stay at rest.
     """
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
@@ -233,23 +347,44 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         weights = load_weights(weights_file, wanted, tgt.region_names, training)
     else:
         weights_file = None
-    marker_pairs = load_markers(markers) if markers else None
+    if isinstance(markers, MarkerPairs):
+        marker_pairs, marker_origin = markers, "api"
+    elif markers:
+        marker_pairs, marker_origin = load_markers(markers), "file"
+    elif tgt.markers is not None:
+        marker_pairs, marker_origin = tgt.markers, "usd"
+    else:
+        marker_pairs, marker_origin = None, None
+    if cache is True:
+        cache_path = correspondence_cache_path(output_path) if output_path else None
+    else:
+        cache_path = os.fspath(cache) if cache else None
 
     t1 = time.perf_counter()
-    corr = _correspondence_for(src, tgt, marker_pairs)
-    if marker_pairs is not None and corr["correspondence"] is None:
-        diag.warn("same topology: the markers are not needed and were ignored", markers,
-                  code="markers")
+    corr_info = _correspondence_for(src, tgt, marker_pairs, cache_path, say)
+    corr = corr_info["corr"]
+    if markers and corr is None:
+        diag.warn("same topology: the markers are not needed and were ignored",
+                  marker_pairs.file, code="markers")
     timings["correspond"] = time.perf_counter() - t1
 
-    # Units: express the source in the target's units.
-    scale = src.meters_per_unit / tgt.meters_per_unit
+    if corr is None:
+        # Units: express the source in the target's units.
+        scale = src.meters_per_unit / tgt.meters_per_unit
+        source_points = src.points * scale
+        to_target = lambda d: d * scale  # noqa: E731
+    else:
+        # The similarity fitted to the markers brings the source into the target's frame
+        # and units (no separate metersPerUnit scaling).
+        scale = float(corr.similarity.scale)
+        source_points = corr.similarity.apply(src.points)
+        to_target = corr.similarity.apply_offsets
 
     expressions, exp_offsets, train = [], [], {}
     for name in list(dict.fromkeys(training + wanted)):
         s = src.shape(name)
         expressions.append(name)
-        exp_offsets.append(s.offsets * scale)
+        exp_offsets.append(to_target(s.offsets))
         artist = {ib.name: ib for ib in tgt.shape(name).inbetweens} if name in target_names else {}
         if name in target_names:
             train[name] = tgt.shape(name).offsets
@@ -260,7 +395,7 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
                 continue
             key = f"{name}{INBETWEEN_SEPARATOR}{ib.name}"
             expressions.append(key)
-            exp_offsets.append(ib.offsets * scale)
+            exp_offsets.append(to_target(ib.offsets))
             if ib.name in artist:
                 train[key] = artist[ib.name].offsets
     exp_offsets = (np.stack(exp_offsets) if exp_offsets
@@ -273,16 +408,19 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     used_weights = {}
     if wanted:
         result = (engine or _default_engine())(
-            tgt.points, tgt.mesh.triangles, src.points * scale, src.mesh.triangles, exp_offsets,
+            tgt.points, tgt.mesh.triangles, source_points, src.mesh.triangles, exp_offsets,
             expressions, train, tgt.triangle_regions, list(tgt.region_names),
-            correspondence=corr["correspondence"],
-            vertex_correspondence=corr["vertex_correspondence"],
+            correspondence=corr_info["correspondence"],
+            vertex_correspondence=corr_info["vertex_correspondence"],
             weights=weights if isinstance(weights, dict) else "auto", method=method)
         index = {n: i for i, n in enumerate(result.names)}
         offsets = np.asarray(result.offsets, dtype=np.float64)
         if not np.all(np.isfinite(offsets)):
             raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
                                   prim_path=tgt.mesh_path, code="numerics")
+        if corr is not None and fade_uncovered:
+            # Target parts the source lacks (mouth bag, eye sockets, back of the head) rest.
+            offsets = corr.fade_uncovered(offsets)
         guards = {k: int(v) for k, v in dict(getattr(result, "guards", {}) or {}).items()}
         used_weights = dict(getattr(result, "weights", {}) or {})
         for name in wanted:
@@ -297,8 +435,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
               "target": _input_record(tgt, output_path, tgt.content_hash)}
     if weights_file:
         inputs["weights"] = _input_record(weights_file, output_path)
-    if markers:
-        inputs["markers"] = _input_record(markers, output_path)
+    if marker_origin == "file":
+        inputs["markers"] = _input_record(marker_pairs.file, output_path)
     provenance = {
         "tool": "usdfacekey", "version": __version__, "method": method,
         "weights": "file" if weights_file else ("authored" if isinstance(weights, dict) else "auto"),
@@ -309,6 +447,10 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         "generated": [g.name for g in generated],
         "training": list(training),
     }
+    if corr is not None:
+        provenance["correspondence"] = {"key": corr.key, "markers": marker_origin,
+                                        "markerCount": len(marker_pairs.source_indices),
+                                        "fadeUncovered": bool(fade_uncovered)}
     fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") \
         else "usda"
     layer = author_layer(tgt, generated, output_path, provenance, fmt)
@@ -325,6 +467,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         "units": {"source_meters_per_unit": src.meters_per_unit,
                   "target_meters_per_unit": tgt.meters_per_unit, "scale": scale},
         "guards": guards,
+        "correspondence": _correspondence_summary(corr_info, tgt, 1000.0 * tgt.meters_per_unit,
+                                                  marker_origin),
         "timings": {k: round(v, 3) for k, v in timings.items()},
         "warnings": len(diag.warnings),
         "warning_messages": [str(w) for w in diag.warnings],

@@ -113,6 +113,9 @@ class Character:
     region_source: str
     animation_path: str | None = None
     content_hash: str | None = None
+    #: Landmark pairs authored on the mesh (FaceKeySettingsAPI), or None:
+    #: ``MarkerPairs(source_indices, target_indices, names)``.
+    markers: "MarkerPairs | None" = None
 
     @property
     def point_count(self) -> int:
@@ -430,6 +433,46 @@ def _find_animation(mesh_prim):
     return None
 
 
+@dataclass
+class MarkerPairs:
+    """Landmark pairs authored in USD (``facekey:marker*`` of FaceKeySettingsAPI)."""
+
+    source_indices: np.ndarray     # (p,) int64, into the source mesh
+    target_indices: np.ndarray     # (p,) int64, into this mesh
+    names: tuple                   # p names (generated if not authored)
+    file: str | None = None
+    prim_path: str | None = None
+
+
+MARKER_ATTRS = ("facekey:markerSourceIndices", "facekey:markerTargetIndices", "facekey:markerNames")
+
+
+def _read_markers(prim, file, path):
+    """The mesh's authored marker pairs, or None when neither index array is authored."""
+    values = []
+    for name in MARKER_ATTRS:
+        attr = prim.GetAttribute(name)
+        values.append(_get(attr) if attr and attr.HasAuthoredValue() else None)
+    src, dst, names = values
+    if src is None and dst is None:
+        return None
+    if src is None or dst is None:
+        missing = MARKER_ATTRS[0] if src is None else MARKER_ATTRS[1]
+        raise UsdFaceKeyError(f"markers: {missing} is not authored (both index arrays are needed)",
+                              file, path, code="markers")
+    src = np.asarray(src, dtype=np.int64).ravel()
+    dst = np.asarray(dst, dtype=np.int64).ravel()
+    if src.size != dst.size:
+        raise UsdFaceKeyError(f"markers: {MARKER_ATTRS[0]} has {src.size} entries but "
+                              f"{MARKER_ATTRS[1]} has {dst.size}", file, path, code="markers")
+    names = tuple(str(n) for n in names) if names is not None and len(names) else \
+        tuple(f"marker{i}" for i in range(src.size))
+    if len(names) != src.size:
+        raise UsdFaceKeyError(f"markers: {MARKER_ATTRS[2]} has {len(names)} entries for "
+                              f"{src.size} markers", file, path, code="markers")
+    return MarkerPairs(src, dst, names, file, path)
+
+
 def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnostics=None,
                    role="input", read_regions=True) -> Character:
     """Read the face character of a USD file or stage.
@@ -505,4 +548,5 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
                      meters_per_unit=mpu, mesh=tri, shapes=shapes, region_names=list(names),
                      face_regions=np.asarray(regions, dtype=np.int64), region_source=source,
                      animation_path=_find_animation(prim),
-                     content_hash=file_sha256(file) if file and os.path.isfile(file) else None)
+                     content_hash=file_sha256(file) if file and os.path.isfile(file) else None,
+                     markers=_read_markers(prim, file, path))
