@@ -162,6 +162,9 @@ def _save_cache(path, corr):
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".npz", dir=folder)
     os.close(fd)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         np.savez(tmp, **corr.to_arrays())
         os.replace(tmp, path)
     except OSError:
