@@ -217,9 +217,7 @@ def _correspondence_for(source_char: Character, target_char: Character, markers,
         key = content_key(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
         corr = _load_cached(cache_path, key) if cache_path and os.path.isfile(cache_path) else None
         cached = corr is not None
-        if cached:
-            say(f"  correspondence: reused {os.path.basename(cache_path)}")
-        else:
+        if not cached:
             say(f"computing the correspondence ({len(m)} markers)")
             fresh = compute_correspondence(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
             # Round-trip through the stored form, so that a fresh and a cached run use
@@ -370,6 +368,12 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         diag.warn("same topology: the markers are not needed and were ignored",
                   marker_pairs.file, code="markers")
     timings["correspond"] = time.perf_counter() - t1
+    if corr is not None:
+        st = corr.stats
+        mm = 1000.0 * tgt.meters_per_unit
+        say(f"  correspondence ({'cached' if corr_info['cached'] else 'computed'}, "
+            f"{corr_info['seconds']:.1f} s): {100 * st['coverage']:.1f}% of target triangles covered, "
+            f"fit mean {st['fit_mean'] * mm:.3f} mm, p95 {st['fit_p95'] * mm:.3f} mm")
 
     if corr is None:
         # Units: express the source in the target's units.
