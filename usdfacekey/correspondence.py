@@ -290,6 +290,9 @@ class CorrespondenceParams:
     fade_band : float
         Width of the band beyond the covered region over which the nearest
         covered triangle's row is carried while fading to the identity.
+    rim_rings : int
+        Source triangles within this many vertex rings of a hole's rim
+        (not the outer border) take no part in the matching.
     vertex_fade_band : float
         Geodesic width over which ``Correspondence.vertex_fade`` falls from 1
         (covered vertices) to 0, so that target parts the source lacks
@@ -303,13 +306,14 @@ class CorrespondenceParams:
     smoothness_weight: float = 1.0
     identity_weight: float = 0.001
     closest_weights: tuple = (1.0, 17.1, 292.4, 5000.0)
-    updates_per_round: int = 1
+    updates_per_round: int = 2
     fit_max_distance: tuple = (3.0, 2.5, 2.0, 1.5)
     fit_min_cos: float = 0.0
-    match_max_distance: float = 1.0
+    match_max_distance: float = 0.5
     match_min_cos: float = 0.0
     fade_band: float = 3.0
-    vertex_fade_band: float = 2.0
+    rim_rings: int = 0
+    vertex_fade_band: float = 6.0
     candidates: int = 12
     robust_markers: bool = False
 
@@ -431,6 +435,7 @@ def deform_to_target(source_points: np.ndarray, source_triangles: np.ndarray,
         rhs[cp_vertices] += wc * cp_points
         k = (base_ff + sp.diags(diag[free])).tocsc()
         b = rhs[free] - base_fc @ x[fixed]
+        # Symmetric positive definite: SuperLU in symmetric mode with a fill-reducing ordering.
         lu = spla.splu(k, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
         out = x.copy()
@@ -549,6 +554,17 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     # Target -> source and source -> target, by closest points on the other surface.
     s_of_t, _, _, _ = src_q.query(t_cen, t_nrm, cap, params.match_min_cos)
     t_of_s, _, _, _ = tgt_q.query(s_cen, s_nrm, cap, params.match_min_cos)
+    bverts, loop = boundary_loops(stris, n_s)
+    if params.rim_rings > 0 and len(bverts) and loop.max() > 0:
+        near_rim = np.zeros(n_s, dtype=bool)
+        near_rim[bverts[loop > 0]] = True
+        incidence = sp.csr_matrix((np.ones(3 * m_s), (stris.ravel(), np.repeat(np.arange(m_s), 3))),
+                                  shape=(n_s, m_s))
+        for _ in range(params.rim_rings - 1):
+            near_rim |= np.asarray(incidence @ (incidence.T @ near_rim.astype(float))).ravel() > 0
+        rim_tri = near_rim[stris].any(axis=1)
+        s_of_t = np.where((s_of_t >= 0) & rim_tri[np.maximum(s_of_t, 0)], -1, s_of_t)
+        t_of_s = np.where(rim_tri, -1, t_of_s)
     a = np.flatnonzero(s_of_t >= 0)
     b = np.flatnonzero(t_of_s >= 0)
     rows = np.concatenate([a, t_of_s[b]])
@@ -563,7 +579,6 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     # the source lacks (mouth bag, sockets) and carrying the rim's strongly stretched gradients
     # into them distorts them; there the rows stay empty (and ``vertex_fade`` keeps them still).
     allowed = None
-    bverts, loop = boundary_loops(stris, n_s)
     if len(bverts) and loop.max() > 0:
         _, nearest = cKDTree(ds[bverts]).query(t_cen)
         allowed = loop[nearest] == 0
@@ -750,6 +765,32 @@ class Correspondence:
         out = np.asarray(self.vertices @ d.transpose(1, 0, 2).reshape(n_s, 3 * k))
         out = out.reshape(-1, k, 3).transpose(1, 0, 2)
         return out[0] if single else out
+
+    def transfer_anchors(self, carried_offsets: np.ndarray, resting: np.ndarray | None = None,
+                         static_fraction: float = 0.02) -> np.ndarray:
+        """Anchor weights ``(k, n_t)`` for ``TransferSolver.solve`` (translation fix).
+
+        Covered target vertices whose carried source offset is at most
+        ``static_fraction`` of that shape's largest carried offset (the parts
+        the source keeps still), together with ``resting`` (e.g.
+        ``solver.resting_vertices(target_gradients)``). Pinning the
+        translation where the source does not move keeps those parts at
+        rest in the target, instead of matching the mean motion of the
+        whole covered region.
+
+        Parameters
+        ----------
+        carried_offsets : (k, n_t, 3)
+            From ``source_to_target_offsets``.
+        resting : (k, n_t) bool, optional
+        """
+        c = np.asarray(carried_offsets, dtype=np.float64)
+        length = np.linalg.norm(c, axis=-1)
+        limit = static_fraction * length.max(axis=-1, keepdims=True)
+        weights = (self.covered_vertices & (length <= limit)).astype(np.float64)
+        if resting is not None:
+            weights = np.maximum(weights, np.asarray(resting, dtype=np.float64))
+        return weights
 
     def fade_uncovered(self, offsets: np.ndarray) -> np.ndarray:
         """Target offsets ``(k, n_t, 3)`` times ``vertex_fade``.
