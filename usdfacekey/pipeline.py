@@ -231,6 +231,38 @@ def _correspondence_for(source_char: Character, target_char: Character, markers,
             "corr": corr, "cached": cached, "seconds": time.perf_counter() - t0}
 
 
+def _static_translation(offsets, result, solver, corr, source_points, source_triangles,
+                        source_offsets, training):
+    """Re-fix the translation of the engine's shapes on ``Correspondence.transfer_anchors``.
+
+    The engine pins each plain transfer's translation (a constant per connected
+    component) on the covered vertices that rest. The correspondence's
+    reference (bench_correspondence) pins it also where the carried source
+    offset is small, which keeps still what the source keeps still. Solving with
+    other anchors only changes that constant, so it is applied afterwards: the
+    plain transfer T becomes ``T - delta`` with ``delta`` the anchored mean of
+    ``T - carried``; a mapped shape, solved against T as its reference, moves by
+    the same ``delta``. (The automatic mapping weights were computed by the
+    engine on its own T.) Training expressions (the artist's) are untouched.
+    """
+    from .method import source_gradients
+    from .transfer import gradients_on_target
+    k, n_s = source_offsets.shape[:2]
+    vmap = corr.vertices
+    carried = np.asarray(vmap @ source_offsets.transpose(1, 0, 2).reshape(n_s, 3 * k))
+    carried = carried.reshape(-1, k, 3).transpose(1, 0, 2)
+    grads, _ = source_gradients(source_points, source_triangles, source_offsets)
+    target_grads = gradients_on_target(corr.triangles, grads, solver.triangle_count)
+    weights = corr.transfer_anchors(carried, solver.resting_vertices(target_grads))
+    transfer = np.asarray(result.transfer, dtype=np.float64)
+    delta = solver._translation(transfer - carried, weights)
+    out = offsets.copy()
+    for e, name in enumerate(result.names):
+        if name not in training:
+            out[e] -= delta[e]
+    return out
+
+
 def _correspondence_summary(info, target_char, mm_per_unit, marker_origin):
     corr = info["corr"]
     if corr is None:
@@ -267,7 +299,7 @@ def _input_record(char_or_path, output_path, sha=None):
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
         diagnostics=None, progress=None, engine=None, cache=True,
-        fade_uncovered=True) -> GenerateResult:
+        fade_uncovered=True, static_anchors=True) -> GenerateResult:
     """Read, generate, author; return the unsaved layer and a summary.
 
     Parameters
@@ -296,6 +328,9 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     fade_uncovered : bool
         Different topology: scale generated offsets by the correspondence's
         ``vertex_fade`` so target parts the source lacks stay at rest.
+    static_anchors : bool
+        Different topology: fix each shape's translation where the source keeps
+        still (``Correspondence.transfer_anchors``), not only where it rests.
     """
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
@@ -414,17 +449,25 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     guards = {}
     used_weights = {}
     if wanted:
+        extra = {}
+        solver = None
+        if corr is not None and engine is None:
+            from .transfer import TransferSolver
+            solver = extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)
         result = (engine or _default_engine())(
             tgt.points, tgt.mesh.triangles, source_points, src.mesh.triangles, exp_offsets,
             expressions, train, tgt.triangle_regions, list(tgt.region_names),
             correspondence=corr_info["correspondence"],
             vertex_correspondence=corr_info["vertex_correspondence"],
-            weights=weights if isinstance(weights, dict) else "auto", method=method)
+            weights=weights if isinstance(weights, dict) else "auto", method=method, **extra)
         index = {n: i for i, n in enumerate(result.names)}
         offsets = np.asarray(result.offsets, dtype=np.float64)
         if not np.all(np.isfinite(offsets)):
             raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
                                   prim_path=tgt.mesh_path, code="numerics")
+        if solver is not None and static_anchors:
+            offsets = _static_translation(offsets, result, solver, corr, source_points,
+                                          src.mesh.triangles, exp_offsets, set(train))
         if corr is not None and fade_uncovered:
             # Target parts the source lacks (mouth bag, eye sockets, back of the head) rest.
             offsets = corr.fade_uncovered(offsets)
@@ -457,7 +500,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     if corr is not None:
         provenance["correspondence"] = {"key": corr.key, "markers": marker_origin,
                                         "markerCount": len(marker_pairs.source_indices),
-                                        "fadeUncovered": bool(fade_uncovered)}
+                                        "fadeUncovered": bool(fade_uncovered),
+                                        "anchors": "static" if static_anchors else "resting"}
     fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") \
         else "usda"
     layer = author_layer(tgt, generated, output_path, provenance, fmt)
