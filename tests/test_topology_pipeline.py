@@ -194,29 +194,34 @@ def test_generate_cli_with_markers_file_and_cache(pair):
     assert out.read_bytes() == first
 
 
-def test_generated_shapes_follow_the_source(pair):
-    """On the refined copy the result matches generate on the original target, interpolated."""
+@pytest.mark.parametrize("method", ["transfer", "mapped"])
+def test_refined_target_matches_the_original_target(pair, method):
+    """Generate onto the refined copy ~ generate onto the original (same topology), on the
+    original points, relative to each shape's largest offset (transfer measured <= 1.3%)."""
     folder, src, tgt, refined, n_refined, markers, _ = pair
-    same = pipeline.run(src, tgt, None, method="transfer").summary
-    res = pipeline.run(src, refined, None, method="transfer", markers=markers, cache=False)
-    assert res.summary["generated"] == same["generated"]
-    base = pipeline.run(src, tgt, None, method="transfer")
-    out_ref = folder / "tr_ref.usda"
-    out_base = folder / "tr_base.usda"
+    res = pipeline.run(src, refined, None, method=method, markers=markers, cache=False)
+    base = pipeline.run(src, tgt, None, method=method)
+    assert res.summary["generated"] == base.summary["generated"]
+    assert res.summary["correspondence"]["coverage_triangles"] > 0.99
+    out_ref, out_base = folder / f"{method}_ref.usda", folder / f"{method}_base.usda"
     pipeline.save_layer(res.layer, out_ref)
     pipeline.save_layer(base.layer, out_base)
     a, b = read_character(str(out_ref)), read_character(str(out_base))
-    n = b.point_count
-    ok = 0
-    for name in same["generated"]:
-        da, db = a.shape(name).offsets[:n], b.shape(name).offsets
-        scale = np.abs(db).max()
-        if scale == 0:
-            continue
-        err = np.linalg.norm(da - db, axis=1).max() / np.linalg.norm(db, axis=1).max()
-        ok += err < 0.35
-    assert ok >= 0.8 * len(same["generated"])
-    assert np.all(np.isfinite(np.stack([a.shape(nm).offsets for nm in same["generated"]])))
+    errors = {}
+    for name in base.summary["generated"]:
+        da, db = a.shape(name).offsets, b.shape(name).offsets
+        assert np.all(np.isfinite(da))
+        errors[name] = np.linalg.norm(da[:b.point_count] - db, axis=1).max() / \
+            np.linalg.norm(db, axis=1).max()
+    worst = sorted(errors.items(), key=lambda kv: -kv[1])[:6]
+    if method == "transfer":
+        assert max(errors.values()) < 0.03, worst
+    else:
+        # The mapped shapes depend on the triangulation more (mappings and automatic
+        # weights are learned per triangle / per region vertex; a non-planar quad's two
+        # triangles are not its four children's eight): measured median 4%, worst 21%
+        # (cheekSquintLeft), the same with the engine's own translation and no fade.
+        assert np.median(list(errors.values())) < 0.06 and max(errors.values()) < 0.3, worst
 
 
 def test_markers_in_usd_are_picked_up(pair, tmp_path):
@@ -377,10 +382,10 @@ def test_ict_to_makehuman_cache_reuse_is_byte_identical(ict_run):
 
 
 @pytest.mark.xfail(strict=True, reason="known, reported: the ICT source's own lips intersect in "
-                   "mouthClose (416 flipped triangles on the source itself) and fold in "
-                   "mouthRoll*/mouthShrugLower; transfer carries that over (mouthClose ~140, "
-                   "mouthRollUpper 8, mouthShrugLower 1), and mapped eyeLookDown* fold the "
-                   "eyelids (14 each). See README, different topologies.")
+                   "mouthClose (416 flipped triangles on the source itself, 26 in the MakeHuman "
+                   "truth) and fold in mouthRollUpper (74 on the source); mapped carries that "
+                   "over (mouthClose 127, mouthRollUpper 8) and folds the eyelids in "
+                   "eyeLookDown* (15/16). See README, different topologies.")
 def test_ict_to_makehuman_no_flipped_triangles(ict_run):
     s, written = ict_run["summary"], ict_run["written"]
     generated = s["generated"]
