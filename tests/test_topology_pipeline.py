@@ -287,6 +287,22 @@ def test_bad_markers_one_line_exit_2_no_output(pair, tmp_path, case, where):
     assert not (tmp_path / ("keys" + pipeline.CACHE_SUFFIX)).exists()
 
 
+def test_usd_marker_arrays_of_unequal_length(pair, tmp_path):
+    folder, src, tgt, refined, n_refined, markers, (s_idx, t_idx) = pair
+    target = tmp_path / "unequal.usda"
+    target.write_bytes(refined.read_bytes())
+    author_usd_markers(target, s_idx, t_idx)
+    stage = Usd.Stage.Open(str(target))
+    stage.GetPrimAtPath(MESH).GetAttribute("facekey:markerTargetIndices").Set(
+        Vt.IntArray([int(i) for i in t_idx[:-1]]))
+    stage.GetRootLayer().Save()
+    code, _, err = cli("generate", src, target, "-o", tmp_path / "k.usda")
+    assert code == 2 and "Traceback" not in err
+    line = err.strip().splitlines()[-1]
+    assert "unequal.usda" in line and MESH in line and "facekey:markerTargetIndices" in line, line
+    assert not (tmp_path / "k.usda").exists()
+
+
 def test_missing_markers_is_a_clear_error(pair, tmp_path):
     folder, src, tgt, refined, *_ = pair
     code, _, err = cli("generate", src, refined, "-o", tmp_path / "k.usda")

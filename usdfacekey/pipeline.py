@@ -159,8 +159,12 @@ def _load_cached(path, key):
 def _save_cache(path, corr):
     import tempfile
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".npz", dir=folder)
-    os.close(fd)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".npz",
+                                   dir=folder)
+        os.close(fd)
+    except OSError:   # e.g. a read-only folder: run without caching
+        return False
     try:
         umask = os.umask(0)
         os.umask(umask)
