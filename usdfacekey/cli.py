@@ -189,7 +189,10 @@ def _cmd_inspect(args):
                   "authored on the target mesh: " + (f"{info['markers']} present)"
                                                      if info["markers"] is not None
                                                      else "absent)"))
-        if plan["unit_scale"] != 1:
+        if not plan["same_topology"]:
+            print("    the similarity fitted to the markers brings the source into this file's "
+                  "frame and units")
+        elif plan["unit_scale"] != 1:
             print(f"    scale the source by {plan['unit_scale']:g} into the target's units")
     else:
         print("  as a target, its shapes would be training samples for the source shapes of the "
