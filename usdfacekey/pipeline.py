@@ -11,6 +11,10 @@ opened from a file: the output sublayers it by path). Inputs are only read,
 never saved. Sublayers, references and payloads of the inputs are followed
 as USD composes them.
 
+Different topologies: markers (``--markers`` JSON, or ``facekey:marker*`` on
+the target mesh) drive ``usdfacekey.correspondence``; the correspondence is
+cached beside the output (``OUT.facekey-corr.npz``, keyed by its content key).
+
 Inbetweens are passed to the engine as extra expressions named
 ``"<shape>@<inbetween>"`` (e.g. ``"jawOpen@half"``); an artist inbetween of
 the same name on a target training shape is a training sample too.
