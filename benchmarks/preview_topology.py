@@ -4,8 +4,9 @@
 ``python benchmarks/preview_topology.py [-o OUTDIR]`` (default
 ``<repo>/benchmarks/preview``) runs the pipeline for both methods (the
 correspondence is cached in OUTDIR) and writes ``topology_<shape>.png``:
-front view and a mouth/eye close-up of the target with the transfer, the
-mapped shape and the truth of ``makehuman_head.usdc``, coloured by offset length.
+front view and a close-up of the target with the transfer, the
+mapped shape and the truth of ``makehuman_head.usdc`` (target columns coloured by
+offset length on one scale), next to the ICT source shape (its own scale).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ def main(argv=None):
                                cache=out / "topology.facekey-corr.npz")
         written[method] = read_character(str(path))
     truth = read_character(str(DATA / "makehuman_head.usdc"))
+    source = read_character(str(DATA / "ict_source.usdc"), read_regions=False)
     tris = truth.mesh.triangles
     rest = truth.points
     for name in args.shapes.split(","):
@@ -54,7 +56,17 @@ def main(argv=None):
                 ("mapped", written["mapped"].shape(name).offsets),
                 ("truth", truth.shape(name).offsets)]
         top = max(np.linalg.norm(d, axis=1).max() for _, d in cols)
-        fig, axes = plt.subplots(2, 3, figsize=(12, 8))
+        fig, axes = plt.subplots(2, 4, figsize=(16, 8))
+        sd = source.shape(name).offsets
+        s_pts, s_tris = source.points, source.mesh.triangles
+        s_vals = np.linalg.norm(sd, axis=1)[s_tris].mean(axis=1) / max(np.linalg.norm(sd, axis=1).max(), 1e-12)
+        s_lo, s_hi = s_pts[:, :2].min(0), s_pts[:, :2].max(0)
+        s_c = s_pts[:, :2].mean(0)
+        s_box = (np.array([s_c[0] - 0.35 * (s_hi[0] - s_lo[0]), s_lo[1] + 0.15 * (s_hi[1] - s_lo[1])]),
+                 np.array([s_c[0] + 0.35 * (s_hi[0] - s_lo[0]), s_lo[1] + 0.75 * (s_hi[1] - s_lo[1])]))
+        draw(axes[0, 0], s_pts + sd, s_tris, "front", values=s_vals)
+        draw(axes[1, 0], s_pts + sd, s_tris, "front", values=s_vals, edges=True, box=s_box)
+        axes[0, 0].set_title(f"{name}: ICT source")
         lo, hi = rest[:, :2].min(0), rest[:, :2].max(0)
         centre = rest[:, :2].mean(0)
         box = (np.array([centre[0] - 0.35 * (hi[0] - lo[0]), lo[1] + 0.25 * (hi[1] - lo[1])]),
@@ -62,9 +74,9 @@ def main(argv=None):
         for j, (label, d) in enumerate(cols):
             pts = rest + d
             vals = np.linalg.norm(d, axis=1)[tris].mean(axis=1) / max(top, 1e-12)
-            draw(axes[0, j], pts, tris, "front", values=vals)
-            draw(axes[1, j], pts, tris, "front", values=vals, edges=True, box=box)
-            axes[0, j].set_title(f"{name}: {label}")
+            draw(axes[0, j + 1], pts, tris, "front", values=vals)
+            draw(axes[1, j + 1], pts, tris, "front", values=vals, edges=True, box=box)
+            axes[0, j + 1].set_title(f"{name}: {label}")
         fig.tight_layout()
         fig.savefig(out / f"topology_{name}.png", dpi=80)
         plt.close(fig)
