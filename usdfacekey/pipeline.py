@@ -239,35 +239,51 @@ def _correspondence_for(source_char: Character, target_char: Character, markers,
             "corr": corr, "cached": cached, "seconds": time.perf_counter() - t0}
 
 
-def _static_translation(offsets, result, solver, corr, source_points, source_triangles,
-                        source_offsets, training):
-    """Re-fix the translation of the engine's shapes on ``Correspondence.transfer_anchors``.
+def _static_delta(transfer, solver, corr, source_points, source_triangles, source_offsets):
+    """Per-vertex shift ``(k, n_t, 3)`` that re-pins plain transfers on ``transfer_anchors``.
 
     The engine pins each plain transfer's translation (a constant per connected
     component) on the covered vertices that rest. The correspondence's
     reference (bench_correspondence) pins it also where the carried source
     offset is small, which keeps still what the source keeps still. Solving with
-    other anchors only changes that constant, so it is applied afterwards: the
-    plain transfer T becomes ``T - delta`` with ``delta`` the anchored mean of
+    other anchors only changes that constant, so it can be applied afterwards:
+    the plain transfer T becomes ``T - delta`` with ``delta`` the anchored mean of
     ``T - carried``; a mapped shape, solved against T as its reference, moves by
-    the same ``delta``. (The automatic mapping weights were computed by the
-    engine on its own T.) Training expressions (the artist's) are untouched.
+    the same ``delta``.
     """
     from .method import source_gradients
     from .transfer import gradients_on_target
     k, n_s = source_offsets.shape[:2]
-    vmap = corr.vertices
-    carried = np.asarray(vmap @ source_offsets.transpose(1, 0, 2).reshape(n_s, 3 * k))
+    carried = np.asarray(corr.vertices @ source_offsets.transpose(1, 0, 2).reshape(n_s, 3 * k))
     carried = carried.reshape(-1, k, 3).transpose(1, 0, 2)
     grads, _ = source_gradients(source_points, source_triangles, source_offsets)
     target_grads = gradients_on_target(corr.triangles, grads, solver.triangle_count)
     weights = corr.transfer_anchors(carried, solver.resting_vertices(target_grads))
-    transfer = np.asarray(result.transfer, dtype=np.float64)
-    delta = solver._translation(transfer - carried, weights)
-    out = offsets.copy()
-    for e, name in enumerate(result.names):
-        if name not in training:
-            out[e] -= delta[e]
+    return solver._translation(np.asarray(transfer, dtype=np.float64) - carried, weights)
+
+
+def _automatic_weights(transfer, names, training, authored, region_names, target_char):
+    """The engine's automatic weights, computed on the re-pinned plain transfers.
+
+    Returns ``{expression: {region: {training: w}}}`` for every non-training
+    expression without authored weights, merged with ``authored``. (The
+    engine computes them on its own plain transfers, whose translation across
+    topologies is pinned differently; a constant shift there reads as motion
+    to the per-region least squares.)
+    """
+    from .method import region_vertex_membership
+    from .weights import nonnegative_region_weights, weights_as_mapping
+    training_names = [n for n in names if n in training]
+    training_index = [names.index(n) for n in training_names]
+    auto = [e for e, n in enumerate(names) if n not in training and n not in authored]
+    out = {}
+    if auto and training_names:
+        membership = region_vertex_membership(target_char.mesh.triangles, target_char.triangle_regions,
+                                              len(region_names), target_char.point_count)
+        w = nonnegative_region_weights(transfer[auto], transfer[training_index], membership)
+        out = {names[e]: weights_as_mapping(w[i], region_names, training_names)
+               for i, e in enumerate(auto)}
+    out.update(authored)
     return out
 
 
@@ -462,20 +478,42 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         if corr is not None and engine is None:
             from .transfer import TransferSolver
             solver = extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)
-        result = (engine or _default_engine())(
-            tgt.points, tgt.mesh.triangles, source_points, src.mesh.triangles, exp_offsets,
-            expressions, train, tgt.triangle_regions, list(tgt.region_names),
-            correspondence=corr_info["correspondence"],
-            vertex_correspondence=corr_info["vertex_correspondence"],
-            weights=weights if isinstance(weights, dict) else "auto", method=method, **extra)
+        engine_fn = engine or _default_engine()
+
+        def call(weights_arg, method_arg):
+            return engine_fn(
+                tgt.points, tgt.mesh.triangles, source_points, src.mesh.triangles, exp_offsets,
+                expressions, train, tgt.triangle_regions, list(tgt.region_names),
+                correspondence=corr_info["correspondence"],
+                vertex_correspondence=corr_info["vertex_correspondence"],
+                weights=weights_arg, method=method_arg, **extra)
+
+        weights_arg = weights if isinstance(weights, dict) else "auto"
+        delta = None
+        if solver is not None and static_anchors and method == "mapped":
+            # Plain transfers first, re-pinned, so that the automatic weights see them as
+            # the final transfer shapes are (the mapped solve itself is translation-free).
+            plain = call("auto", "transfer")
+            delta = _static_delta(plain.transfer, solver, corr, source_points,
+                                  src.mesh.triangles, exp_offsets)
+            weights_arg = _automatic_weights(np.asarray(plain.transfer) - delta, list(plain.names),
+                                             set(train), dict(weights_arg) if isinstance(
+                                                 weights_arg, dict) else {},
+                                             list(tgt.region_names), tgt)
+        result = call(weights_arg, method)
         index = {n: i for i, n in enumerate(result.names)}
         offsets = np.asarray(result.offsets, dtype=np.float64)
         if not np.all(np.isfinite(offsets)):
             raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
                                   prim_path=tgt.mesh_path, code="numerics")
         if solver is not None and static_anchors:
-            offsets = _static_translation(offsets, result, solver, corr, source_points,
-                                          src.mesh.triangles, exp_offsets, set(train))
+            if delta is None:
+                delta = _static_delta(result.transfer, solver, corr, source_points,
+                                      src.mesh.triangles, exp_offsets)
+            offsets = offsets.copy()
+            for e, name in enumerate(result.names):
+                if name not in train:     # the artist's own shapes stay as they are
+                    offsets[e] -= delta[e]
         if corr is not None and fade_uncovered:
             # Target parts the source lacks (mouth bag, eye sockets, back of the head) rest.
             offsets = corr.fade_uncovered(offsets)
