@@ -1,7 +1,7 @@
 """The ``usdfacekey`` command.
 
     usdfacekey generate SOURCE TARGET -o OUT [--method mapped|transfer] [--weights auto|W.json]
-                        [--markers M.json] [--region-primvar NAME] [--mesh PRIMPATH]
+                        [--markers M.json] [--no-cache] [--region-primvar NAME] [--mesh PRIMPATH]
                         [--source-mesh PRIMPATH] [--shapes A,B,...] [--json] [--debug]
                         [--force] [--no-payloads]
     usdfacekey check FILE [FILE2] [--markers M.json] [--json] [--region-primvar NAME]
@@ -59,7 +59,11 @@ def _parser():
                         "deformation transfer")
     g.add_argument("--weights", default="auto", metavar="auto|WEIGHTS.json",
                    help="region weights: automatic, or {shape: {region: {training: weight}}}")
-    g.add_argument("--markers", metavar="MARKERS.json", help="landmark pairs (different topology)")
+    g.add_argument("--markers", metavar="MARKERS.json",
+                   help="landmark pairs (different topology; default: facekey:marker* on the "
+                        "target mesh)")
+    g.add_argument("--no-cache", action="store_true",
+                   help="compute the correspondence afresh and write no OUT.facekey-corr.npz")
     g.add_argument("--region-primvar", metavar="NAME",
                    help="target's region primvar / GeomSubset family (default faceRegion)")
     g.add_argument("--mesh", metavar="PRIMPATH", help="target face mesh, if it has several")
@@ -124,7 +128,7 @@ def _cmd_generate(args):
                  weights=args.weights, markers=args.markers,
                  region_primvar=args.region_primvar, target_mesh=args.mesh,
                  source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag,
-                 progress=_progress)
+                 progress=_progress, cache=not args.no_cache)
     # Again just before writing: the output may have appeared meanwhile.
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
     save_layer(result.layer, write_path)
@@ -165,6 +169,7 @@ def _describe(path, source=None, mesh=None, region_primvar=None):
                    for s in char.shapes],
         "regions": char.region_face_counts(), "region_source": char.region_source,
         "animation": char.animation_path,
+        "markers": None if char.markers is None else len(char.markers.source_indices),
         "generated_by_usdfacekey": PROVENANCE_KEY in dict(char.stage.GetRootLayer().customLayerData),
         "warnings": [str(w) for w in diag.warnings],
     }
@@ -218,8 +223,14 @@ def _cmd_inspect(args):
         if plan["target_only"]:
             print(f"    leave alone {len(plan['target_only'])}: {', '.join(plan['target_only'])}")
         if not plan["same_topology"]:
-            print("    topologies differ: --markers is needed")
-        if plan["unit_scale"] != 1:
+            print("    topologies differ: markers are needed (--markers, or facekey:marker* "
+                  "authored on the target mesh: " + (f"{info['markers']} present)"
+                                                     if info["markers"] is not None
+                                                     else "absent)"))
+        if not plan["same_topology"]:
+            print("    the similarity fitted to the markers brings the source into this file's "
+                  "frame and units")
+        elif plan["unit_scale"] != 1:
             print(f"    scale the source by {plan['unit_scale']:g} into the target's units")
     else:
         print("  as a target, its shapes would be training samples for the source shapes of the "

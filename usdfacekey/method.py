@@ -36,6 +36,11 @@ PUBLISHED_BLEND = {"style": "none", "weight_model": "auto", "soft_rings": 0, "bl
                    "change_floor": 0.0, "guard_flips": False, "repair_flips": False}
 ROTATION_BLENDS = ("slerp", "log")
 
+#: Across topologies, covered target vertices whose carried source offset is at
+#: most this fraction of the shape's largest also pin its translation
+#: (measured on ICT -> MakeHuman: 0.869 mm mean RMS against 0.906 without).
+STATIC_FRACTION = 0.02
+
 
 @dataclass
 class MethodResult:
@@ -90,8 +95,9 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
 
     The translation of each result follows the source's own offsets, carried
     to the target vertices (identity, or ``vertex_correspondence``), on the
-    vertices that rest and have a correspondent (all vertices when nothing
-    rests, e.g. a rigid motion of the whole source).
+    vertices that rest, and across topologies also on the covered vertices the
+    source keeps still (``STATIC_FRACTION``); all vertices when nothing rests,
+    e.g. a rigid motion of the whole source.
 
     ``repair_flips`` (beyond the paper): shapes whose solve flips triangles are
     repaired in the gradient domain (``flips.repair_flips``); shapes without
@@ -106,34 +112,39 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     """
     source_offsets = np.asarray(source_offsets, dtype=np.float64)
     grads, degenerate = source_gradients(source_points, source_triangles, source_offsets)
+    static = None
     if correspondence is None:
         if len(source_triangles) != solver.triangle_count or len(source_points) != solver.point_count:
             raise ValueError("source and target topologies differ: a correspondence is needed")
         carried = grads
-        reference, anchors = source_offsets, np.ones(solver.point_count)
+        reference = source_offsets
     else:
         carried = gradients_on_target(correspondence, grads, solver.triangle_count)
+        reference = None
         if vertex_correspondence is not None:
             vmap = sp.csr_matrix(vertex_correspondence)
             k, n_s = source_offsets.shape[:2]
             flat = source_offsets.transpose(1, 0, 2).reshape(n_s, 3 * k)
             reference = np.asarray(vmap @ flat).reshape(-1, k, 3).transpose(1, 0, 2)
-            anchors = np.asarray(vmap.sum(axis=1)).ravel()
-        else:
-            reference, anchors = None, None
-    # Where the source rests the transfer rests too, at the source's own offsets there.
-    vertex_weights = anchors
-    resting = solver.resting_vertices(carried)
-    anchors = resting if vertex_weights is None else resting * vertex_weights[None, :]
-    offsets = solver.solve(carried, reference_offsets=reference, anchor_weights=anchors)
+            # Covered vertices the source keeps (nearly) still also pin the translation:
+            # what the source holds still stays still, rather than the whole covered part
+            # matching the source's mean motion.
+            covered = np.asarray(vmap.sum(axis=1)).ravel() > 0
+            length = np.linalg.norm(reference, axis=-1)
+            static = covered & (length <= STATIC_FRACTION * length.max(axis=-1, keepdims=True))
+
+    def anchors_for(target_grads, index=slice(None)):
+        # Where the source rests the transfer rests too, at the source's own offsets there.
+        resting = solver.resting_vertices(target_grads)
+        return resting if static is None else resting | static[index]
+
+    offsets = solver.solve(carried, reference_offsets=reference, anchor_weights=anchors_for(carried))
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
         def solve(grads, index):
             ref = None if reference is None else reference[index]
-            anc = solver.resting_vertices(grads)
-            anc = anc if vertex_weights is None else anc * vertex_weights[None, :]
-            return solver.solve(grads, reference_offsets=ref, anchor_weights=anc)
+            return solver.solve(grads, reference_offsets=ref, anchor_weights=anchors_for(grads, index))
         # On the source's own mesh a fold of the source's shape is the artist's (lips
         # pressed together): it is reproduced, not repaired. Across topologies the
         # source's folds have no counterpart and every flip is repaired.

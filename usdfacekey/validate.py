@@ -22,7 +22,6 @@ to be generated, where the regions come from).
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import re
@@ -715,8 +714,11 @@ def check_asset(path_or_stage, region_primvar="faceRegion", mesh_path=None, load
 
 
 def check_markers(path, report, source_points=None, target_points=None, source_file=None,
-                  target_file=None):
-    """Check a MARKERS.json (format of markers_ict_makehuman.json); ranges when counts are given."""
+                  target_file=None, mesh_paths=(None, None)):
+    """Check a MARKERS.json (format of markers_ict_makehuman.json); ranges when counts are given.
+
+    ``mesh_paths``: the source and target mesh prims, named in range errors.
+    """
     path = os.fspath(path)
     if not os.path.isfile(path):
         report.error("file.missing", "markers file does not exist", path)
@@ -748,9 +750,10 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
         report.error("markers.format", f"{len(bad)} marker(s) lack integer 'source' and 'target' "
                      f"point indices", path, location=locate("markers", bad))
     arr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    between = f" (markers from <{mesh_paths[0]}> to <{mesh_paths[1]}>)" if all(mesh_paths) else ""
     if len(arr) < MIN_MARKERS:
-        report.error("markers.too_few", f"{len(arr)} marker(s); at least {MIN_MARKERS} are needed",
-                     path)
+        report.error("markers.too_few", f"{len(arr)} marker(s); at least {MIN_MARKERS} are "
+                     f"needed{between}", path)
     for col, side, n in ((0, "source", source_points), (1, "target", target_points)):
         if not len(arr):
             continue
@@ -758,7 +761,7 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
             out = np.flatnonzero((arr[:, col] < 0) | (arr[:, col] >= n))
             if out.size:
                 report.error("markers.range", f"{out.size} marker(s) have {side} point indices out "
-                             f"of range [0, {n})", path, location=locate(
+                             f"of range [0, {n}){between}", path, location=locate(
                                  "markers", [f"{names[i]}={arr[i, col]}" for i in out]))
         elif (arr[:, col] < 0).any():
             out = np.flatnonzero(arr[:, col] < 0)
@@ -768,8 +771,8 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
         vals, cnt = np.unique(arr[:, col], return_counts=True)
         dup = vals[cnt > 1]
         if dup.size:
-            report.error("markers.duplicate", f"{dup.size} {side} point(s) are used by several "
-                         f"markers", path, location=locate("points", dup))
+            report.error("markers.duplicate", f"duplicated markers: {dup.size} {side} point(s) "
+                         f"are used by several markers{between}", path, location=locate("points", dup))
     dn = sorted({x for x in names if names.count(x) > 1})
     if dn:
         report.warning("markers.duplicate_names", "marker names repeat", path,
@@ -778,6 +781,14 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
 
 
 # --------------------------------------------------------------------------- pair
+
+
+def _has_authored_markers(asset) -> bool:
+    """The target mesh carries marker pairs through the schema (``facekey:marker*``)."""
+    from .usdio.read import MARKER_ATTRS
+    prim = asset.stage.GetPrimAtPath(asset.mesh_path) if asset.stage and asset.mesh_path else None
+    attr = prim.GetAttribute(MARKER_ATTRS[0]) if prim else None
+    return bool(attr and attr.HasAuthoredValue())
 
 
 def check_pair(source, target, markers=None, region_primvar="faceRegion", source_mesh=None,
@@ -806,7 +817,8 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
         report.warning("pair.same_file", "source and target are the same file", tgt.file)
     if markers is not None:
         check_markers(markers, report, src.point_count if src.counts is not None else None,
-                      tgt.point_count if tgt.counts is not None else None, src.file, tgt.file)
+                      tgt.point_count if tgt.counts is not None else None, src.file, tgt.file,
+                      (src.mesh_path, tgt.mesh_path))
     if src.counts is None or tgt.counts is None:
         return report
     same_topology = (src.point_count == tgt.point_count and np.array_equal(src.counts, tgt.counts)
@@ -815,14 +827,11 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
     if not same_topology:
         what = (f"source {src.point_count} points / {src.face_count} faces, target "
                 f"{tgt.point_count} points / {tgt.face_count} faces")
-        if markers is None:
+        if markers is None and not _has_authored_markers(tgt):
             report.error("pair.topology_mismatch_no_markers", f"topologies differ ({what}); pass "
-                         f"--markers MARKERS.json for a marker-guided correspondence",
-                         tgt.file, tgt.mesh_path)
-        elif importlib.util.find_spec("usdfacekey.correspondence") is None:
-            report.error("pair.correspondence_unavailable", f"topologies differ ({what}) and "
-                         f"different-topology support (usdfacekey.correspondence) is not "
-                         f"available in this build", tgt.file, tgt.mesh_path)
+                         f"--markers MARKERS.json, or author facekey:markerSourceIndices and "
+                         f"facekey:markerTargetIndices on the target mesh, for a marker-guided "
+                         f"correspondence", tgt.file, tgt.mesh_path)
         else:
             report.info("pair.topology_marker_guided", f"topologies differ ({what}); the markers "
                         f"guide the correspondence", tgt.file, tgt.mesh_path)
