@@ -397,11 +397,6 @@ def test_ict_to_makehuman_cache_reuse_is_byte_identical(ict_run):
     assert ict_run["second"] == ict_run["first"]
 
 
-@pytest.mark.xfail(strict=True, reason="known, reported: the ICT source's own lips intersect in "
-                   "mouthClose (416 flipped triangles on the source itself, 26 in the MakeHuman "
-                   "truth) and fold in mouthRollUpper (74 on the source); mapped carries that "
-                   "over (mapped: about 130 in mouthClose, 10 in mouthRollUpper) and folds the "
-                   "eyelids in eyeLookDown* (about 6 each). See README, different topologies.")
 def test_ict_to_makehuman_no_flipped_triangles(ict_run):
     s, written = ict_run["summary"], ict_run["written"]
     generated = s["generated"]

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from .gradients import deformation_gradients, inverse_frames
 from .flips import folded_triangles, repair_flips as repair_flips_of
-from .guards import DEFAULT_CHANGE_FLOOR, change_gate, flip_guard
+from .guards import DEFAULT_CHANGE_FLOOR, DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
 from .mappings import PolarMappings, mappings_from_gradients
 from .mesh import degenerate_triangles
 from .transfer import TransferSolver, gradients_on_target
@@ -40,6 +40,9 @@ ROTATION_BLENDS = ("slerp", "log")
 #: most this fraction of the shape's largest also pin its translation
 #: (measured on ICT -> MakeHuman: 0.869 mm mean RMS against 0.906 without).
 STATIC_FRACTION = 0.02
+
+#: Rounds of the mapped shapes' flip guard across topologies (see ``_safety``).
+ACROSS_TOPOLOGY_FLIP_ITERATIONS = 8
 
 
 @dataclass
@@ -293,7 +296,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         result.offsets = base.copy()
         result.offsets[training_index] = artist
         guards["invalid_mappings"] = 0
-        _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips)
+        _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips,
+                correspondence is not None)
         return result
 
     inverse = inverse_frames(target_points, target_triangles, solver.degenerate)
@@ -343,12 +347,21 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     result.offsets = mapped
     result.weights = {name: weights_as_mapping(region_weights[e], region_names, training_names)
                       for e, name in enumerate(names)}
-    _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips)
+    _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips,
+            correspondence is not None)
     return result
 
 
-def _safety(result: MethodResult, points, triangles, training_index, change_floor, guard_flips):
-    """Per-shape change gate and flip guard on the generated (non-training) shapes, in place."""
+def _safety(result: MethodResult, points, triangles, training_index, change_floor, guard_flips,
+            across_topologies=False):
+    """Per-shape change gate and flip guard on the generated (non-training) shapes, in place.
+
+    Across topologies the plain transfer is fold-free (``repair_flips``) and the
+    source's folds have no counterpart, so the guard runs until the mapped shape
+    folds nothing the transfer does not (``ACROSS_TOPOLOGY_FLIP_ITERATIONS``);
+    on the same topology a couple of rounds, since there the artist's own
+    shapes fold more than their transfer where lips press together.
+    """
     todo = np.array([e for e in range(len(result.names)) if e not in set(training_index)], dtype=np.int64)
     if not len(todo):
         return
@@ -358,7 +371,9 @@ def _safety(result: MethodResult, points, triangles, training_index, change_floo
         result.guards["gated_shapes"] = int(np.sum(factors < 1.0))
         result.style["change_kept"] = dict(zip([result.names[e] for e in todo], factors.tolist()))
     if guard_flips:
-        offsets, before, after = flip_guard(points, triangles, offsets, transfer)
+        offsets, before, after = flip_guard(points, triangles, offsets, transfer,
+                                            iterations=ACROSS_TOPOLOGY_FLIP_ITERATIONS
+                                            if across_topologies else DEFAULT_FLIP_ITERATIONS)
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
