@@ -83,6 +83,8 @@ def _parser():
     d.add_argument("--tolerance", type=float, default=1e-6,
                    help="relative and absolute float tolerance (default 1e-6)")
     d.add_argument("--debug", action="store_true")
+    from . import cli_evaluate  # evaluate and regions subcommands live in cli_evaluate.py
+    cli_evaluate.add_evaluate_parser(sub), cli_evaluate.add_regions_parser(sub)
     return p
 
 
@@ -211,6 +213,8 @@ def _cmd_diff(args):
 
 _COMMANDS = {"generate": _cmd_generate, "inspect": _cmd_inspect, "cat": _cmd_cat,
              "diff": _cmd_diff}
+_COMMANDS.update(evaluate=lambda a: __import__("usdfacekey.cli_evaluate").cli_evaluate.run_evaluate(a),
+                 regions=lambda a: __import__("usdfacekey.cli_evaluate").cli_evaluate.run_regions(a))
 
 
 def main(argv=None) -> int:
