@@ -126,7 +126,7 @@ def run_evaluate(args):
 
 def run_regions(args):
     from .errors import Diagnostics, UsdFaceKeyError
-    from .segment import regions_file
+    from .autoregions import regions_file
     if args.count is not None and args.count < 1:
         raise UsdFaceKeyError("--count must be at least 1", code="usage")
     diag = Diagnostics(echo=_progress)

@@ -87,7 +87,7 @@ def parse_names(text):
 
 
 def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, region_primvar=None,
-              diagnostics=None, progress=None) -> Pair:
+              diagnostics=None, progress=None, require_common=True, read_target_regions=True) -> Pair:
     """Read both characters, correspondence and solver (everything the variants share)."""
     from .pipeline import _correspondence_for, load_markers
     say = progress or (lambda msg: None)
@@ -95,12 +95,12 @@ def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, re
     t0 = time.perf_counter()
     say("reading source")
     src = read_character(source, mesh_path=source_mesh, diagnostics=diag, role="source", read_regions=False)
-    say("reading truth")
+    say("reading truth" if require_common else "reading target")
     tru = read_character(truth, mesh_path=truth_mesh, region_primvar=region_primvar, diagnostics=diag,
-                         role="truth")
+                         role="truth" if require_common else "target", read_regions=read_target_regions)
     timings = {"read": time.perf_counter() - t0}
     names = [n for n in src.shape_names if n in set(tru.shape_names)]
-    if not names:
+    if not names and require_common:
         raise UsdFaceKeyError("the truth has no shape named like a source shape: nothing to evaluate",
                               file=tru.file, prim_path=tru.mesh_path, code="usage")
     t1 = time.perf_counter()
@@ -112,7 +112,8 @@ def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, re
     scale = src.meters_per_unit / tru.meters_per_unit
     engine_kwargs = {k: v for k, v in corr.items()}
     source_points = engine_kwargs.pop("source_points", src.points * scale)
-    offsets = np.stack([src.shape(n).offsets for n in names]) * scale
+    offsets = np.stack([src.shape(n).offsets for n in names]) * scale if names else \
+        np.zeros((0, src.point_count, 3))
     t2 = time.perf_counter()
     solver = TransferSolver(tru.points, tru.mesh.triangles)
     timings["factor"] = time.perf_counter() - t2
@@ -272,7 +273,7 @@ def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS
     pair = load_pair(source, truth, markers, progress=progress, **read_kwargs)
     regions = None
     if auto_regions:
-        from .segment import segment_pair
+        from .autoregions import segment_pair
         t0 = time.perf_counter()
         seg = segment_pair(pair, count=region_count)
         regions = (seg.face_regions[pair.truth.mesh.triangle_face], seg.region_names)
