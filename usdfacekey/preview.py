@@ -1,0 +1,235 @@
+"""Offscreen pictures of faces and of evaluation results (matplotlib Agg).
+
+matplotlib is optional (the ``preview`` extra); :func:`require_matplotlib`
+raises a clear error when it is missing.
+
+The face is drawn as its triangle mesh in a front orthographic view (x to
+the right, y up, looking down -z as the shared data's faces face +z):
+back-facing triangles (normal z <= 0 after the deformation) are culled and the
+rest are painted far to near (painter's algorithm on the centroid depth), so
+the back of the head and the mouth interior behind the lips do not show.
+Shading is Lambertian from a light at the upper left front; colours are a
+value per vertex (displacement or error, mm) averaged per triangle.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .errors import UsdFaceKeyError
+from .mesh import triangle_cross
+
+LIGHT = np.array([-0.35, 0.45, 1.0]) / np.linalg.norm([-0.35, 0.45, 1.0])
+
+
+def require_matplotlib():
+    """Import matplotlib with the Agg backend, or raise a one-line error naming the extra."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg", force=True)
+        import matplotlib.pyplot  # noqa: F401
+    except ImportError:
+        raise UsdFaceKeyError("previews need matplotlib, which is not installed "
+                              "(pip install 'usdfacekey[preview]')", code="dependency") from None
+    return matplotlib
+
+
+def view_box(points, mask=None, margin=0.08):
+    """``(xmin, xmax, ymin, ymax)`` of ``points[mask]`` in the front view, with a margin."""
+    p = np.asarray(points)[mask] if mask is not None and np.any(mask) else np.asarray(points)
+    lo, hi = p[:, :2].min(axis=0), p[:, :2].max(axis=0)
+    pad = margin * (hi - lo).max()
+    return (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
+
+
+def face_box(points, shapes, share=0.1, margin=0.08):
+    """View box around the points that move by more than ``share`` of a shape's peak in some shape."""
+    moving = np.zeros(len(points), dtype=bool)
+    for offsets in shapes:
+        length = np.linalg.norm(offsets, axis=1)
+        if length.max() > 0:
+            moving |= length > share * length.max()
+    return view_box(points, moving, margin)
+
+
+def draw_mesh(ax, points, triangles, values=None, cmap="viridis", vmin=0.0, vmax=None, box=None,
+              title=None, triangle_colors=None):
+    """Draw one face into ``ax``; returns the ScalarMappable for a colour bar (or None)."""
+    import matplotlib.cm as cm
+    import matplotlib.colors as mcolors
+    from matplotlib.collections import PolyCollection
+    points = np.asarray(points, dtype=np.float64)
+    triangles = np.asarray(triangles, dtype=np.int64)
+    normal = triangle_cross(points, triangles)
+    length = np.linalg.norm(normal, axis=1)
+    keep = (normal[:, 2] > 0) & (length > 0)
+    corners = points[triangles[keep]]
+    order = np.argsort(corners[:, :, 2].mean(axis=1), kind="stable")
+    shade = np.clip((normal[keep] / length[keep, None]) @ LIGHT, 0.0, 1.0)[order]
+    mappable = None
+    if triangle_colors is not None:
+        rgb = np.asarray(triangle_colors, dtype=np.float64)[keep][order][:, :3]
+        rgb = rgb * (0.45 + 0.55 * shade[:, None])
+    elif values is None:
+        rgb = np.repeat((0.18 + 0.78 * shade)[:, None], 3, axis=1) * np.array([1.0, 0.96, 0.92])
+    else:
+        v = np.asarray(values, dtype=np.float64)[triangles[keep]].mean(axis=1)[order]
+        vmax = float(vmax if vmax is not None else max(v.max(), 1e-12))
+        norm = mcolors.Normalize(vmin=vmin, vmax=max(vmax, 1e-12))
+        cmap_obj = cm.get_cmap(cmap) if hasattr(cm, "get_cmap") else __import__("matplotlib").colormaps[cmap]
+        rgb = cmap_obj(norm(v))[:, :3] * (0.35 + 0.65 * shade[:, None])
+        mappable = cm.ScalarMappable(norm=norm, cmap=cmap_obj)
+    rgb = np.clip(rgb, 0, 1)
+    coll = PolyCollection(corners[order][:, :, :2], facecolors=rgb, edgecolors=rgb, linewidths=0.15,
+                          antialiaseds=False)
+    ax.add_collection(coll)
+    if box is None:
+        box = view_box(points)
+    ax.set_xlim(box[0], box[1])
+    ax.set_ylim(box[2], box[3])
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    if title:
+        ax.set_title(title, fontsize=8)
+    return mappable
+
+
+def contact_sheet(path, rest_points, triangles, panels, box=None, suptitle=None, dpi=80):
+    """A 2 x 3 sheet; ``panels`` = list of (title, offsets or None, values or None, kind).
+
+    ``kind``: "shape" (deformed, coloured by displacement mm), "error" (neutral
+    geometry, coloured by error mm) or "neutral". Shapes share one colour scale,
+    errors another.
+    """
+    import matplotlib.pyplot as plt
+    rest_points = np.asarray(rest_points, dtype=np.float64)
+    aspect = (box[3] - box[2]) / (box[1] - box[0]) if box else 1.2
+    fig, axes = plt.subplots(2, 3, figsize=(8.4, 2 * 2.6 * aspect + 0.5), dpi=dpi)
+    shape_max = max([np.max(v) for _, _, v, k in panels if k == "shape" and v is not None] + [1e-9])
+    error_max = max([np.percentile(v, 99.5) for _, _, v, k in panels if k == "error" and v is not None]
+                    + [1e-9])
+    bars = {}
+    for ax, (title, offsets, values, kind) in zip(axes.ravel(), panels):
+        pts = rest_points if offsets is None or kind == "error" else rest_points + offsets
+        if kind == "neutral":
+            draw_mesh(ax, pts, triangles, box=box, title=title)
+        elif kind == "shape":
+            bars["shape"] = (draw_mesh(ax, pts, triangles, values, "viridis", 0, shape_max, box, title), ax)
+        else:
+            bars["error"] = (draw_mesh(ax, pts, triangles, values, "YlOrRd", 0, error_max, box, title), ax)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_axis_off()
+    for kind, (mappable, ax) in bars.items():
+        if mappable is not None:
+            cb = fig.colorbar(mappable, ax=ax, fraction=0.046, pad=0.02)
+            cb.ax.tick_params(labelsize=6)
+            cb.set_label("mm" if kind == "shape" else "error mm", fontsize=6)
+    if suptitle:
+        fig.suptitle(suptitle, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def error_per_shape_plot(path, report, dpi=90):
+    """Horizontal bars: RMS per held-out shape for zero, transfer, mapped (and variants)."""
+    import matplotlib.pyplot as plt
+    held = report["held_out"]
+    methods = list(report["methods"])
+    order = sorted(held, key=lambda s: report["methods"]["transfer"]["shapes"][s]["rms"])
+    fig, ax = plt.subplots(figsize=(6.5, 0.16 * len(held) + 1.2), dpi=dpi)
+    y = np.arange(len(order))
+    h = 0.8 / len(methods)
+    colors = ["#7f7f7f", "#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#8c564b"]
+    for j, m in enumerate(methods):
+        vals = [report["methods"][m]["shapes"][s]["rms"] for s in order]
+        ax.barh(y + (j - (len(methods) - 1) / 2) * h, vals, height=h, color=colors[(j + 1) % len(colors)],
+                label=f"{m} (mean {report['methods'][m]['mean']['rms']:.3f})")
+    zero = [report["zero"]["shapes"][s]["rms"] for s in order]
+    ax.plot(zero, y, "|", color="black", markersize=5, label=f"zero shape (mean {report['zero']['mean']['rms']:.3f})")
+    ax.set_yticks(y)
+    ax.set_yticklabels(order, fontsize=6)
+    ax.set_xscale("log")
+    ax.set_xlabel("RMS error over all points, mm (log scale)", fontsize=7)
+    ax.tick_params(axis="x", labelsize=7)
+    ax.legend(fontsize=6, loc="lower right")
+    ax.set_title(f"{len(held)} held-out shapes, {len(report['training'])} training", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def curve_plot(path, curve, dpi=90):
+    """Mean held-out RMS against the number of training shapes."""
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=dpi)
+    ax.plot(curve["counts"], curve["rms"], "o-", color="#1f77b4", label=curve.get("variant", "mapped"))
+    ax.axhline(curve["transfer_rms"], color="#d62728", ls="--", lw=1, label="plain transfer")
+    ax.set_xticks(curve["counts"])
+    ax.set_xlabel("training shapes (first K of the fixed order)", fontsize=7)
+    ax.set_ylabel("mean RMS error, mm", fontsize=7)
+    ax.tick_params(labelsize=7)
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7)
+    ax.set_title(f"learning curve on {len(curve['held_out'])} shapes outside the first "
+                 f"{max(curve['counts'])}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def regions_picture(path, points, triangles, triangle_regions, region_names, title=None, dpi=80, box=None):
+    """The face coloured by region (categorical colours)."""
+    import matplotlib.pyplot as plt
+    palette = plt.get_cmap("tab20")(np.linspace(0, 1, 20))
+    colors = palette[np.asarray(triangle_regions) % 20]
+    fig, ax = plt.subplots(figsize=(3.2, 3.6), dpi=dpi)
+    draw_mesh(ax, points, triangles, box=box, title=title, triangle_colors=colors)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def write_report_previews(folder, report, pair, predictions, max_sheets=None, progress=None):
+    """Contact sheets per held-out shape, the per-shape error plot and the curve; returns file names."""
+    require_matplotlib()
+    say = progress or (lambda msg: None)
+    tru = pair.truth
+    mm = 1000.0 * tru.meters_per_unit
+    points, triangles = tru.points, tru.mesh.triangles
+    held = report["held_out"]
+    box = face_box(points, [tru.shape(n).offsets for n in pair.names])
+    written = []
+    sheets = held if max_sheets is None else held[:max_sheets]
+    say(f"drawing {len(sheets)} contact sheets")
+    for name in sheets:
+        i = pair.names.index(name)
+        truth = tru.shape(name).offsets
+        tr = predictions["transfer"][i]
+        mp = predictions["mapped"][i]
+        m_tr = report["methods"]["transfer"]["shapes"][name]
+        m_mp = report["methods"]["mapped"]["shapes"][name]
+        panels = [
+            ("neutral", None, None, "neutral"),
+            (f"transfer (RMS {m_tr['rms']:.2f} mm)", tr, np.linalg.norm(tr, axis=1) * mm, "shape"),
+            (f"mapped (RMS {m_mp['rms']:.2f} mm)", mp, np.linalg.norm(mp, axis=1) * mm, "shape"),
+            ("truth", truth, np.linalg.norm(truth, axis=1) * mm, "shape"),
+            (f"|transfer - truth| (cos {m_tr['cosine']:.2f})", None, np.linalg.norm(tr - truth, axis=1) * mm, "error"),
+            (f"|mapped - truth| (cos {m_mp['cosine']:.2f})", None, np.linalg.norm(mp - truth, axis=1) * mm, "error"),
+        ]
+        file = os.path.join(folder, f"sheet_{name}.png")
+        contact_sheet(file, points, triangles, panels, box=box, suptitle=name)
+        written.append(os.path.basename(file))
+    written.append(os.path.basename(error_per_shape_plot(os.path.join(folder, "error_per_shape.png"), report)))
+    if "curve" in report:
+        written.append(os.path.basename(curve_plot(os.path.join(folder, "learning_curve.png"), report["curve"])))
+    written.append(os.path.basename(regions_picture(os.path.join(folder, "regions.png"), points, triangles,
+                                                    pair.triangle_regions, pair.region_names,
+                                                    title="regions (truth)", box=box)))
+    return written
