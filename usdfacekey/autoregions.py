@@ -222,11 +222,12 @@ def segment_pair(pair, count=None) -> Segmentation:
     """Segment ``pair.truth`` (the target) under the plain transfer of every source shape."""
     from .method import plain_transfer
     src = pair.source
-    scale = src.meters_per_unit / pair.truth.meters_per_unit
-    offsets = np.stack([s.offsets for s in src.shapes]) * scale
+    offsets = np.stack([pair.to_target(s.offsets) for s in src.shapes])
     transfer, _ = plain_transfer(pair.solver, pair.source_points, src.mesh.triangles, offsets,
                                  pair.correspondence.get("correspondence"),
                                  pair.correspondence.get("vertex_correspondence"))
+    if pair.corr is not None:
+        transfer = pair.corr.fade_uncovered(transfer)
     tgt = pair.truth
     return segment(tgt.points, tgt.mesh.triangles, tgt.mesh.triangle_face, tgt.face_count, transfer,
                    src.shape_names, count)
@@ -257,7 +258,7 @@ def author_regions_layer(target, segmentation, output_path, primvar="faceRegion"
 
 
 def regions_file(source, target, output_path, markers=None, count=None, primvar="faceRegion",
-                 diagnostics=None, progress=None) -> dict:
+                 diagnostics=None, progress=None, cache_path=None) -> dict:
     """Read, segment, write the regions layer atomically; returns a summary."""
     from . import __version__
     from .errors import UsdFaceKeyError
@@ -270,7 +271,7 @@ def regions_file(source, target, output_path, markers=None, count=None, primvar=
             raise UsdFaceKeyError("output path is an input file; choose another output",
                                   file=output_path, code="output")
     pair = load_pair(source, target, markers, diagnostics=diagnostics, progress=progress,
-                     require_common=False, read_target_regions=False)
+                     require_common=False, read_target_regions=False, cache_path=cache_path)
     if progress:
         progress(f"segmenting {pair.truth.face_count} faces by {len(pair.source.shapes)} transferred shapes")
     seg = segment_pair(pair, count)

@@ -35,6 +35,7 @@ def add_evaluate_parser(subparsers):
                         "(figures are always per the truth's regions)")
     e.add_argument("--count", type=int, default=None, metavar="N", help="clusters for --regions auto")
     e.add_argument("--region-primvar", metavar="NAME")
+    e.add_argument("--cache", metavar="CORR.npz", help="correspondence cache to reuse/refresh (different topology)")
     e.add_argument("--json", metavar="OUT.json", dest="json_out", help="write every figure as JSON")
     e.add_argument("--preview", metavar="DIR", help="write PNG contact sheets and plots (needs matplotlib)")
     e.add_argument("--curve", action="store_true",
@@ -53,6 +54,7 @@ def add_regions_parser(subparsers):
     r.add_argument("--markers", metavar="MARKERS.json", help="landmark pairs (different topology)")
     r.add_argument("--count", type=int, default=None, metavar="N",
                    help="motion clusters before the left/right split (default 6)")
+    r.add_argument("--cache", metavar="CORR.npz", help="correspondence cache to reuse/refresh (different topology)")
     r.add_argument("--primvar", default="faceRegion", help="primvar to author (default faceRegion)")
     r.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     r.add_argument("--debug", action="store_true")
@@ -103,7 +105,7 @@ def run_evaluate(args):
     report, pair, predictions = evaluate_files(
         args.source, args.truth, args.train, markers=args.markers, variants=args.variants,
         auto_regions=args.regions == "auto", region_count=args.count, progress=_progress,
-        region_primvar=args.region_primvar, diagnostics=diag)
+        region_primvar=args.region_primvar, diagnostics=diag, cache_path=args.cache)
     if args.curve or preview is not None:
         report["curve"] = learning_curve(pair, report["training"], progress=_progress)
     print(format_table(report))
@@ -131,7 +133,8 @@ def run_regions(args):
         raise UsdFaceKeyError("--count must be at least 1", code="usage")
     diag = Diagnostics(echo=_progress)
     summary = regions_file(args.source, args.target, args.output, markers=args.markers, count=args.count,
-                           primvar=args.primvar, diagnostics=diag, progress=_progress)
+                           primvar=args.primvar, diagnostics=diag, progress=_progress,
+                           cache_path=args.cache)
     if args.json:
         print(json.dumps(_clean(summary), indent=2, sort_keys=True))
     else:

@@ -71,6 +71,8 @@ class Pair:
     region_names: list
     solver: TransferSolver
     timings: dict = field(default_factory=dict)
+    corr: object = None               # usdfacekey.correspondence.Correspondence, None = same topology
+    to_target: object = None          # source offsets -> target frame and units
 
     def truth_offsets(self, names):
         return np.stack([self.truth.shape(n).offsets for n in names]) if names else \
@@ -87,9 +89,10 @@ def parse_names(text):
 
 
 def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, region_primvar=None,
-              diagnostics=None, progress=None, require_common=True, read_target_regions=True) -> Pair:
+              diagnostics=None, progress=None, require_common=True, read_target_regions=True,
+              cache_path=None) -> Pair:
     """Read both characters, correspondence and solver (everything the variants share)."""
-    from .pipeline import _correspondence_for, load_markers
+    from .pipeline import _correspondence_for, load_markers, same_topology
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
     t0 = time.perf_counter()
@@ -104,21 +107,28 @@ def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, re
         raise UsdFaceKeyError("the truth has no shape named like a source shape: nothing to evaluate",
                               file=tru.file, prim_path=tru.mesh_path, code="usage")
     t1 = time.perf_counter()
-    marker_pairs = load_markers(markers) if markers else None
-    if marker_pairs is not None:
-        say("correspondence from markers")
-    corr = _correspondence_for(src, tru, marker_pairs)
+    marker_pairs = load_markers(markers) if markers else getattr(tru, "markers", None)
+    if marker_pairs is not None and not same_topology(src, tru):
+        say(f"correspondence from {len(marker_pairs.source_indices)} markers")
+    info = _correspondence_for(src, tru, marker_pairs, cache_path, say)
     timings["correspond"] = time.perf_counter() - t1
-    scale = src.meters_per_unit / tru.meters_per_unit
-    engine_kwargs = {k: v for k, v in corr.items()}
-    source_points = engine_kwargs.pop("source_points", src.points * scale)
-    offsets = np.stack([src.shape(n).offsets for n in names]) * scale if names else \
+    corr = info.get("corr")
+    if corr is None:
+        scale = src.meters_per_unit / tru.meters_per_unit
+        source_points = src.points * scale
+        to_target = lambda d: d * scale  # noqa: E731
+    else:   # the similarity fitted to the markers brings the source into the target's frame and units
+        source_points = corr.similarity.apply(src.points)
+        to_target = corr.similarity.apply_offsets
+    engine_kwargs = {"correspondence": info["correspondence"],
+                     "vertex_correspondence": info["vertex_correspondence"]}
+    offsets = np.stack([to_target(src.shape(n).offsets) for n in names]) if names else \
         np.zeros((0, src.point_count, 3))
     t2 = time.perf_counter()
     solver = TransferSolver(tru.points, tru.mesh.triangles)
     timings["factor"] = time.perf_counter() - t2
     return Pair(src, tru, source_points, offsets, names, engine_kwargs, tru.triangle_regions,
-                list(tru.region_names), solver, timings)
+                list(tru.region_names), solver, timings, corr, to_target)
 
 
 def check_training(pair: Pair, train):
@@ -145,6 +155,13 @@ def run_variant(pair: Pair, variant: str, train, triangle_regions=None, region_n
     result = generate_shapes(pair.truth.points, pair.truth.mesh.triangles, pair.source_points,
                              pair.source.mesh.triangles, pair.source_offsets, pair.names, training,
                              regions, rnames, solver=pair.solver, **pair.correspondence, **VARIANTS[variant])
+    if pair.corr is not None:
+        # As generate does: target parts the source lacks rest (training shapes stay the artist's).
+        faded = pair.corr.fade_uncovered(result.offsets)
+        keep = [i for i, n in enumerate(pair.names) if n in training]
+        faded[keep] = np.asarray(result.offsets)[keep]
+        result.offsets = faded
+        result.transfer = pair.corr.fade_uncovered(result.transfer)
     return result, time.perf_counter() - t0
 
 
@@ -269,7 +286,10 @@ def learning_curve(pair: Pair, train, counts=CURVE_COUNTS, variant="mapped", pro
 
 def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS, auto_regions=False,
                    region_count=None, progress=None, **read_kwargs):
-    """Read, evaluate; returns ``(report, pair, predictions)``."""
+    """Read, evaluate; returns ``(report, pair, predictions)``.
+
+    ``read_kwargs`` go to :func:`load_pair` (``cache_path``, ``region_primvar``, ...).
+    """
     pair = load_pair(source, truth, markers, progress=progress, **read_kwargs)
     regions = None
     if auto_regions:
