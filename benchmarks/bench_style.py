@@ -49,13 +49,29 @@ TRAIN = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel
 #: name -> generate_shapes keyword arguments
 VARIANTS = {
     "transfer": dict(method="transfer"),
-    "published": dict(method="mapped"),
-    "published-log-soft2": dict(method="mapped", rotation_blend="log", soft_rings=2),
+    "published": dict(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False),
+    "published-log-soft2": dict(method="mapped", style="none", weight_model="auto", rotation_blend="log",
+                                soft_rings=2, blend_shrink=False),
+    "published-shrunk": dict(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=True),
+    "published-r2": dict(method="mapped", style="none", weight_model="auto-r2", soft_rings=0, blend_shrink=False),
+    "published-logw": dict(method="mapped", style="none", weight_model="log", soft_rings=0, blend_shrink=False),
+    "published-source": dict(method="mapped", style="none", weight_model="source", soft_rings=0,
+                             blend_shrink=False),
     "gain": dict(method="styled", style="gain"),
     "linear": dict(method="styled", style="linear"),
     "affine": dict(method="styled", style="affine"),
-    "gain+published": dict(method="mapped", style="gain"),
-    "default": dict(),
+    "gain+published": dict(method="mapped", style="gain", weight_model="auto", soft_rings=0, blend_shrink=False),
+    "gain+published-shrunk": dict(method="mapped", style="gain", weight_model="auto", soft_rings=0,
+                                  blend_shrink=True),
+    "affine+published-shrunk": dict(method="mapped", style="affine", weight_model="auto", soft_rings=0,
+                                    blend_shrink=True),
+    "gain+published-r2": dict(method="mapped", style="gain", blend_shrink=True, weight_model="auto-r2",
+                              soft_rings=0),
+    "gain+published-r2-log-soft2": dict(method="mapped", style="gain", blend_shrink=True, weight_model="auto-r2",
+                                        rotation_blend="log", soft_rings=2),
+    "gain+published-logw": dict(method="mapped", style="gain", blend_shrink=True, weight_model="log",
+                                soft_rings=0),
+    "default": dict(),   # generate_shapes defaults: gain style + R^2-gated published blend, soft 2 rings, CV shrinkage
 }
 
 
@@ -145,16 +161,17 @@ def run_pair(pair: str, variants: list[str]):
         print(f"{name:22s} {row['rms']:7.3f} {row.get('rms_ratio', float('nan')):6.3f} {row['moving']:7.3f} "
               f"{row['leak']:6.3f} {row['cosine']:7.4f} {row['peak']:6.3f} {row.get('worse10', 0):5d} "
               f"{row['flips']:5d} {'' if alpha is None else f'{alpha:.2f}':>5s} {row.get('time_s', 0):5.1f}")
+    sys.stdout.flush()
     return {"pair": pair, "held_out": len(held), "seconds": total, "methods": rows}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", default="style,identity,random,outlier")
-    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--variants", default="transfer,published,gain,default")
     args = parser.parse_args(argv)
     out = [run_pair(p, args.variants.split(",")) for p in args.pairs.split(",")]
-    print(json.dumps({"benchmark": "bench_style", "pairs": out}, default=float))
+    print(json.dumps({"benchmark": "bench_style", "pairs": out}, default=float), flush=True)
 
 
 if __name__ == "__main__":
