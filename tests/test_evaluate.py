@@ -34,7 +34,7 @@ def test_evaluate_table_and_json(samples, capsys):
     out_json = tmp / "report.json"
     capsys.readouterr()
     code = main(["evaluate", str(src), str(truth), "--train", TRAIN, "--json", str(out_json),
-                 "--variants", "mapped-log,gain+mapped"])
+                 "--variants", "published,styled-gain"])
     out = capsys.readouterr().out
     assert code == 0
     assert "training shapes exact: yes" in out
@@ -47,7 +47,7 @@ def test_evaluate_table_and_json(samples, capsys):
         assert key in report
     assert report["training"] == TRAIN.split(",")
     assert len(report["held_out"]) == 24 and not set(report["held_out"]) & set(report["training"])
-    assert set(report["methods"]) == {"transfer", "mapped", "mapped-log", "gain+mapped"}
+    assert set(report["methods"]) == {"transfer", "mapped", "published", "styled-gain"}
     for name, m in report["methods"].items():
         assert m["training_exact"] and m["training_max_error_mm"] == 0.0, name
         for key in ("mean", "summary", "shapes", "regions", "time_s", "options"):

@@ -1,30 +1,15 @@
-"""Automatic face regions: segment the target's faces by how they move.
+"""Automatic face regions as a USD layer (``usdfacekey regions``).
 
-    seg = segment(target_points, triangles, triangle_face, face_count, transfer_offsets, shape_names)
-
-Steps (deterministic, no random numbers):
-
-1. features: per triangle and source shape, the magnitude of the log of the
-   plain transfer's deformation gradient (rotation vector and log stretch,
-   ``weights.log_gradient_features``); per face the mean over its triangles;
-   each shape normalised by its own 99th percentile (every shape counts
-   alike), square-rooted, and smoothed over edge-adjacent faces (3 passes);
-2. faces whose largest normalised feature is below ``REST_LEVEL`` are ``rest``;
-3. the others are clustered by their (row-normalised) pattern of which shapes
-   move them: k-means with farthest-point initialisation from the most active
-   face, ``count`` clusters (default 6), 30 Lloyd iterations;
-4. each cluster is split left/right by the sign of x relative to the face's
-   midline (the middle of the bounding box in x) when each side holds at least
-   ``SPLIT_SHARE`` of it;
-5. connected patches over edge-adjacent faces: each label keeps its largest
-   patch; other pieces, and labels under ``MIN_SHARE`` of the faces, join the
-   neighbour they share most edges with (repeated until stable);
-6. names: the ARKit group (brow, eye, cheek, nose, mouth, jaw) whose shapes
-   move the region most relative to
-   their motion elsewhere, with ``Left`` / ``Right`` (+x is the character's
-   left, as in the shared data) when the region lies off the midline.
-
-Every face ends in exactly one region.
+The segmentation itself is :func:`usdfacekey.segment.segment_regions`
+(per-triangle log-gradient features of the plain transfers of every source
+shape, deterministic k-means, left/right split about the mesh's mid-plane,
+edge-connected patches, small pieces merged). Here: the plain transfers (same
+or different topology, through the pipeline's correspondence hook), readable
+region names (:func:`name_regions`: ``browLeft``, ``mouth``, ``jawRight``, ...
+by which ARKit group's shapes move the region most relative to elsewhere; +x
+is the character's left as in the shared data), and the new layer: the
+``faceRegion`` primvar (indexed token, uniform) over the target, sublayered by
+relative path, stage metadata copied, written atomically.
 """
 
 from __future__ import annotations
@@ -34,18 +19,13 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .gradients import deformation_gradients, inverse_frames
 from .mesh import triangle_adjacency
+from .segment import segment_regions
 from .weights import log_gradient_features
 
 DEFAULT_COUNT = 6
-REST_LEVEL = 0.08
-SPLIT_SHARE = 0.15
-MIN_SHARE = 0.005
-SMOOTH_PASSES = 3
 GROUPS = ("brow", "eye", "cheek", "nose", "mouth", "jaw")
 
 
@@ -67,71 +47,44 @@ def face_adjacency(triangles, triangle_face) -> np.ndarray:
     return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
 
 
-def motion_features(points, triangles, triangle_face, face_count, offsets) -> np.ndarray:
-    """``(f, k)`` per-face log-gradient magnitude of each shape's offsets."""
+def name_regions(points, triangles, triangle_face, face_count, face_regions, region_names, offsets,
+                 shape_names):
+    """Readable names: the ARKit group whose shapes move the region most relative to their
+    motion elsewhere, plus ``Left``/``Right`` off the midline; ``rest`` stays ``rest``."""
+    from .gradients import deformation_gradients, inverse_frames
     inverse = inverse_frames(points, triangles)
-    per_face = np.zeros((face_count, len(offsets)))
-    counts = np.bincount(triangle_face, minlength=face_count).astype(np.float64)
-    for start in range(0, len(offsets), 8):    # chunks keep memory small
+    counts = np.maximum(np.bincount(triangle_face, minlength=face_count), 1).astype(np.float64)
+    feats = np.zeros((face_count, len(offsets)))
+    for start in range(0, len(offsets), 8):
         g = deformation_gradients(inverse, points[None] + offsets[start:start + 8], triangles)
-        mag = np.linalg.norm(log_gradient_features(g), axis=-1)        # (c, m)
+        mag = np.linalg.norm(log_gradient_features(g), axis=-1)
         for j in range(mag.shape[0]):
-            per_face[:, start + j] = np.bincount(triangle_face, weights=mag[j], minlength=face_count)
-    return per_face / np.maximum(counts, 1)[:, None]
-
-
-def _kmeans(x, count, seed_index, iterations=30):
-    centers = [x[seed_index]]
-    dist = np.sum((x - centers[0]) ** 2, axis=1)
-    for _ in range(1, min(count, len(x))):
-        i = int(np.argmax(dist))
-        centers.append(x[i])
-        dist = np.minimum(dist, np.sum((x - x[i]) ** 2, axis=1))
-    centers = np.array(centers)
-    labels = np.zeros(len(x), dtype=np.int64)
-    for _ in range(iterations):
-        d = ((x[:, None, :] - centers[None]) ** 2).sum(-1)
-        new = np.argmin(d, axis=1)
-        if np.array_equal(new, labels) and _ > 0:
-            break
-        labels = new
-        for c in range(len(centers)):
-            if np.any(labels == c):
-                centers[c] = x[labels == c].mean(axis=0)
-    return labels
-
-
-def _merge_pieces(labels, pairs, min_faces):
-    """Each label one connected patch; pieces and tiny labels join their best neighbour."""
-    f = len(labels)
-    for _ in range(50):
-        same = labels[pairs[:, 0]] == labels[pairs[:, 1]]
-        e = pairs[same]
-        graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(f, f))
-        _, comp = connected_components(graph, directed=False)
-        sizes = np.bincount(comp)
-        # the largest component of each label is its patch (if big enough)
-        keep = np.zeros(len(sizes), dtype=bool)
-        for lab in np.unique(labels):
-            comps = np.unique(comp[labels == lab])
-            best = comps[np.argmax(sizes[comps])]
-            keep[best] = sizes[best] >= min_faces
-        small = np.flatnonzero(~keep)
-        if not len(small):
-            return labels
-        changed = False
-        for c in small[np.argsort(sizes[small], kind="stable")]:
-            members = comp == c
-            a, b = members[pairs[:, 0]], members[pairs[:, 1]]
-            border = np.concatenate([labels[pairs[a & ~b, 1]], labels[pairs[b & ~a, 0]]])
-            if not len(border):
-                continue     # an isolated island (its own mesh component) keeps its label
-            votes = np.bincount(border)
-            labels[members] = int(np.argmax(votes))
-            changed = True
-        if not changed:
-            return labels
-    return labels
+            feats[:, start + j] = np.bincount(triangle_face, weights=mag[j], minlength=face_count) / counts
+    scale = np.percentile(feats, 99, axis=0)
+    feats = feats / np.where(scale > 0, scale, 1.0)
+    centroids = np.zeros((face_count, 3))
+    np.add.at(centroids, triangle_face, points[triangles].mean(axis=1))
+    centroids /= counts[:, None]
+    midline = 0.5 * (points[:, 0].min() + points[:, 0].max())
+    width = np.ptp(points[:, 0]) or 1.0
+    groups = np.array([_group_of(n) for n in shape_names])
+    moving = np.array([region_names[r] != "rest" for r in face_regions])
+    names = []
+    for r, old in enumerate(region_names):
+        members = face_regions == r
+        if old == "rest" or not members.any() or not moving.any():
+            names.append(old)
+            continue
+        score = {g: float(feats[members][:, groups == g].mean() /
+                          max(feats[moving][:, groups == g].mean(), 1e-12)) for g in set(groups)}
+        group = max(sorted(score), key=lambda g: score[g])
+        off = (centroids[members, 0].mean() - midline) / width
+        names.append(group + ("Left" if off > 0.05 else ("Right" if off < -0.05 else "")))
+    seen, unique = {}, []
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+        unique.append(n if seen[n] == 1 else f"{n}{seen[n]}")
+    return unique
 
 
 def _group_of(name):
@@ -141,81 +94,6 @@ def _group_of(name):
         if head.startswith(g):
             return g
     return "region"
-
-
-def segment(points, triangles, triangle_face, face_count, offsets, shape_names, count=None,
-            face_centroids=None) -> Segmentation:
-    """Segment the faces of a mesh by the motion of ``offsets`` ``(k, n, 3)`` (plain transfers)."""
-    count = DEFAULT_COUNT if count is None else int(count)
-    points = np.asarray(points, dtype=np.float64)
-    triangles = np.asarray(triangles, dtype=np.int64)
-    triangle_face = np.asarray(triangle_face, dtype=np.int64)
-    feats = motion_features(points, triangles, triangle_face, face_count, np.asarray(offsets))
-    scale = np.percentile(feats, 99, axis=0)
-    feats = np.sqrt(feats / np.where(scale > 0, scale, 1.0))
-    pairs = face_adjacency(triangles, triangle_face)
-    if len(pairs):
-        adj = sp.coo_matrix((np.ones(2 * len(pairs)), (np.r_[pairs[:, 0], pairs[:, 1]],
-                                                       np.r_[pairs[:, 1], pairs[:, 0]])),
-                            shape=(face_count, face_count)).tocsr()
-        adj = adj + sp.identity(face_count, format="csr")
-        norm = np.asarray(adj.sum(axis=1)).ravel()
-        for _ in range(SMOOTH_PASSES):
-            feats = (adj @ feats) / norm[:, None]
-    activity = feats.max(axis=1) if feats.size else np.zeros(face_count)
-    moving = activity >= REST_LEVEL
-    labels = np.full(face_count, -1, dtype=np.int64)
-    if face_centroids is None:
-        face_centroids = np.zeros((face_count, 3))
-        np.add.at(face_centroids, triangle_face, points[triangles].mean(axis=1))
-        face_centroids /= np.maximum(np.bincount(triangle_face, minlength=face_count), 1)[:, None]
-    midline = 0.5 * (points[:, 0].min() + points[:, 0].max())
-    width = np.ptp(points[:, 0]) or 1.0
-    left = face_centroids[:, 0] >= midline
-    next_label = 1     # 0 is rest
-    if moving.any():
-        x = feats[moving]
-        x = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
-        clusters = _kmeans(x, count, int(np.argmax(activity[moving])))
-        idx = np.flatnonzero(moving)
-        for c in np.unique(clusters):
-            members = idx[clusters == c]
-            share = left[members].mean()
-            if min(share, 1 - share) >= SPLIT_SHARE:
-                labels[members[left[members]]] = next_label
-                labels[members[~left[members]]] = next_label + 1
-                next_label += 2
-            else:
-                labels[members] = next_label
-                next_label += 1
-    labels[~moving] = 0
-    if len(pairs):
-        labels = _merge_pieces(labels, pairs, max(1, int(MIN_SHARE * face_count)))
-    used = np.unique(labels)
-    remap = {int(v): i for i, v in enumerate(used)}
-    labels = np.array([remap[int(v)] for v in labels], dtype=np.int64)
-    # names
-    groups = np.array([_group_of(n) for n in shape_names])
-    names = []
-    for i, v in enumerate(used):
-        members = labels == i
-        if v == 0:
-            names.append("rest")
-            continue
-        # enrichment: the group's mean motion here over its mean motion on all moving faces
-        score = {g: float(feats[members][:, groups == g].mean() /
-                          max(feats[labels > 0][:, groups == g].mean(), 1e-12)) for g in set(groups)}
-        group = max(sorted(score), key=lambda g: score[g])
-        off = (face_centroids[members, 0].mean() - midline) / width
-        side = "Left" if off > 0.05 else ("Right" if off < -0.05 else "")
-        names.append(group + side)
-    seen = {}
-    unique = []
-    for n in names:
-        seen[n] = seen.get(n, 0) + 1
-        unique.append(n if seen[n] == 1 else f"{n}{seen[n]}")
-    return Segmentation(labels, unique, {"count": count, "midline_x": float(midline),
-                                         "rest_level": REST_LEVEL})
 
 
 def segment_pair(pair, count=None) -> Segmentation:
@@ -229,8 +107,15 @@ def segment_pair(pair, count=None) -> Segmentation:
     if pair.corr is not None:
         transfer = pair.corr.fade_uncovered(transfer)
     tgt = pair.truth
-    return segment(tgt.points, tgt.mesh.triangles, tgt.mesh.triangle_face, tgt.face_count, transfer,
-                   src.shape_names, count)
+    tris = tgt.mesh.triangles
+    count = DEFAULT_COUNT if count is None else int(count)
+    grads = deformation_gradients(inverse_frames(tgt.points, tris, pair.solver.degenerate),
+                                  tgt.points[None] + transfer, tris)
+    face_regions, names = segment_regions(tgt.points, tris, tgt.mesh.triangle_face, tgt.face_count, grads,
+                                          count=count)
+    names = name_regions(tgt.points, tris, tgt.mesh.triangle_face, tgt.face_count, face_regions, names,
+                         transfer, src.shape_names)
+    return Segmentation(np.asarray(face_regions, dtype=np.int64), names, {"count": count})
 
 
 def author_regions_layer(target, segmentation, output_path, primvar="faceRegion", provenance=None):

@@ -38,19 +38,22 @@ from .transfer import TransferSolver
 from .usdio.read import Character, read_character
 
 #: variant name -> generate_shapes keyword arguments. ``mapped`` is the
-#: engine's default (what ``generate`` writes); ``transfer`` the baseline.
+#: engine's default (what ``generate`` writes); ``transfer`` the baseline;
+#: ``published`` the paper's blend alone (NNLS weights, hard regions, slerp).
 VARIANTS = {
     "transfer": dict(method="transfer"),
     "mapped": dict(method="mapped"),
-    "published": dict(method="mapped", style="none", weight_model="auto", soft_rings=0,
+    "published": dict(method="mapped", style="none", weight_model="auto", blend_shrink=False, soft_rings=0,
                       rotation_blend="slerp"),
-    "mapped-log": dict(method="mapped", weight_model="log"),
+    "published-log-soft2": dict(method="mapped", style="none", weight_model="auto", blend_shrink=False,
+                                soft_rings=2, rotation_blend="log"),
+    "mapped-logw": dict(method="mapped", weight_model="log"),
     "mapped-source": dict(method="mapped", weight_model="source"),
     "mapped-soft2": dict(method="mapped", soft_rings=2, rotation_blend="log"),
     "styled-gain": dict(method="styled", style="gain"),
     "styled-linear": dict(method="styled", style="linear"),
     "styled-affine": dict(method="styled", style="affine"),
-    "gain+mapped": dict(method="mapped", style="gain"),
+    "gain+published": dict(method="mapped", style="gain", weight_model="auto", blend_shrink=False),
     "affine+mapped": dict(method="mapped", style="affine"),
 }
 DEFAULT_VARIANTS = ("transfer", "mapped")

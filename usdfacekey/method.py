@@ -310,7 +310,7 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
             w = _automatic_weights(similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points), bound)  # (1, R, K-1)
             tw = per_triangle_soft(w, soft) if soft is not None else per_triangle(w, triangle_regions)
-            sub = PolarMappings(polar.quaternions[others], polar.rotation_vectors[others],
+            sub = PolarMappings(polar.rotation_axes[others], polar.rotation_angles[others],
                                 polar.log_stretches[others], polar.valid[others])
             g = sub.blend(tw, rotation=rotation_blend)[0] @ loo_grads[j]
             anchors = solver.resting_vertices(g) & solver.resting_vertices(loo_grads[j])
