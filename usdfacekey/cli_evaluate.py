@@ -42,6 +42,7 @@ def add_evaluate_parser(subparsers):
                    help="compute the learning curve (K = 0, 2, 4, 8, 16) even without --preview")
     e.add_argument("--max-sheets", type=int, default=None, metavar="N",
                    help="contact sheets for at most N held-out shapes (default all)")
+    e.add_argument("--sheets", metavar="NAME,...", help="contact sheets only for these held-out shapes")
     e.add_argument("--debug", action="store_true")
     return e
 
@@ -116,8 +117,12 @@ def run_evaluate(args):
         print("  K      " + " ".join(f"{k:>7d}" for k in c["counts"]))
         print("  mapped " + " ".join(f"{v:7.3f}" for v in c["rms"]))
     if preview is not None:
+        sheets = parse_names(args.sheets) if args.sheets else None
+        bad = [n for n in (sheets or []) if n not in report["held_out"]]
+        if bad:
+            raise UsdFaceKeyError(f"--sheets names shapes that are not held out: {', '.join(bad)}", code="usage")
         written = preview.write_report_previews(args.preview, report, pair, predictions,
-                                                max_sheets=args.max_sheets, progress=_progress)
+                                                max_sheets=args.max_sheets, progress=_progress, sheets=sheets)
         report["preview"] = {"folder": args.preview, "files": written}
         _progress(f"wrote {len(written)} PNG files to {args.preview}")
     if args.json_out:

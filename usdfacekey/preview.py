@@ -196,7 +196,7 @@ def regions_picture(path, points, triangles, triangle_regions, region_names, tit
     return path
 
 
-def write_report_previews(folder, report, pair, predictions, max_sheets=None, progress=None):
+def write_report_previews(folder, report, pair, predictions, max_sheets=None, progress=None, sheets=None):
     """Contact sheets per held-out shape, the per-shape error plot and the curve; returns file names."""
     require_matplotlib()
     say = progress or (lambda msg: None)
@@ -206,7 +206,8 @@ def write_report_previews(folder, report, pair, predictions, max_sheets=None, pr
     held = report["held_out"]
     box = face_box(points, [tru.shape(n).offsets for n in pair.names])
     written = []
-    sheets = held if max_sheets is None else held[:max_sheets]
+    sheets = list(held if sheets is None else sheets)
+    sheets = sheets if max_sheets is None else sheets[:max_sheets]
     say(f"drawing {len(sheets)} contact sheets")
     for name in sheets:
         i = pair.names.index(name)
