@@ -137,3 +137,27 @@ def test_regions_deterministic_and_connected(samples):
         g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(char.face_count,) * 2)
         _, comp = connected_components(g, directed=False)
         assert len(np.unique(comp[inside])) == 1, char.region_names[r]
+
+
+def test_preview_without_matplotlib_is_a_clear_error(samples, capsys, monkeypatch):
+    import sys
+    tmp, src, _, truth = samples
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)     # import matplotlib -> ImportError
+    capsys.readouterr()
+    assert main(["evaluate", str(src), str(truth), "--train", TRAIN, "--preview", str(tmp / "nompl")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "matplotlib" in err[-1] and "preview" in err[-1]
+    assert not (tmp / "nompl").exists()
+
+
+def test_evaluate_with_automatic_regions(samples, capsys):
+    _, src, _, truth = samples
+    out = samples[0] / "auto.json"
+    assert main(["evaluate", str(src), str(truth), "--train", TRAIN, "--regions", "auto", "--count", "4",
+                 "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["regions"]["used_by_methods"] == "automatic"
+    assert report["regions"]["method_region_names"] != report["regions"]["names"]
+    assert report["training_exact"]
