@@ -16,7 +16,8 @@ mouthSmileLeft, mouthSmileRight; the other 43 shapes are held out.
 
 For each pair: transfer, mapped (the default of ``generate``) and the
 variants, with the truth's authored regions and (unless --no-auto-regions)
-with automatic regions (``segment.segment_regions``). Prints a table and ends
+with automatic regions (``autoregions.segment_pair``: ``patterns``, the
+default of ``usdfacekey regions``, and ``segment`` = ``segment.segment_regions``). Prints a table and ends
 with one JSON line.
 """
 
@@ -84,14 +85,14 @@ def main(argv=None):
         rows.append((pair_name, label, "zero", report["zero"], None))
         if not args.no_auto_regions:
             from usdfacekey.autoregions import segment_pair
-            t1 = time.perf_counter()
-            seg = segment_pair(pair)
-            regions = (seg.face_regions[pair.truth.mesh.triangle_face], seg.region_names)
-            auto, _ = evaluate_pair(pair, TRAIN, ["transfer", "mapped"], regions=regions)
-            entry["auto"] = auto
-            entry["auto_regions"] = seg.counts()
-            entry["auto_seconds"] = round(time.perf_counter() - t1, 2)
-            rows.append((pair_name, "auto", "mapped", auto["methods"]["mapped"], None))
+            for algorithm in ("patterns", "segment"):
+                t1 = time.perf_counter()
+                seg = segment_pair(pair, algorithm=algorithm)
+                regions = (seg.face_regions[pair.truth.mesh.triangle_face], seg.region_names)
+                auto, _ = evaluate_pair(pair, TRAIN, ["transfer", "mapped"], regions=regions)
+                entry[f"auto-{algorithm}"] = {"report": auto, "regions": seg.counts(),
+                                              "seconds": round(time.perf_counter() - t1, 2)}
+                rows.append((pair_name, algorithm[:8], "mapped", auto["methods"]["mapped"], None))
         if args.curve or args.preview:
             entry["curve"] = report["curve"] = learning_curve(pair, TRAIN)
         if args.preview:

@@ -119,15 +119,16 @@ def test_regions_layer_partition_and_generate_reads_it(samples, capsys):
     assert sum(gen["regions"].values()) == char.face_count
 
 
-def test_regions_deterministic_and_connected(samples):
+@pytest.mark.parametrize("algorithm", ["patterns", "segment"])
+def test_regions_deterministic_and_connected(samples, algorithm):
     from usdfacekey.autoregions import face_adjacency
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     tmp, src, tgt, _ = samples
-    a, b = tmp / "ra.usda", tmp / "rb.usda"
-    assert main(["regions", str(src), str(tgt), "-o", str(a)]) == 0
-    assert main(["regions", str(src), str(tgt), "-o", str(b)]) == 0
-    assert a.read_bytes() == b.read_bytes()
+    a, b = tmp / f"ra_{algorithm}.usda", tmp / f"rb_{algorithm}.usda"
+    assert main(["regions", str(src), str(tgt), "-o", str(a), "--algorithm", algorithm]) == 0
+    assert main(["regions", str(src), str(tgt), "-o", str(b), "--algorithm", algorithm]) == 0
+    assert a.read_bytes().replace(a.name.encode(), b"") == b.read_bytes().replace(b.name.encode(), b"")
     char = read_character(str(a))
     pairs = face_adjacency(char.mesh.triangles, char.mesh.triangle_face)
     for r in range(len(char.region_names)):

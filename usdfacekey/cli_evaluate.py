@@ -34,6 +34,8 @@ def add_evaluate_parser(subparsers):
                    help="regions the methods use: the truth's faceRegion (default) or automatic ones "
                         "(figures are always per the truth's regions)")
     e.add_argument("--count", type=int, default=None, metavar="N", help="clusters for --regions auto")
+    e.add_argument("--algorithm", choices=["patterns", "segment"], default=None,
+                   help="segmentation for --regions auto (default patterns)")
     e.add_argument("--region-primvar", metavar="NAME")
     e.add_argument("--cache", metavar="CORR.npz", help="correspondence cache to reuse/refresh (different topology)")
     e.add_argument("--json", metavar="OUT.json", dest="json_out", help="write every figure as JSON")
@@ -56,6 +58,9 @@ def add_regions_parser(subparsers):
     r.add_argument("--count", type=int, default=None, metavar="N",
                    help="motion clusters before the left/right split (default 6)")
     r.add_argument("--cache", metavar="CORR.npz", help="correspondence cache to reuse/refresh (different topology)")
+    r.add_argument("--algorithm", choices=["patterns", "segment"], default="patterns",
+                   help="patterns (default): clusters of which shapes move a face; segment: "
+                        "segment.segment_regions")
     r.add_argument("--primvar", default="faceRegion", help="primvar to author (default faceRegion)")
     r.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     r.add_argument("--debug", action="store_true")
@@ -106,6 +111,7 @@ def run_evaluate(args):
     report, pair, predictions = evaluate_files(
         args.source, args.truth, args.train, markers=args.markers, variants=args.variants,
         auto_regions=args.regions == "auto", region_count=args.count, progress=_progress,
+        region_algorithm=args.algorithm,
         region_primvar=args.region_primvar, diagnostics=diag, cache_path=args.cache)
     if args.curve or preview is not None:
         report["curve"] = learning_curve(pair, report["training"], progress=_progress)
@@ -139,7 +145,7 @@ def run_regions(args):
     diag = Diagnostics(echo=_progress)
     summary = regions_file(args.source, args.target, args.output, markers=args.markers, count=args.count,
                            primvar=args.primvar, diagnostics=diag, progress=_progress,
-                           cache_path=args.cache)
+                           cache_path=args.cache, algorithm=args.algorithm)
     if args.json:
         print(json.dumps(_clean(summary), indent=2, sort_keys=True))
     else:

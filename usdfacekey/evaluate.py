@@ -288,7 +288,7 @@ def learning_curve(pair: Pair, train, counts=CURVE_COUNTS, variant="mapped", pro
 
 
 def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS, auto_regions=False,
-                   region_count=None, progress=None, **read_kwargs):
+                   region_count=None, progress=None, region_algorithm=None, **read_kwargs):
     """Read, evaluate; returns ``(report, pair, predictions)``.
 
     ``read_kwargs`` go to :func:`load_pair` (``cache_path``, ``region_primvar``, ...).
@@ -296,9 +296,9 @@ def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS
     pair = load_pair(source, truth, markers, progress=progress, **read_kwargs)
     regions = None
     if auto_regions:
-        from .autoregions import segment_pair
+        from .autoregions import DEFAULT_ALGORITHM, segment_pair
         t0 = time.perf_counter()
-        seg = segment_pair(pair, count=region_count)
+        seg = segment_pair(pair, count=region_count, algorithm=region_algorithm or DEFAULT_ALGORITHM)
         regions = (seg.face_regions[pair.truth.mesh.triangle_face], seg.region_names)
         pair.timings["regions"] = time.perf_counter() - t0
     t0 = time.perf_counter()
