@@ -11,8 +11,30 @@ Sumner & Popovic (2004), section 5:
 3. target and source triangles whose deformed positions are close, with
    compatible normals, correspond (``triangle_correspondence``): a sparse
    ``(m_t, m_s)`` matrix of weights that ``transfer.gradients_on_target``
-   consumes. Near the border of the source's footprint the rows fade to the
-   identity over a distance band so that no crease appears there.
+   consumes. Across the source's outer border the rows fade to the identity
+   over a distance band so that no crease appears there; beyond its holes
+   (open mouth, open eyes) they stay empty;
+4. a vertex map (closest points on the deformed source) carries source
+   offsets to target vertices, to fix each transferred shape's translation
+   (``Correspondence.transfer_anchors``) and, beyond the paper, to keep the
+   target parts the source lacks (MakeHuman's mouth bag and eye sockets,
+   back of the head) still (``Correspondence.fade_uncovered``): a gradient
+   solve alone lets them follow their border like a rigid cul-de-sac.
+
+The source is brought into the target frame by the similarity
+``x -> s R x + t``: points transform as that, offsets as ``s R d`` and
+deformation gradients as ``R S R^T`` (``Correspondence.source_to_target_*``).
+
+Typical use::
+
+    corr = compute_correspondence(src_points, src_tris, tgt_points, tgt_tris,
+                                  load_markers_json(path))
+    grads = corr.source_to_target_gradients(source_gradients)    # (k, m_t, 3, 3)
+    carried = corr.source_to_target_offsets(source_offsets)      # (k, n_t, 3)
+    solver = TransferSolver(tgt_points, tgt_tris)
+    offsets = solver.solve(grads, reference_offsets=carried,
+                           anchor_weights=corr.transfer_anchors(carried, solver.resting_vertices(grads)))
+    offsets = corr.fade_uncovered(offsets)
 
 Everything here is array-in / array-out and never imports pxr. Lengths given
 as parameters are in units of the target's mean edge length, so the same
@@ -274,22 +296,34 @@ class CorrespondenceParams:
     Attributes
     ----------
     smoothness_weight, identity_weight : float
-        Sumner's w_s and w_i.
+        Sumner's w_s and w_i (he uses 1 and 0.001; the identity term only
+        keeps the system well posed, and 1e-4 lets the smooth fit bend a
+        little more freely: 0.869 vs 0.872 mm RMS on ICT -> MakeHuman).
     closest_weights : tuple of float
         w_c per round of closest-point fitting (after a first, markers-only
-        solve); each round recomputes the closest points once per
-        ``updates_per_round``.
+        solve); each round recomputes the closest points
+        ``updates_per_round`` times. Sumner ramps w_c from 1 to 5000 in his
+        units; with lengths in target edge lengths a ramp from 0.3 to 300
+        already lands the source within ~0.05 mm of the target and, being
+        less forceful, distorts it less: on ICT -> MakeHuman it transfers
+        better (0.872 vs 0.881 mm RMS) than 1 -> 5000.
     fit_max_distance : tuple of float
         Distance cap of closest-point pairs per round (holes and parts that
         only one mesh has must not pull the fit).
     fit_min_cos : float
         Normal compatibility of closest-point pairs (0 = angle below 90 degrees).
     match_max_distance : float
-        Distance cap of triangle / vertex correspondences.
+        Distance cap of triangle / vertex correspondences (0.5 edge: tight,
+        the fit lands within ~1% of an edge; looser caps reach into the
+        mouth bag and transfer worse).
     match_min_cos : float
     fade_band : float
-        Width of the band beyond the covered region over which the nearest
-        covered triangle's row is carried while fading to the identity.
+        Width of the band beyond the covered region, across the source's
+        outer border only, over which the nearest covered triangle's row is
+        carried while fading (C1) to the identity.
+    rim_rings : int
+        Source triangles within this many vertex rings of a hole's rim
+        (not the outer border) take no part in the matching.
     vertex_fade_band : float
         Geodesic width over which ``Correspondence.vertex_fade`` falls from 1
         (covered vertices) to 0, so that target parts the source lacks
@@ -301,15 +335,16 @@ class CorrespondenceParams:
     """
 
     smoothness_weight: float = 1.0
-    identity_weight: float = 0.001
-    closest_weights: tuple = (1.0, 17.1, 292.4, 5000.0)
-    updates_per_round: int = 1
+    identity_weight: float = 0.0001
+    closest_weights: tuple = (0.3, 3.0, 30.0, 300.0)
+    updates_per_round: int = 2
     fit_max_distance: tuple = (3.0, 2.5, 2.0, 1.5)
     fit_min_cos: float = 0.0
-    match_max_distance: float = 1.0
+    match_max_distance: float = 0.5
     match_min_cos: float = 0.0
     fade_band: float = 3.0
-    vertex_fade_band: float = 2.0
+    rim_rings: int = 0
+    vertex_fade_band: float = 6.0
     candidates: int = 12
     robust_markers: bool = False
 
@@ -431,6 +466,7 @@ def deform_to_target(source_points: np.ndarray, source_triangles: np.ndarray,
         rhs[cp_vertices] += wc * cp_points
         k = (base_ff + sp.diags(diag[free])).tocsc()
         b = rhs[free] - base_fc @ x[fixed]
+        # Symmetric positive definite: SuperLU in symmetric mode with a fill-reducing ordering.
         lu = spla.splu(k, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
         out = x.copy()
@@ -549,6 +585,17 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     # Target -> source and source -> target, by closest points on the other surface.
     s_of_t, _, _, _ = src_q.query(t_cen, t_nrm, cap, params.match_min_cos)
     t_of_s, _, _, _ = tgt_q.query(s_cen, s_nrm, cap, params.match_min_cos)
+    bverts, loop = boundary_loops(stris, n_s)
+    if params.rim_rings > 0 and len(bverts) and loop.max() > 0:
+        near_rim = np.zeros(n_s, dtype=bool)
+        near_rim[bverts[loop > 0]] = True
+        incidence = sp.csr_matrix((np.ones(3 * m_s), (stris.ravel(), np.repeat(np.arange(m_s), 3))),
+                                  shape=(n_s, m_s))
+        for _ in range(params.rim_rings - 1):
+            near_rim |= np.asarray(incidence @ (incidence.T @ near_rim.astype(float))).ravel() > 0
+        rim_tri = near_rim[stris].any(axis=1)
+        s_of_t = np.where((s_of_t >= 0) & rim_tri[np.maximum(s_of_t, 0)], -1, s_of_t)
+        t_of_s = np.where(rim_tri, -1, t_of_s)
     a = np.flatnonzero(s_of_t >= 0)
     b = np.flatnonzero(t_of_s >= 0)
     rows = np.concatenate([a, t_of_s[b]])
@@ -563,7 +610,6 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     # the source lacks (mouth bag, sockets) and carrying the rim's strongly stretched gradients
     # into them distorts them; there the rows stay empty (and ``vertex_fade`` keeps them still).
     allowed = None
-    bverts, loop = boundary_loops(stris, n_s)
     if len(bverts) and loop.max() > 0:
         _, nearest = cKDTree(ds[bverts]).query(t_cen)
         allowed = loop[nearest] == 0
@@ -750,6 +796,32 @@ class Correspondence:
         out = np.asarray(self.vertices @ d.transpose(1, 0, 2).reshape(n_s, 3 * k))
         out = out.reshape(-1, k, 3).transpose(1, 0, 2)
         return out[0] if single else out
+
+    def transfer_anchors(self, carried_offsets: np.ndarray, resting: np.ndarray | None = None,
+                         static_fraction: float = 0.02) -> np.ndarray:
+        """Anchor weights ``(k, n_t)`` for ``TransferSolver.solve`` (translation fix).
+
+        Covered target vertices whose carried source offset is at most
+        ``static_fraction`` of that shape's largest carried offset (the parts
+        the source keeps still), together with ``resting`` (e.g.
+        ``solver.resting_vertices(target_gradients)``). Pinning the
+        translation where the source does not move keeps those parts at
+        rest in the target, instead of matching the mean motion of the
+        whole covered region.
+
+        Parameters
+        ----------
+        carried_offsets : (k, n_t, 3)
+            From ``source_to_target_offsets``.
+        resting : (k, n_t) bool, optional
+        """
+        c = np.asarray(carried_offsets, dtype=np.float64)
+        length = np.linalg.norm(c, axis=-1)
+        limit = static_fraction * length.max(axis=-1, keepdims=True)
+        weights = (self.covered_vertices & (length <= limit)).astype(np.float64)
+        if resting is not None:
+            weights = np.maximum(weights, np.asarray(resting, dtype=np.float64))
+        return weights
 
     def fade_uncovered(self, offsets: np.ndarray) -> np.ndarray:
         """Target offsets ``(k, n_t, 3)`` times ``vertex_fade``.

@@ -11,6 +11,10 @@ opened from a file: the output sublayers it by path). Inputs are only read,
 never saved. Sublayers, references and payloads of the inputs are followed
 as USD composes them.
 
+Different topologies: markers (``--markers`` JSON, or ``facekey:marker*`` on
+the target mesh) drive ``usdfacekey.correspondence``; the correspondence is
+cached beside the output (``OUT.facekey-corr.npz``, keyed by its content key).
+
 Inbetweens are passed to the engine as extra expressions named
 ``"<shape>@<inbetween>"`` (e.g. ``"jawOpen@half"``); an artist inbetween of
 the same name on a target training shape is a training sample too.
@@ -159,9 +163,16 @@ def _load_cached(path, key):
 def _save_cache(path, corr):
     import tempfile
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".npz", dir=folder)
-    os.close(fd)
     try:
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".npz",
+                                   dir=folder)
+        os.close(fd)
+    except OSError:   # e.g. a read-only folder: run without caching
+        return False
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         np.savez(tmp, **corr.to_arrays())
         os.replace(tmp, path)
     except OSError:
@@ -214,9 +225,7 @@ def _correspondence_for(source_char: Character, target_char: Character, markers,
         key = content_key(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
         corr = _load_cached(cache_path, key) if cache_path and os.path.isfile(cache_path) else None
         cached = corr is not None
-        if cached:
-            say(f"  correspondence: reused {os.path.basename(cache_path)}")
-        else:
+        if not cached:
             say(f"computing the correspondence ({len(m)} markers)")
             fresh = compute_correspondence(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
             # Round-trip through the stored form, so that a fresh and a cached run use
@@ -228,6 +237,54 @@ def _correspondence_for(source_char: Character, target_char: Character, markers,
         raise UsdFaceKeyError(f"bad markers: {e}", code="markers", **where) from None
     return {"correspondence": corr.triangles, "vertex_correspondence": corr.vertices,
             "corr": corr, "cached": cached, "seconds": time.perf_counter() - t0}
+
+
+def _static_delta(transfer, solver, corr, source_points, source_triangles, source_offsets):
+    """Per-vertex shift ``(k, n_t, 3)`` that re-pins plain transfers on ``transfer_anchors``.
+
+    The engine pins each plain transfer's translation (a constant per connected
+    component) on the covered vertices that rest. The correspondence's
+    reference (bench_correspondence) pins it also where the carried source
+    offset is small, which keeps still what the source keeps still. Solving with
+    other anchors only changes that constant, so it can be applied afterwards:
+    the plain transfer T becomes ``T - delta`` with ``delta`` the anchored mean of
+    ``T - carried``; a mapped shape, solved against T as its reference, moves by
+    the same ``delta``.
+    """
+    from .method import source_gradients
+    from .transfer import gradients_on_target
+    k, n_s = source_offsets.shape[:2]
+    carried = np.asarray(corr.vertices @ source_offsets.transpose(1, 0, 2).reshape(n_s, 3 * k))
+    carried = carried.reshape(-1, k, 3).transpose(1, 0, 2)
+    grads, _ = source_gradients(source_points, source_triangles, source_offsets)
+    target_grads = gradients_on_target(corr.triangles, grads, solver.triangle_count)
+    weights = corr.transfer_anchors(carried, solver.resting_vertices(target_grads))
+    return solver._translation(np.asarray(transfer, dtype=np.float64) - carried, weights)
+
+
+def _automatic_weights(transfer, names, training, authored, region_names, target_char):
+    """The engine's automatic weights, computed on the re-pinned plain transfers.
+
+    Returns ``{expression: {region: {training: w}}}`` for every non-training
+    expression without authored weights, merged with ``authored``. (The
+    engine computes them on its own plain transfers, whose translation across
+    topologies is pinned differently; a constant shift there reads as motion
+    to the per-region least squares.)
+    """
+    from .method import region_vertex_membership
+    from .weights import nonnegative_region_weights, weights_as_mapping
+    training_names = [n for n in names if n in training]
+    training_index = [names.index(n) for n in training_names]
+    auto = [e for e, n in enumerate(names) if n not in training and n not in authored]
+    out = {}
+    if auto and training_names:
+        membership = region_vertex_membership(target_char.mesh.triangles, target_char.triangle_regions,
+                                              len(region_names), target_char.point_count)
+        w = nonnegative_region_weights(transfer[auto], transfer[training_index], membership)
+        out = {names[e]: weights_as_mapping(w[i], region_names, training_names)
+               for i, e in enumerate(auto)}
+    out.update(authored)
+    return out
 
 
 def _correspondence_summary(info, target_char, mm_per_unit, marker_origin):
@@ -266,7 +323,7 @@ def _input_record(char_or_path, output_path, sha=None):
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
         diagnostics=None, progress=None, engine=None, cache=True,
-        fade_uncovered=True) -> GenerateResult:
+        fade_uncovered=True, static_anchors=True) -> GenerateResult:
     """Read, generate, author; return the unsaved layer and a summary.
 
     Parameters
@@ -295,6 +352,9 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     fade_uncovered : bool
         Different topology: scale generated offsets by the correspondence's
         ``vertex_fade`` so target parts the source lacks stay at rest.
+    static_anchors : bool
+        Different topology: fix each shape's translation where the source keeps
+        still (``Correspondence.transfer_anchors``), not only where it rests.
     """
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
@@ -367,6 +427,12 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         diag.warn("same topology: the markers are not needed and were ignored",
                   marker_pairs.file, code="markers")
     timings["correspond"] = time.perf_counter() - t1
+    if corr is not None:
+        st = corr.stats
+        mm = 1000.0 * tgt.meters_per_unit
+        say(f"  correspondence ({'cached' if corr_info['cached'] else 'computed'}, "
+            f"{corr_info['seconds']:.1f} s): {100 * st['coverage']:.1f}% of target triangles covered, "
+            f"fit mean {st['fit_mean'] * mm:.3f} mm, p95 {st['fit_p95'] * mm:.3f} mm")
 
     if corr is None:
         # Units: express the source in the target's units.
@@ -407,17 +473,47 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     guards = {}
     used_weights = {}
     if wanted:
-        result = (engine or _default_engine())(
-            tgt.points, tgt.mesh.triangles, source_points, src.mesh.triangles, exp_offsets,
-            expressions, train, tgt.triangle_regions, list(tgt.region_names),
-            correspondence=corr_info["correspondence"],
-            vertex_correspondence=corr_info["vertex_correspondence"],
-            weights=weights if isinstance(weights, dict) else "auto", method=method)
+        extra = {}
+        solver = None
+        if corr is not None and engine is None:
+            from .transfer import TransferSolver
+            solver = extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)
+        engine_fn = engine or _default_engine()
+
+        def call(weights_arg, method_arg):
+            return engine_fn(
+                tgt.points, tgt.mesh.triangles, source_points, src.mesh.triangles, exp_offsets,
+                expressions, train, tgt.triangle_regions, list(tgt.region_names),
+                correspondence=corr_info["correspondence"],
+                vertex_correspondence=corr_info["vertex_correspondence"],
+                weights=weights_arg, method=method_arg, **extra)
+
+        weights_arg = weights if isinstance(weights, dict) else "auto"
+        delta = None
+        if solver is not None and static_anchors and method == "mapped":
+            # Plain transfers first, re-pinned, so that the automatic weights see them as
+            # the final transfer shapes are (the mapped solve itself is translation-free).
+            plain = call("auto", "transfer")
+            delta = _static_delta(plain.transfer, solver, corr, source_points,
+                                  src.mesh.triangles, exp_offsets)
+            weights_arg = _automatic_weights(np.asarray(plain.transfer) - delta, list(plain.names),
+                                             set(train), dict(weights_arg) if isinstance(
+                                                 weights_arg, dict) else {},
+                                             list(tgt.region_names), tgt)
+        result = call(weights_arg, method)
         index = {n: i for i, n in enumerate(result.names)}
         offsets = np.asarray(result.offsets, dtype=np.float64)
         if not np.all(np.isfinite(offsets)):
             raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
                                   prim_path=tgt.mesh_path, code="numerics")
+        if solver is not None and static_anchors:
+            if delta is None:
+                delta = _static_delta(result.transfer, solver, corr, source_points,
+                                      src.mesh.triangles, exp_offsets)
+            offsets = offsets.copy()
+            for e, name in enumerate(result.names):
+                if name not in train:     # the artist's own shapes stay as they are
+                    offsets[e] -= delta[e]
         if corr is not None and fade_uncovered:
             # Target parts the source lacks (mouth bag, eye sockets, back of the head) rest.
             offsets = corr.fade_uncovered(offsets)
@@ -450,7 +546,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     if corr is not None:
         provenance["correspondence"] = {"key": corr.key, "markers": marker_origin,
                                         "markerCount": len(marker_pairs.source_indices),
-                                        "fadeUncovered": bool(fade_uncovered)}
+                                        "fadeUncovered": bool(fade_uncovered),
+                                        "anchors": "static" if static_anchors else "resting"}
     fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") \
         else "usda"
     layer = author_layer(tgt, generated, output_path, provenance, fmt)
