@@ -162,3 +162,24 @@ def test_evaluate_with_automatic_regions(samples, capsys):
     assert report["regions"]["used_by_methods"] == "automatic"
     assert report["regions"]["method_region_names"] != report["regions"]["names"]
     assert report["training_exact"]
+
+
+def test_evaluate_mapped_is_what_generate_writes_across_topologies(tmp_path):
+    """ICT -> MakeHuman: evaluate's mapped prediction equals generate's output (float32 storage)."""
+    from shared_data import data_path
+    from usdfacekey.evaluate import load_pair, run_variant
+    src, train_file, truth = (str(data_path(n)) for n in
+                              ("ict_source.usdc", "makehuman_head_train.usdc", "makehuman_head.usdc"))
+    markers = str(data_path("markers_ict_makehuman.json"))
+    keys = tmp_path / "keys.usdc"
+    train = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
+             "mouthSmileLeft", "mouthSmileRight"]
+    shapes = "jawLeft,mouthLeft,eyeWideLeft"
+    assert main(["generate", src, train_file, "--markers", markers, "-o", str(keys), "--shapes", shapes]) == 0
+    pair = load_pair(src, truth, markers, cache_path=str(tmp_path / "keys.facekey-corr.npz"))
+    result, _ = run_variant(pair, "mapped", train)
+    generated = read_character(str(keys))
+    scale = float(np.abs(pair.truth.points).max())
+    for name in shapes.split(","):
+        diff = np.abs(generated.shape(name).offsets - result.offsets[pair.names.index(name)]).max()
+        assert diff < 1e-6 * scale, name

@@ -147,24 +147,64 @@ def check_training(pair: Pair, train):
     return train
 
 
+#: Variants whose weights, across topologies, are computed as ``generate`` does
+#: (pipeline._automatic_weights on the re-pinned plain transfers).
+GENERATE_WEIGHTS = ("mapped", "published")
+
+
+def _static_delta(pair: Pair):
+    """Across topologies: generate's re-pinning shift of the plain transfers (cached on the pair)."""
+    if getattr(pair, "_delta", None) is None:
+        from .pipeline import _static_delta as static_delta
+        plain = generate_shapes(pair.truth.points, pair.truth.mesh.triangles, pair.source_points,
+                                pair.source.mesh.triangles, pair.source_offsets, pair.names, {},
+                                pair.triangle_regions, pair.region_names, solver=pair.solver,
+                                method="transfer", **pair.correspondence)
+        pair._delta = static_delta(plain.transfer, pair.solver, pair.corr, pair.source_points,
+                                   pair.source.mesh.triangles, pair.source_offsets)
+        pair._plain = np.asarray(plain.transfer) - pair._delta
+    return pair._delta
+
+
 def run_variant(pair: Pair, variant: str, train, triangle_regions=None, region_names=None):
-    """Generate every shape of ``pair.names`` with one variant; returns (MethodResult, seconds)."""
+    """Generate every shape of ``pair.names`` with one variant; returns (MethodResult, seconds).
+
+    Across topologies the result is post-processed exactly as ``generate``
+    (``pipeline.run``) does: translation re-pinned on the correspondence's
+    static anchors (``pipeline._static_delta``), automatic weights of the
+    ``GENERATE_WEIGHTS`` variants computed on the re-pinned transfers
+    (``pipeline._automatic_weights``), target parts the source lacks faded to
+    rest. Training shapes always stay the artist's.
+    """
     if variant not in VARIANTS:
         raise UsdFaceKeyError(f"unknown variant '{variant}' (choose from {', '.join(VARIANTS)})", code="usage")
     training = {n: pair.truth.shape(n).offsets for n in train}
     regions = pair.triangle_regions if triangle_regions is None else triangle_regions
     rnames = pair.region_names if region_names is None else region_names
+    options = dict(VARIANTS[variant])
     t0 = time.perf_counter()
+    delta = None
+    if pair.corr is not None:
+        delta = _static_delta(pair)
+        if variant in GENERATE_WEIGHTS and training:
+            from types import SimpleNamespace
+            from .pipeline import _automatic_weights
+            shim = SimpleNamespace(mesh=pair.truth.mesh, triangle_regions=regions,
+                                   point_count=pair.truth.point_count)
+            options["weights"] = _automatic_weights(pair._plain, list(pair.names), set(train), {}, list(rnames),
+                                                    shim)
     result = generate_shapes(pair.truth.points, pair.truth.mesh.triangles, pair.source_points,
                              pair.source.mesh.triangles, pair.source_offsets, pair.names, training,
-                             regions, rnames, solver=pair.solver, **pair.correspondence, **VARIANTS[variant])
+                             regions, rnames, solver=pair.solver, **pair.correspondence, **options)
     if pair.corr is not None:
-        # As generate does: target parts the source lacks rest (training shapes stay the artist's).
-        faded = pair.corr.fade_uncovered(result.offsets)
+        offsets = np.asarray(result.offsets, dtype=np.float64).copy()
         keep = [i for i, n in enumerate(pair.names) if n in training]
-        faded[keep] = np.asarray(result.offsets)[keep]
+        moved = [i for i, n in enumerate(pair.names) if n not in training]
+        offsets[moved] -= delta[moved]
+        faded = pair.corr.fade_uncovered(offsets)
+        faded[keep] = offsets[keep]
         result.offsets = faded
-        result.transfer = pair.corr.fade_uncovered(result.transfer)
+        result.transfer = pair.corr.fade_uncovered(np.asarray(result.transfer) - delta)
     return result, time.perf_counter() - t0
 
 
