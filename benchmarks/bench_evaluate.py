@@ -49,7 +49,8 @@ PAIRS = {
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pairs", default="style,real")
-    p.add_argument("--variants", default="published", help="extra variants (comma separated)")
+    p.add_argument("--variants", default="published,mapped-engine-weights",
+                   help="extra variants (comma separated)")
     p.add_argument("--no-auto-regions", action="store_true")
     p.add_argument("--curve", action="store_true", help="also the learning curve (K = 0, 2, 4, 8, 16)")
     p.add_argument("--json", dest="json_out")
@@ -105,14 +106,14 @@ def main(argv=None):
               f"{len(report['held_out'])} held out, training exact: {report['training_exact']}, "
               f"whole evaluate {seconds:.1f} s", flush=True)
 
-    head = (f"{'pair':6s} {'regions':8s} {'method':15s} {'rms mm':>7s} {'x tr':>6s} {'cosine':>7s} "
+    head = (f"{'pair':6s} {'regions':8s} {'method':22s} {'rms mm':>7s} {'x tr':>6s} {'cosine':>7s} "
             f"{'peak':>6s} {'peak/tr':>7s} {'>10%':>5s} {'flips':>6s} {'exact':>5s}")
     print("\n" + head + "\n" + "-" * len(head))
     summary = {}
     for pair_name, label, v, m, _ in rows:
         s = m["summary"]
         exact = m.get("training_exact", "")
-        print(f"{pair_name:6s} {label:8s} {v:15s} {s['rms']:7.3f} {s.get('rms_ratio', float('nan')):6.2f} "
+        print(f"{pair_name:6s} {label:8s} {v:22s} {s['rms']:7.3f} {s.get('rms_ratio', float('nan')):6.2f} "
               f"{s['cosine']:7.3f} {s['peak']:6.2f} {s.get('peak_vs_baseline', float('nan')):7.2f} "
               f"{s.get('worse10', 0):5d} {s['flips']:6d} {str(exact)[:5]:>5s}")
         summary.setdefault(pair_name, {})[f"{label}:{v}"] = {

@@ -43,6 +43,8 @@ from .usdio.read import Character, read_character
 VARIANTS = {
     "transfer": dict(method="transfer"),
     "mapped": dict(method="mapped"),
+    # the engine's own automatic weights even across topologies (generate passes pipeline ones)
+    "mapped-engine-weights": dict(method="mapped"),
     "published": dict(method="mapped", style="none", weight_model="auto", blend_shrink=False, soft_rings=0,
                       rotation_blend="slerp"),
     "published-log-soft2": dict(method="mapped", style="none", weight_model="auto", blend_shrink=False,
@@ -356,12 +358,12 @@ def format_table(report) -> str:
     lines.append(f"{len(held)} held-out shapes, {len(report['training'])} training "
                  f"({', '.join(report['training'])}); errors in mm")
     lines.append(f"training shapes exact: {'yes' if report['training_exact'] else 'NO'}")
-    head = f"{'method':16s} {'rms':>7s} {'x tr':>6s} {'moving':>7s} {'leak':>7s} {'cosine':>7s} " \
+    head = f"{'method':22s} {'rms':>7s} {'x tr':>6s} {'moving':>7s} {'leak':>7s} {'cosine':>7s} " \
            f"{'peak':>6s} {'>10%':>5s} {'flips':>6s} {'time s':>7s}"
     lines += ["", head, "-" * len(head)]
     rows = [("zero", report["zero"]["summary"], None)] + [(v, m["summary"], m["time_s"]) for v, m in methods.items()]
     for name, s, t in rows:
-        lines.append(f"{name:16s} {s['rms']:7.3f} {s.get('rms_ratio', float('nan')):6.2f} {s['moving']:7.3f} "
+        lines.append(f"{name:22s} {s['rms']:7.3f} {s.get('rms_ratio', float('nan')):6.2f} {s['moving']:7.3f} "
                      f"{s['leak']:7.3f} {s['cosine']:7.3f} {s['peak']:6.2f} {s.get('worse10', 0):5d} "
                      f"{s['flips']:6d} {'' if t is None else f'{t:7.2f}'}")
     names = list(methods)
