@@ -107,6 +107,8 @@ def run_evaluate(args):
         preview = preview_mod
     if args.json_out and os.path.isdir(args.json_out):
         raise UsdFaceKeyError("--json must be a file, not a folder", file=args.json_out, code="output")
+    if args.json_out and not os.path.isdir(os.path.dirname(os.path.abspath(args.json_out))):
+        raise UsdFaceKeyError("folder of the JSON output does not exist", file=args.json_out, code="output")
     diag = Diagnostics(echo=_progress)
     report, pair, predictions = evaluate_files(
         args.source, args.truth, args.train, markers=args.markers, variants=args.variants,
