@@ -118,6 +118,8 @@ def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, re
     info = _correspondence_for(src, tru, marker_pairs, cache_path, say)
     timings["correspond"] = time.perf_counter() - t1
     corr = info.get("corr")
+    if markers and corr is None:
+        diag.warn("same topology: the markers are not needed and were ignored", markers, code="markers")
     if corr is None:
         scale = src.meters_per_unit / tru.meters_per_unit
         source_points = src.points * scale
