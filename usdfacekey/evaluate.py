@@ -78,6 +78,8 @@ class Pair:
     timings: dict = field(default_factory=dict)
     corr: object = None               # usdfacekey.correspondence.Correspondence, None = same topology
     to_target: object = None          # source offsets -> target frame and units
+    _delta: object = None             # across topologies: generate's re-pinning shift (k, n_t, 3)
+    _plain: object = None             # ... and the re-pinned plain transfers
 
     def truth_offsets(self, names):
         return np.stack([self.truth.shape(n).offsets for n in names]) if names else \
