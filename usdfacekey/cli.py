@@ -99,6 +99,8 @@ def _parser():
     d.add_argument("--tolerance", type=float, default=1e-6,
                    help="relative and absolute float tolerance (default 1e-6)")
     d.add_argument("--debug", action="store_true")
+    _evaluate_commands().add_evaluate_parser(sub)
+    _evaluate_commands().add_regions_parser(sub)
     return p
 
 
@@ -259,7 +261,14 @@ def _cmd_diff(args):
 
 
 _COMMANDS = {"generate": _cmd_generate, "inspect": _cmd_inspect, "cat": _cmd_cat,
-             "diff": _cmd_diff, "check": run_check}
+             "diff": _cmd_diff, "check": run_check,
+             "evaluate": lambda a: _evaluate_commands().run_evaluate(a),
+             "regions": lambda a: _evaluate_commands().run_regions(a)}
+
+
+def _evaluate_commands():
+    from . import cli_evaluate  # imported on use: it pulls in the evaluation and segmentation code
+    return cli_evaluate
 
 
 def _terminate_as_interrupt():

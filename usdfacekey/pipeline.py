@@ -239,6 +239,14 @@ def _correspondence_for(source_char: Character, target_char: Character, markers,
             "corr": corr, "cached": cached, "seconds": time.perf_counter() - t0}
 
 
+def fade_generated(corr, offsets, names, training):
+    """Different topology: target parts the source lacks (mouth bag, eye sockets, back
+    of the head) rest (``Correspondence.fade_uncovered``); the artist's shapes stay."""
+    offsets = np.asarray(offsets, dtype=np.float64)
+    keep = np.array([n in training for n in names], dtype=bool)
+    return np.where(keep[:, None, None], offsets, corr.fade_uncovered(offsets))
+
+
 def _correspondence_summary(info, target_char, mm_per_unit, marker_origin):
     corr = info["corr"]
     if corr is None:
@@ -497,11 +505,7 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
                 raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
                                       prim_path=tgt.mesh_path, code="numerics")
             if corr is not None and fade_uncovered:
-                # Target parts the source lacks (mouth bag, eye sockets, back of the head)
-                # rest; the artist's own shapes stay as they are.
-                faded = corr.fade_uncovered(offsets)
-                keep = np.array([n in train for n in result.names])
-                offsets = np.where(keep[:, None, None], offsets, faded)
+                offsets = fade_generated(corr, offsets, result.names, train)
             guards = merge_guards(guards, getattr(result, "guards", {}) or {})
             used_weights = dict(getattr(result, "weights", {}) or {})
             for name in batch:
