@@ -55,11 +55,7 @@ class GenerateResult:
 
 
 def _default_engine():
-    try:
-        from .method import generate_shapes
-    except ImportError as e:  # the math engine is a separate module
-        raise UsdFaceKeyError(f"the method engine (usdfacekey.method) is not available: {e}",
-                              code="engine") from None
+    from .method import generate_shapes
     return generate_shapes
 
 

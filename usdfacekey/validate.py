@@ -286,13 +286,8 @@ class AssetFacts:
 
 
 def _value(attr):
-    from pxr import Usd
-    if not attr:
-        return None
-    value = attr.Get(Usd.TimeCode.Default())
-    if value is None and attr.GetNumTimeSamples():
-        value = attr.Get(Usd.TimeCode.EarliestTime())
-    return value
+    from .usdio.read import _get
+    return _get(attr)
 
 
 def _choose_mesh(stage, file, mesh_path, report):

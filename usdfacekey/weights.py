@@ -67,17 +67,7 @@ def nonnegative_region_weights(expression_offsets: np.ndarray, training_offsets:
     # Region Gram matrices and right-hand sides from per-vertex products (sums over xyz).
     gram = np.asarray(membership @ np.einsum("anx,bnx->nab", t_off, t_off).reshape(n, k * k)).reshape(r, k, k)
     cross = np.asarray(membership @ np.einsum("enx,bnx->neb", e_off, t_off).reshape(n, n_e * k)).reshape(r, n_e, k)
-    weights = np.zeros((n_e, r, k))
-    for region in range(r):  # small K x K problems: R * E of them
-        g = gram[region]
-        scale = np.trace(g) / max(k, 1)
-        if scale <= 0:
-            continue
-        # nnls on the Cholesky factor: ||L^T w - L^-1 c||^2 = w^T G w - 2 c^T w + const.
-        factor = np.linalg.cholesky(g + 1e-10 * scale * np.eye(k))
-        for expr in range(n_e):
-            rhs = np.linalg.solve(factor, cross[region, expr])
-            weights[expr, region], _ = nnls(factor.T, rhs)
+    weights = _nnls_from_gram(gram, cross)
     return np.clip(weights, 0.0, max_weight)
 
 
@@ -139,11 +129,12 @@ def _nnls_from_gram(gram: np.ndarray, cross: np.ndarray) -> np.ndarray:
     """NNLS per region from Gram matrices ``(R, K, K)`` and cross terms ``(R, E, K)`` -> ``(E, R, K)``."""
     r, n_e, k = cross.shape
     weights = np.zeros((n_e, r, k))
-    for region in range(r):
+    for region in range(r):  # small K x K problems: R * E of them
         g = gram[region]
         scale = np.trace(g) / max(k, 1)
         if scale <= 0:
             continue
+        # nnls on the Cholesky factor: ||L^T w - L^-1 c||^2 = w^T G w - 2 c^T w + const.
         factor = np.linalg.cholesky(g + 1e-10 * scale * np.eye(k))
         for expr in range(n_e):
             rhs = np.linalg.solve(factor, cross[region, expr])
