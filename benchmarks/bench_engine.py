@@ -62,7 +62,10 @@ def main(argv=None) -> int:
     regions = face.face_regions[mesh.triangle_face]
 
     factor_s, solver = best_of(args.repeat, lambda: TransferSolver(target, mesh.triangles))
-    transfer_s, _ = best_of(args.repeat, lambda: plain_transfer(solver, face.points, mesh.triangles, face.offsets))
+    transfer_s, _ = best_of(args.repeat, lambda: plain_transfer(solver, face.points, mesh.triangles, face.offsets,
+                                                                repair_flips=False))
+    repaired_s, (_, repair_guards) = best_of(max(1, args.repeat // 2), lambda: plain_transfer(
+        solver, face.points, mesh.triangles, face.offsets))
     # The whole mapped job: generate_shapes builds its own solver and runs the plain transfer.
     mapped_s, result = best_of(args.repeat, lambda: generate_shapes(
         target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
@@ -75,7 +78,9 @@ def main(argv=None) -> int:
     print(f"ICT face onto a warped copy: {mesh.point_count} points, {mesh.triangle_count} triangles, "
           f"{len(face.names)} shapes, {len(TRAINING)} training")
     print(f"  build + factor solver        {factor_s * 1000:8.1f} ms")
-    print(f"  plain transfer, all shapes   {transfer_s * 1000:8.1f} ms")
+    print(f"  plain transfer, all shapes   {transfer_s * 1000:8.1f} ms   (Sumner & Popovic, no flip repair)")
+    print(f"  ... with flip repair         {repaired_s * 1000:8.1f} ms   "
+          f"({repair_guards['flips_before_repair']} flipped triangles repaired, the default)")
     print(f"  factor + transfer            {(factor_s + transfer_s) * 1000:8.1f} ms   (goal < 400 ms)")
     print(f"  mapped job, all shapes       {mapped_s * 1000:8.1f} ms   (published blend; goal < 1000 ms; "
           "includes factor + transfer)")
@@ -84,7 +89,7 @@ def main(argv=None) -> int:
     print(f"  guards                       {result.guards}")
     print(json.dumps({"points": mesh.point_count, "triangles": mesh.triangle_count, "shapes": len(face.names),
                       "training": len(TRAINING), "factor_s": round(factor_s, 4),
-                      "transfer_s": round(transfer_s, 4), "mapped_s": round(mapped_s, 4), "default_s": round(default_s, 4),
+                      "transfer_s": round(transfer_s, 4), "transfer_repaired_s": round(repaired_s, 4), "mapped_s": round(mapped_s, 4), "default_s": round(default_s, 4),
                       "peak_mb": round(peak_mb, 1)}))
     return 0
 

@@ -25,12 +25,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import tolerances
-from .gradients import triangle_frames
+from .gradients import _GRADIENT_CHUNK, triangle_frames
 from .mesh import degenerate_triangles, vertex_components, vertex_triangle_incidence
-
-
-#: Right-hand-side columns per SuperLU call (one expression's x, y, z).
-_SOLVE_COLUMNS = 3
 
 
 def gradient_operator(points: np.ndarray, triangles: np.ndarray,
@@ -140,19 +136,16 @@ class TransferSolver:
         if m != self.triangle_count or grads.shape[2:] != (3, 3):
             raise ValueError(f"target gradients must be (k, {self.triangle_count}, 3, 3), got {grads.shape}")
         n = self.point_count
-        # Solve for offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
-        delta = grads - np.eye(3)
-        rhs = delta.transpose(1, 3, 0, 2).reshape(3 * m, 3 * k)       # row 3j+d, column (expr, coord)
-        b = self._weighted_transpose @ rhs                              # (n, 3k)
-        offsets = np.zeros((n, 3 * k))
+        offsets = np.zeros((k, n, 3))
         if self._lu is not None:
-            free_rhs = b[self.free]
-            # SuperLU's multi-column solve slows down sharply past a few columns
-            # (measured: 159 columns at once is ~20x slower than in threes).
-            for start in range(0, 3 * k, _SOLVE_COLUMNS):
-                offsets[self.free, start:start + _SOLVE_COLUMNS] = self._lu.solve(
-                    np.asfortranarray(free_rhs[:, start:start + _SOLVE_COLUMNS]))
-        offsets = offsets.reshape(n, k, 3).transpose(1, 0, 2)          # (k, n, 3)
+            # One expression at a time: its x, y, z are one 3-column SuperLU solve
+            # (the multi-column solve slows down sharply past a few columns:
+            # 159 at once measured ~20x slower) and its temporaries stay in cache.
+            for e in range(k):
+                # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
+                rhs = (grads[e] - np.eye(3)).transpose(0, 2, 1).reshape(3 * m, 3)  # row 3j+d, column coord
+                b = self._weighted_transpose @ rhs                                # (n, 3)
+                offsets[e, self.free] = self._lu.solve(np.asfortranarray(b[self.free]))
         if anchor_weights is None:
             anchor_weights = self.resting_vertices(grads)
         reference = np.zeros_like(offsets) if reference_offsets is None else \
@@ -164,8 +157,14 @@ class TransferSolver:
     def resting_vertices(self, target_gradients: np.ndarray) -> np.ndarray:
         """Vertices none of whose (non-degenerate) triangles deforms, ``(k, n) bool``."""
         grads = np.asarray(target_gradients, dtype=np.float64).reshape(-1, self.triangle_count, 9)
-        live = grads[:, self._live_index] - np.eye(3).ravel()
-        moving = np.linalg.norm(live, axis=2) > tolerances.REST_GRADIENT     # (k, m_live)
+        eye = np.eye(3).ravel()
+        moving = np.empty((len(grads), len(self._live_index)), dtype=bool)   # (k, m_live)
+        all_live = len(self._live_index) == self.triangle_count
+        for start in range(0, len(grads), _GRADIENT_CHUNK):  # a few shapes at a time: cache-sized
+            chunk = grads[start:start + _GRADIENT_CHUNK]
+            live = (chunk if all_live else chunk[:, self._live_index]) - eye
+            moving[start:start + _GRADIENT_CHUNK] = np.einsum("kmi,kmi->km", live, live) > \
+                tolerances.REST_GRADIENT ** 2
         moving_count = self._incidence @ moving.T.astype(np.float64)         # (n, k)
         return (np.asarray(moving_count) == 0).T
 
