@@ -14,9 +14,9 @@ generate SOURCE TARGET -o OUT --json`` for every shape in a child process and
 reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
 the wall time and the guards of the JSON summary.
 
-Result (2-core machine, mapped, 45 shapes in 12 batches): peak RSS 2.99 GiB
-(3.21 GB) < 4 GB, 585 s wall. Without the pipeline's batching the same job
-passed 11.8 GB.
+Result (2-core machine, default mapped method with flip repair, 45 shapes in
+batches of 4): peak RSS 3.59 GiB (3.86 GB) < 4 GB, 823 s wall. Without the
+pipeline's batching the same job passed 11.8 GB.
 """
 
 from __future__ import annotations
@@ -108,43 +108,6 @@ def read_source():
     return points, quads, names, offsets, UsdGeom.GetStageMetersPerUnit(stage)
 
 
-def write_asset(path, root, points, quads, names, offsets, mpu, regions):
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, mpu)
-    skel_root = UsdSkel.Root.Define(stage, f"/{root}")
-    stage.SetDefaultPrim(skel_root.GetPrim())
-    skel = UsdSkel.Skeleton.Define(stage, f"/{root}/Skel")
-    skel.CreateJointsAttr(["root"])
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray([Gf.Matrix4d(1)]))
-    mesh = UsdGeom.Mesh.Define(stage, f"/{root}/Geom/Face")
-    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(quads), 4, dtype=np.int32)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(quads.ravel().astype(np.int32)))
-    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
-    targets = []
-    for name, d in zip(names, offsets):
-        bs = UsdSkel.BlendShape.Define(stage, f"/{root}/Geom/Face/{name}")
-        keep = np.flatnonzero(np.linalg.norm(d, axis=1) > 1e-7 * diag)
-        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(d[keep].astype(np.float32)))
-        bs.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(keep.astype(np.int32)))
-        targets.append(bs.GetPath())
-    binding.CreateBlendShapesAttr(names)
-    binding.CreateBlendShapeTargetsRel().SetTargets(targets)
-    if regions is not None:
-        region_names, face_regions = regions
-        pv = UsdGeom.PrimvarsAPI(mesh.GetPrim()).CreatePrimvar(
-            "faceRegion", Sdf.ValueTypeNames.TokenArray, UsdGeom.Tokens.uniform)
-        pv.Set(region_names)
-        pv.SetIndices(Vt.IntArray.FromNumpy(face_regions.astype(np.int32)))
-    stage.GetRootLayer().Save()
-
-
 def read_regions():
     from pxr import Usd, UsdGeom
     stage = Usd.Stage.Open(str(DATA / "ict_source.usdc"))
@@ -162,8 +125,12 @@ def build(folder, rounds=2):
     toffsets = [np.einsum("nij,nj->ni", jac, offsets[names.index(t)]) for t in TRAINING]
     src = os.path.join(folder, "source.usdc")
     tgt = os.path.join(folder, "target.usdc")
-    write_asset(src, "Source", points, quads, names, offsets, mpu, None)
-    write_asset(tgt, "Target", tpoints, quads, TRAINING, toffsets, mpu, (region_names, face_regions))
+    # The sample assets' writer: the shared data's layout (SkelRoot, Skel, Anim, sparse offsets).
+    sys.path.insert(0, str(REPO / "sample_assets"))
+    from make_samples import write_character
+    write_character(src, "Source", mpu, points, quads, dict(zip(names, offsets)))
+    write_character(tgt, "Target", mpu, tpoints, quads, dict(zip(TRAINING, toffsets)),
+                    regions=face_regions, region_names=region_names)
     return src, tgt, len(points), len(quads), len(names)
 
 

@@ -160,8 +160,12 @@ def face_regions(uv, faces):
 
 
 def write_character(path, root_name, meters_per_unit, points, faces, shapes, inbetweens=None,
-                    regions=None, doc="", anim_samples=None):
-    """Author a character with the shared data's layout (SkelRoot/Geom/Face, Skel, Skel/Anim)."""
+                    regions=None, doc="", anim_samples=None, region_names=REGIONS):
+    """Author a character with the shared data's layout (SkelRoot/Geom/Face, Skel, Skel/Anim).
+
+    ``faces`` are quads ``(f, 4)``; ``shapes`` maps names to dense offsets
+    ``(n, 3)``; ``regions`` is one index into ``region_names`` per face.
+    """
     inbetweens = inbetweens or {}
     layer = Sdf.Layer.CreateAnonymous(".usda")
     stage = Usd.Stage.Open(layer)
@@ -182,7 +186,7 @@ def write_character(path, root_name, meters_per_unit, points, faces, shapes, inb
     if regions is not None:
         pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("faceRegion", Sdf.ValueTypeNames.TokenArray,
                                                      UsdGeom.Tokens.uniform)
-        pv.Set(Vt.TokenArray(REGIONS))
+        pv.Set(Vt.TokenArray(list(region_names)))
         pv.SetIndices(Vt.IntArray.FromNumpy(regions.astype(np.int32)))
     skel = UsdSkel.Skeleton.Define(stage, f"/{root_name}/Skel")
     skel.CreateJointsAttr(Vt.TokenArray(["root"]))
