@@ -454,19 +454,11 @@ def _check_shapes(stage, prim, points, file, report, facts):
                      f"but skel:blendShapeTargets has {len(targets)} targets (they must pair up one "
                      f"to one, in order)", file, path)
         lists_ok = False
-    seen, dupes = set(), []
-    for x in names:
-        if x in seen and x not in dupes:
-            dupes.append(x)
-        seen.add(x)
+    dupes = _repeated(names)
     if dupes:
         report.error("blendshape.duplicate_names", f"duplicate names in skel:blendShapes",
                      file, path, locate("names", dupes))
-    tseen, tdupes = set(), []
-    for t in targets:
-        if t in tseen and t not in tdupes:
-            tdupes.append(t)
-        tseen.add(t)
+    tdupes = _repeated(targets)
     if tdupes:
         report.warning("blendshape.duplicate_targets", "the same BlendShape prim is targeted by "
                        "several names", file, path, locate("targets", tdupes))
@@ -768,7 +760,7 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
         if dup.size:
             report.error("markers.duplicate", f"duplicated markers: {dup.size} {side} point(s) "
                          f"are used by several markers{between}", path, location=locate("points", dup))
-    dn = sorted({x for x in names if names.count(x) > 1})
+    dn = sorted(_repeated(names))
     if dn:
         report.warning("markers.duplicate_names", "marker names repeat", path,
                        location=locate("names", dn))
@@ -776,6 +768,16 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
 
 
 # --------------------------------------------------------------------------- pair
+
+
+def _repeated(items) -> list:
+    """Items that occur more than once, each listed once, in order of first repeat."""
+    seen, repeated = set(), []
+    for item in items:
+        if item in seen and item not in repeated:
+            repeated.append(item)
+        seen.add(item)
+    return repeated
 
 
 def _has_authored_markers(asset) -> bool:
