@@ -28,10 +28,11 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent / "tests"))
 
 import numpy as np  # noqa: E402
 
-from facedata import DATA, TRAINING, load_face  # noqa: E402
+from shared_data import DATA, TRAINING, load_face  # noqa: E402
 from usdfacekey.correspondence import (CorrespondenceParams, compute_correspondence,  # noqa: E402
                                        load_markers_json)
 from usdfacekey.gradients import gradients_between  # noqa: E402

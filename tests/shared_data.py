@@ -14,6 +14,10 @@ import numpy as np
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 
+#: The training subset of makehuman_head_train.usdc / makehuman_stylized_train.usdc.
+TRAINING = ("browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel",
+            "mouthPucker", "mouthSmileLeft", "mouthSmileRight")
+
 
 def data_path(name: str) -> Path:
     path = (DATA / name).resolve()
@@ -40,6 +44,16 @@ class Face:
     def shape(self, name: str) -> np.ndarray:
         return self.offsets[self.names.index(name)]
 
+    @property
+    def shapes(self) -> dict:
+        """``{name: (n, 3) offsets}``."""
+        return dict(zip(self.names, self.offsets))
+
+    @property
+    def face_region(self) -> np.ndarray:
+        """Region name per face, ``(f,) object``."""
+        return np.array(self.region_names, dtype=object)[self.face_regions]
+
 
 def load_face(name: str) -> Face:
     from pxr import Usd, UsdGeom, UsdSkel
@@ -53,8 +67,12 @@ def load_face(name: str) -> Face:
     offsets = np.zeros((len(names), len(points), 3))
     for i, target in enumerate(targets):
         shape = UsdSkel.BlendShape(stage.GetPrimAtPath(target))
-        offsets[i, np.array(shape.GetPointIndicesAttr().Get(), dtype=np.int64)] = \
-            np.array(shape.GetOffsetsAttr().Get(), dtype=np.float64)
+        values = np.array(shape.GetOffsetsAttr().Get(), dtype=np.float64)
+        indices = shape.GetPointIndicesAttr().Get()
+        if indices is None or len(indices) == 0:   # dense offsets
+            offsets[i] = values
+        else:
+            offsets[i, np.array(indices, dtype=np.int64)] = values
     primvar = UsdGeom.PrimvarsAPI(mesh_prim).GetPrimvar("faceRegion")
     region_names = list(primvar.Get())
     face_regions = np.array(primvar.GetIndices(), dtype=np.int64)
