@@ -86,19 +86,6 @@ def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
     ], axis=-2)
 
 
-def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b (rotation b first, then a), ``(..., 4)``."""
-    a, b = np.broadcast_arrays(a, b)
-    out = np.empty(a.shape)
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
-    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
-    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
-    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
-    return out
-
-
 def rotation_vector_from_quaternion(q: np.ndarray) -> np.ndarray:
     """log of a unit quaternion as axis * angle (angle in [0, pi]), ``(..., 3)``."""
     q = np.where(q[..., :1] < 0, -q, q)
@@ -262,11 +249,6 @@ class PolarMappings:
         """The mappings of some training samples only (e.g. all but one, for cross-validation)."""
         return PolarMappings(self.rotation_axes[samples], self.rotation_angles[samples],
                              self.log_stretches[samples], self.valid[samples])
-
-    @property
-    def rotation_vectors(self) -> np.ndarray:
-        """log R as axis * angle, ``(K, m, 3)``."""
-        return self.rotation_axes * self.rotation_angles[..., None]
 
     def blend(self, weights: np.ndarray, rotation: str = "slerp") -> np.ndarray:
         """Blended mappings ``G = R U``.

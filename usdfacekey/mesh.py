@@ -214,8 +214,3 @@ def triangle_adjacency(triangles: np.ndarray) -> np.ndarray:
     pairs = np.sort(pairs, axis=1)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     return np.unique(pairs, axis=0) if len(pairs) else pairs.reshape(0, 2)
-
-
-def point_face_values_to_triangles(face_values: np.ndarray, triangle_face: np.ndarray) -> np.ndarray:
-    """Per-face values spread to the triangles of each face."""
-    return np.asarray(face_values)[triangle_face]

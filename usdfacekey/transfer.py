@@ -220,8 +220,3 @@ def gradients_on_target(correspondence, source_gradients: np.ndarray,
     has = index >= 0
     out[:, has] = source_gradients[:, index[has]]
     return out
-
-
-def identity_correspondence(triangle_count: int) -> np.ndarray:
-    """Same-topology correspondence: triangle j corresponds to triangle j."""
-    return np.arange(triangle_count, dtype=np.int64)
