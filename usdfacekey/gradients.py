@@ -59,17 +59,57 @@ def deformation_gradients(inverse_rest_frames: np.ndarray, deformed_points: np.n
         One or a batch of deformed copies of the rest mesh.
     triangles : (m, 3)
     """
+    components = gradient_components(inverse_rest_frames, deformed_points, triangles)
+    return np.ascontiguousarray(np.moveaxis(components, -1, -3))
+
+
+def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.ndarray,
+                        triangles: np.ndarray) -> np.ndarray:
+    """``deformation_gradients`` laid out by component, ``(..., 3, 3, m)``.
+
+    Entry ``[..., c, d, j]`` is ``Q_j[c, d]``. Every step is an elementwise
+    operation on contiguous ``(m,)`` rows (structure of arrays), which numpy
+    runs several times faster than stacks of 3x3 matrix products.
+    """
     deformed_points = np.asarray(deformed_points, dtype=np.float64)
-    if deformed_points.ndim == 2:
-        return triangle_frames(deformed_points, triangles) @ inverse_rest_frames
+    lead = deformed_points.shape[:-2]
     batch = deformed_points.reshape((-1,) + deformed_points.shape[-2:])
-    out = np.empty((len(batch), len(triangles), 3, 3))
-    # A few shapes at a time keep the temporaries in cache (measured 1.6x faster
-    # than all 53 ICT shapes at once).
+    inverse = frame_components(inverse_rest_frames)                        # (3 a, 3 d, m)
+    tri = np.asarray(triangles, dtype=np.int64)
+    out = np.empty((len(batch), 3, 3, len(tri)))
+    # A few shapes at a time keep the temporaries in cache.
     for start in range(0, len(batch), _GRADIENT_CHUNK):
-        stop = start + _GRADIENT_CHUNK
-        out[start:stop] = triangle_frames(batch[start:stop], triangles) @ inverse_rest_frames
-    return out.reshape(deformed_points.shape[:-2] + (len(triangles), 3, 3))
+        coords = np.ascontiguousarray(batch[start:start + _GRADIENT_CHUNK].transpose(0, 2, 1))  # (b, 3, n)
+        columns = frame_columns(coords, tri)                                 # (3 a, b, 3 c, m)
+        q = out[start:start + _GRADIENT_CHUNK]
+        # Q[c, d] = sum_a V'[c, a] V^-1[a, d]
+        np.multiply(columns[0][:, :, None, :], inverse[0], out=q)
+        q += columns[1][:, :, None, :] * inverse[1]
+        q += columns[2][:, :, None, :] * inverse[2]
+    return out.reshape(lead + (3, 3, len(tri)))
+
+
+def frame_columns(coordinates: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Sumner's frame columns ``e1, e2, n / sqrt|n|`` by component, ``(3, ..., 3, m)``.
+
+    ``coordinates`` is ``(..., 3, n)`` (x, y, z rows of the points).
+    """
+    corner0 = np.take(coordinates, triangles[:, 0], axis=-1)
+    e1 = np.take(coordinates, triangles[:, 1], axis=-1) - corner0
+    e2 = np.take(coordinates, triangles[:, 2], axis=-1) - corner0
+    ax, ay, az = e1[..., 0, :], e1[..., 1, :], e1[..., 2, :]
+    bx, by, bz = e2[..., 0, :], e2[..., 1, :], e2[..., 2, :]
+    normal = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-2)
+    # n / sqrt(|n|): divide by |n|^(1/2) = (n.n)^(1/4); degenerate triangles get 0.
+    root = np.sqrt(np.sqrt(np.einsum("...cm,...cm->...m", normal, normal)))[..., None, :]
+    np.divide(normal, root, out=normal, where=root > 0)
+    normal[np.broadcast_to(root == 0, normal.shape)] = 0.0
+    return np.stack([e1, e2, normal])
+
+
+def frame_components(frames: np.ndarray) -> np.ndarray:
+    """``(m, 3, 3)`` matrices as contiguous component rows ``(3, 3, m)``."""
+    return np.ascontiguousarray(np.moveaxis(np.asarray(frames, dtype=np.float64), 0, -1))
 
 
 _GRADIENT_CHUNK = 4

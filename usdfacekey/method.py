@@ -16,12 +16,12 @@ from typing import Mapping, Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from .gradients import deformation_gradients, inverse_frames
+from .gradients import gradient_components, inverse_frames
 from .flips import folded_triangles, repair_flips as repair_flips_of
 from .guards import DEFAULT_CHANGE_FLOOR, DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
-from .mappings import PolarMappings, mappings_from_gradients
+from .mappings import PolarMappings, compose_components, mappings_from_components
 from .mesh import degenerate_triangles
-from .transfer import TransferSolver, gradients_on_target
+from .transfer import TransferSolver, components_on_target
 from .style import fit_shrunk_style, vertex_regions
 from .weights import (WEIGHT_MODELS, authored_region_weights, log_region_weights, nonnegative_region_weights,
                       offset_region_weights, per_triangle, per_triangle_soft, region_vertex_membership,
@@ -84,10 +84,18 @@ def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
     gradients : (k, m_s, 3, 3)
     degenerate : (m_s,) bool
     """
+    grads, degenerate = source_gradient_components(source_points, source_triangles, source_offsets)
+    return np.ascontiguousarray(np.moveaxis(grads, -1, 1)), degenerate
+
+
+def source_gradient_components(source_points: np.ndarray, source_triangles: np.ndarray,
+                               source_offsets: np.ndarray):
+    """``source_gradients`` laid out by component: ``(k, 3, 3, m_s)`` and ``(m_s,)`` bool."""
     degenerate = degenerate_triangles(source_points, source_triangles)
     inverse = inverse_frames(source_points, source_triangles, degenerate)
-    grads = deformation_gradients(inverse, source_points[None] + source_offsets, source_triangles)
-    grads[:, degenerate] = np.eye(3)
+    grads = gradient_components(inverse, source_points[None] + source_offsets, source_triangles)
+    if degenerate.any():
+        grads[..., degenerate] = np.eye(3)[None, :, :, None]
     return grads, degenerate
 
 
@@ -114,7 +122,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     guards : dict
     """
     source_offsets = np.asarray(source_offsets, dtype=np.float64)
-    grads, degenerate = source_gradients(source_points, source_triangles, source_offsets)
+    grads, degenerate = source_gradient_components(source_points, source_triangles, source_offsets)
     static = None
     if correspondence is None:
         if len(source_triangles) != solver.triangle_count or len(source_points) != solver.point_count:
@@ -122,7 +130,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         carried = grads
         reference = source_offsets
     else:
-        carried = gradients_on_target(correspondence, grads, solver.triangle_count)
+        carried = components_on_target(correspondence, grads, solver.triangle_count)
         reference = None
         if vertex_correspondence is not None:
             vmap = sp.csr_matrix(vertex_correspondence)
@@ -136,24 +144,26 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             length = np.linalg.norm(reference, axis=-1)
             static = covered & (length <= STATIC_FRACTION * length.max(axis=-1, keepdims=True))
 
-    def anchors_for(target_grads, index=slice(None)):
+    def anchors_for(resting, index=slice(None)):
         # Where the source rests the transfer rests too, at the source's own offsets there.
-        resting = solver.resting_vertices(target_grads)
         return resting if static is None else resting | static[index]
 
-    offsets = solver.solve(carried, reference_offsets=reference, anchor_weights=anchors_for(carried))
+    offsets = solver.solve_components(carried, reference_offsets=reference,
+                                      anchor_weights=anchors_for(solver.resting_components(carried)))
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
         def solve(grads, index):
             ref = None if reference is None else reference[index]
-            return solver.solve(grads, reference_offsets=ref, anchor_weights=anchors_for(grads, index))
+            return solver.solve(grads, reference_offsets=ref,
+                                anchor_weights=anchors_for(solver.resting_vertices(grads), index))
         # On the source's own mesh a fold of the source's shape is the artist's (lips
         # pressed together): it is reproduced, not repaired. Across topologies the
         # source's folds have no counterpart and every flip is repaired.
         accepted = folded_triangles(source_points, source_triangles, source_offsets) \
             if correspondence is None else None
-        offsets, info = repair_flips_of(solve, carried, offsets, solver.rest_points, solver.triangles,
+        offsets, info = repair_flips_of(solve, np.moveaxis(carried, -1, 1), offsets, solver.rest_points,
+                                        solver.triangles,
                                         ~solver.degenerate, accepted)
         counted = slice(None) if counted is None else np.asarray(counted, dtype=bool)
         guards["flips_before_repair"] = int(info["flips_before"][counted].sum())
@@ -279,7 +289,6 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     # Learned style field (beyond the paper): base = plain transfer moved toward the character's style.
     base = transfer
     loo_base = transfer[training_index]
-    vgroups = vertex_regions(target_triangles, triangle_regions, len(target_points))
     if style != "none":
         options = dict(style_options or {})
         per_region = options.pop("per_region", True)
@@ -300,14 +309,15 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                 correspondence is not None)
         return result
 
+    # Gradients laid out by component, (k, 3, 3, m): see gradients.gradient_components.
     inverse = inverse_frames(target_points, target_triangles, solver.degenerate)
-    plain_grads = deformation_gradients(inverse, target_points[None] + transfer, target_triangles)
+    plain_grads = gradient_components(inverse, target_points[None] + transfer, target_triangles)
     transfer_grads = plain_grads if base is transfer else \
-        deformation_gradients(inverse, target_points[None] + base, target_triangles)
-    artist_grads = deformation_gradients(inverse, target_points[None] + artist, target_triangles)
-    mappings, valid = mappings_from_gradients(artist_grads, transfer_grads[training_index])
+        gradient_components(inverse, target_points[None] + base, target_triangles)
+    artist_grads = gradient_components(inverse, target_points[None] + artist, target_triangles)
+    mappings, valid = mappings_from_components(artist_grads, transfer_grads[training_index])
     valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
-    polar = PolarMappings.from_mappings(mappings, valid)
+    polar = PolarMappings.from_components(mappings, valid)
     guards["invalid_mappings"] = int((~polar.valid).sum())
 
     similarity = _similarity(weight_model, transfer, plain_grads, source_offsets, source_triangles,
@@ -326,12 +336,15 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
             triangle_weights = per_triangle_soft(region_weights[todo], soft)
         else:
             triangle_weights = per_triangle(region_weights[todo], triangle_regions)
-        blended = polar.blend(triangle_weights, rotation=rotation_blend)
-        mapped_grads = blended @ transfer_grads[todo]
+        # G(E) S^E, one expression at a time (the working set stays in cache).
+        mapped_grads = np.empty((len(todo),) + transfer_grads.shape[1:])
+        for i, e in enumerate(todo):
+            mapped_grads[i] = compose_components(polar.blend_components(triangle_weights[i], rotation_blend),
+                                                 transfer_grads[e])
         # Translation: where the mapped field rests the shape agrees with the styled
         # transfer; a component with no resting vertex keeps its mean offset.
-        anchors = solver.resting_vertices(mapped_grads)
-        solved = solver.solve(mapped_grads, reference_offsets=base[todo], anchor_weights=anchors)
+        anchors = solver.resting_components(mapped_grads)
+        solved = solver.solve_components(mapped_grads, reference_offsets=base[todo], anchor_weights=anchors)
         bad = ~np.all(np.isfinite(solved), axis=(1, 2))
         solved[bad] = base[todo][bad]
         guards["non_finite_shapes"] = int(bad.sum())
@@ -339,7 +352,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
             beta, beta_global = _blend_shrinkage(
                 polar, similarity, weight_bound, rotation_blend, soft_rings, solver, inverse, transfer,
                 training_index, artist, loo_base, target_points, target_triangles, triangle_regions,
-                len(region_names), vgroups)
+                len(region_names), vertex_regions(target_triangles, triangle_regions, len(target_points)))
             solved = base[todo] + beta[None, :, None] * (solved - base[todo])
             result.style["blend_beta_global"] = beta_global
             guards["blend_beta_global"] = beta_global
@@ -395,15 +408,15 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
     num, den = np.zeros(count), np.zeros(count)
     fold_num, fold_scale = np.zeros(k), np.zeros(k)
     if k >= 2:
-        loo_grads = deformation_gradients(inverse, points[None] + loo_base, triangles)
+        loo_grads = gradient_components(inverse, points[None] + loo_base, triangles)
         soft = soft_region_weights(triangles, triangle_regions, region_count, soft_rings) if soft_rings > 0 else None
         for j in range(k):
             others = [i for i in range(k) if i != j]
             w = _automatic_weights(similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points), bound)  # (1, R, K-1)
             tw = per_triangle_soft(w, soft) if soft is not None else per_triangle(w, triangle_regions)
-            g = polar.subset(others).blend(tw, rotation=rotation_blend)[0] @ loo_grads[j]
-            q = solver.solve(g, reference_offsets=loo_base[j], anchor_weights=solver.resting_vertices(g)[0])
+            g = compose_components(polar.subset(others).blend_components(tw[0], rotation_blend), loo_grads[j])[None]
+            q = solver.solve_components(g, reference_offsets=loo_base[j], anchor_weights=solver.resting_components(g))[0]
             if not np.all(np.isfinite(q)):
                 continue
             delta, target = q - loo_base[j], artist[j] - loo_base[j]
@@ -443,7 +456,7 @@ def _similarity(weight_model, transfer, plain_grads, source_offsets, source_tria
     if weight_model == "auto-r2":
         return ("offsets-r2", transfer, None)
     if weight_model == "log":
-        return ("log", plain_grads, solver.areas)
+        return ("log", np.moveaxis(plain_grads, -1, 1), solver.areas)
     if weight_model == "source":
         if source_triangle_regions is None:
             if correspondence is not None:

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import tolerances
-from .gradients import _GRADIENT_CHUNK, triangle_frames
+from .gradients import triangle_frames
 from .mesh import degenerate_triangles, vertex_components, vertex_triangle_incidence
 
 
@@ -84,8 +84,12 @@ class TransferSolver:
         areas[self.degenerate] = 0.0
         self.areas = areas
         operator = gradient_operator(self.rest_points, self.triangles, self.degenerate)
-        self._weighted_transpose = (operator.T @ sp.diags(np.repeat(areas, 3))).tocsr()  # (n, 3m)
-        laplacian = (self._weighted_transpose @ operator).tocsc()
+        # D^T A with its columns ordered by gradient component, d * m + j, so that
+        # the right-hand side of coordinate c is the contiguous row Q[c].ravel()
+        # of the gradients laid out by component (``gradient_components``).
+        by_component = (3 * np.arange(m)[None, :] + np.arange(3)[:, None]).ravel()
+        self._weighted_transpose = (operator[by_component].T @ sp.diags(np.tile(areas, 3))).tocsr()  # (n, 3m)
+        laplacian = (self._weighted_transpose @ operator[by_component]).tocsc()
 
         self.component_count, self.component_labels = vertex_components(live, n)
         # Pin the first vertex of every component (isolated vertices included).
@@ -132,39 +136,62 @@ class TransferSolver:
         single = grads.ndim == 3
         if single:
             grads = grads[None]
-        k, m = grads.shape[:2]
-        if m != self.triangle_count or grads.shape[2:] != (3, 3):
+        if grads.ndim != 4 or grads.shape[1] != self.triangle_count or grads.shape[2:] != (3, 3):
             raise ValueError(f"target gradients must be (k, {self.triangle_count}, 3, 3), got {grads.shape}")
+        offsets = self.solve_components(np.moveaxis(grads, 1, -1), reference_offsets, anchor_weights)
+        return offsets[0] if single else offsets
+
+    def solve_components(self, target_components: np.ndarray, reference_offsets: np.ndarray | None = None,
+                         anchor_weights: np.ndarray | None = None) -> np.ndarray:
+        """``solve`` for gradients laid out by component, ``(k, 3, 3, m)`` (see ``gradient_components``).
+
+        Returns ``(k, n, 3)`` offsets.
+        """
+        grads = np.asarray(target_components, dtype=np.float64)
+        k, m = grads.shape[0], grads.shape[-1]
+        if grads.shape != (k, 3, 3, self.triangle_count):
+            raise ValueError(f"target gradients must be (k, 3, 3, {self.triangle_count}), got {grads.shape}")
         n = self.point_count
         offsets = np.zeros((k, n, 3))
         if self._lu is not None:
+            rhs = np.empty((3, 3, m))
+            b = np.empty((n, 3), order="F")
             # One expression at a time: its x, y, z are one 3-column SuperLU solve
             # (the multi-column solve slows down sharply past a few columns:
             # 159 at once measured ~20x slower) and its temporaries stay in cache.
             for e in range(k):
                 # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
-                rhs = (grads[e] - np.eye(3)).transpose(0, 2, 1).reshape(3 * m, 3)  # row 3j+d, column coord
-                b = self._weighted_transpose @ rhs                                # (n, 3)
-                offsets[e, self.free] = self._lu.solve(np.asfortranarray(b[self.free]))
+                rhs[...] = grads[e]
+                for c in range(3):
+                    rhs[c, c] -= 1.0
+                for c in range(3):
+                    b[:, c] = self._weighted_transpose @ rhs[c].ravel()
+                offsets[e, self.free] = self._lu.solve(b[self.free])
         if anchor_weights is None:
-            anchor_weights = self.resting_vertices(grads)
+            anchor_weights = self.resting_components(grads)
         reference = np.zeros_like(offsets) if reference_offsets is None else \
             np.broadcast_to(reference_offsets, offsets.shape)
         anchors = np.broadcast_to(np.asarray(anchor_weights, dtype=np.float64), (k, n))
-        offsets = offsets - self._translation(offsets - reference, anchors)
-        return offsets[0] if single else offsets
+        return offsets - self._translation(offsets - reference, anchors)
 
     def resting_vertices(self, target_gradients: np.ndarray) -> np.ndarray:
         """Vertices none of whose (non-degenerate) triangles deforms, ``(k, n) bool``."""
-        grads = np.asarray(target_gradients, dtype=np.float64).reshape(-1, self.triangle_count, 9)
-        eye = np.eye(3).ravel()
+        grads = np.asarray(target_gradients, dtype=np.float64).reshape(-1, self.triangle_count, 3, 3)
+        return self.resting_components(np.moveaxis(grads, 1, -1))
+
+    def resting_components(self, target_components: np.ndarray) -> np.ndarray:
+        """``resting_vertices`` of gradients laid out by component, ``(k, 3, 3, m)``."""
+        grads = np.asarray(target_components, dtype=np.float64)
         moving = np.empty((len(grads), len(self._live_index)), dtype=bool)   # (k, m_live)
         all_live = len(self._live_index) == self.triangle_count
-        for start in range(0, len(grads), _GRADIENT_CHUNK):  # a few shapes at a time: cache-sized
-            chunk = grads[start:start + _GRADIENT_CHUNK]
-            live = (chunk if all_live else chunk[:, self._live_index]) - eye
-            moving[start:start + _GRADIENT_CHUNK] = np.einsum("kmi,kmi->km", live, live) > \
-                tolerances.REST_GRADIENT ** 2
+        for e in range(len(grads)):
+            live = grads[e] if all_live else grads[e][..., self._live_index]
+            distance = np.zeros(live.shape[-1])
+            for c in range(3):
+                for d in range(3):
+                    delta = live[c, d] - 1.0 if c == d else live[c, d]
+                    distance += delta * delta
+            moving[e] = distance > tolerances.REST_GRADIENT ** 2
         moving_count = self._incidence @ moving.T.astype(np.float64)         # (n, k)
         return (np.asarray(moving_count) == 0).T
 
@@ -219,4 +246,27 @@ def gradients_on_target(correspondence, source_gradients: np.ndarray,
     out = np.broadcast_to(np.eye(3), (k, len(index), 3, 3)).copy()
     has = index >= 0
     out[:, has] = source_gradients[:, index[has]]
+    return out
+
+
+def components_on_target(correspondence, source_components: np.ndarray,
+                         target_triangle_count: int | None = None) -> np.ndarray:
+    """``gradients_on_target`` for gradients laid out by component, ``(k, 3, 3, m_s) -> (k, 3, 3, m_t)``."""
+    source_components = np.asarray(source_components, dtype=np.float64)
+    k, m_s = source_components.shape[0], source_components.shape[-1]
+    eye = np.eye(3)[None, :, :, None]
+    if sp.issparse(correspondence):
+        weights = sp.csr_matrix(correspondence)
+        if weights.shape[1] != m_s:
+            raise ValueError(f"correspondence has {weights.shape[1]} source columns, source has {m_s} triangles")
+        carried = np.asarray(weights @ source_components.reshape(k * 9, m_s).T).T.reshape(k, 3, 3, -1)
+        rest = 1.0 - np.asarray(weights.sum(axis=1)).ravel()
+        return carried + rest * eye
+    index = np.asarray(correspondence, dtype=np.int64)
+    if index.size and index.max() >= m_s:
+        raise ValueError(f"correspondence names source triangle {int(index.max())}, source has {m_s}")
+    if target_triangle_count is not None and len(index) != target_triangle_count:
+        raise ValueError(f"correspondence has {len(index)} entries, target has {target_triangle_count} triangles")
+    out = np.take(source_components, np.maximum(index, 0), axis=-1)
+    out[..., index < 0] = np.broadcast_to(eye, out.shape[:-1] + (1,))
     return out

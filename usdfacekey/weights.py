@@ -64,11 +64,21 @@ def nonnegative_region_weights(expression_offsets: np.ndarray, training_offsets:
     n_e, n = e_off.shape[:2]
     k = t_off.shape[0]
     r = membership.shape[0]
-    # Region Gram matrices and right-hand sides from per-vertex products (sums over xyz).
-    gram = np.asarray(membership @ np.einsum("anx,bnx->nab", t_off, t_off).reshape(n, k * k)).reshape(r, k, k)
-    cross = np.asarray(membership @ np.einsum("enx,bnx->neb", e_off, t_off).reshape(n, n_e * k)).reshape(r, n_e, k)
+    # Region Gram matrices and right-hand sides: one matrix product per region.
+    gram, cross = np.zeros((r, k, k)), np.zeros((r, n_e, k))
+    for region, vertices in _region_vertices(membership):
+        t = t_off[:, vertices].reshape(k, -1)
+        gram[region] = t @ t.T
+        cross[region] = e_off[:, vertices].reshape(n_e, -1) @ t.T
     weights = _nnls_from_gram(gram, cross)
     return np.clip(weights, 0.0, max_weight)
+
+
+def _region_vertices(membership: sp.spmatrix):
+    """``(region, vertex indices)`` of every region of an ``(R, n)`` 0/1 membership."""
+    member = sp.csr_matrix(membership)
+    for region in range(member.shape[0]):
+        yield region, member.indices[member.indptr[region]:member.indptr[region + 1]]
 
 
 def authored_region_weights(authored: Mapping[str, Mapping[str, float]], region_names: Sequence[str],
@@ -205,14 +215,14 @@ def explained_fraction(expression_offsets, training_offsets, membership, weights
     e_off = np.asarray(expression_offsets, dtype=np.float64)
     t_off = np.asarray(training_offsets, dtype=np.float64)
     out = np.zeros(weights.shape[:2])
-    member = membership.tocsr()
-    for r in range(member.shape[0]):
-        idx = member.indices[member.indptr[r]:member.indptr[r + 1]]
+    n_e, k = weights.shape[0], t_off.shape[0]
+    for r, idx in _region_vertices(membership):
         if not idx.size:
             continue
-        pred = np.einsum("ek,knx->enx", weights[:, r], t_off[:, idx])
-        total = np.sum(e_off[:, idx] ** 2, axis=(1, 2))
-        resid = np.sum((e_off[:, idx] - pred) ** 2, axis=(1, 2))
+        expressions = e_off[:, idx].reshape(n_e, -1)
+        residual = expressions - weights[:, r] @ t_off[:, idx].reshape(k, -1)
+        total = np.einsum("ev,ev->e", expressions, expressions)
+        resid = np.einsum("ev,ev->e", residual, residual)
         out[:, r] = np.where(total > 0, 1.0 - resid / np.maximum(total, 1e-300), 0.0)
     return np.clip(out, 0.0, 1.0)
 
