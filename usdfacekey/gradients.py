@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from .mesh import triangle_corners
+from .parallel import map_threads
 
 
 def triangle_frames(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -77,8 +78,8 @@ def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.nda
     inverse = frame_components(inverse_rest_frames)                        # (3 a, 3 d, m)
     tri = np.asarray(triangles, dtype=np.int64)
     out = np.empty((len(batch), 3, 3, len(tri)))
-    # A few shapes at a time keep the temporaries in cache.
-    for start in range(0, len(batch), _GRADIENT_CHUNK):
+
+    def chunk(start):
         coords = np.ascontiguousarray(batch[start:start + _GRADIENT_CHUNK].transpose(0, 2, 1))  # (b, 3, n)
         columns = frame_columns(coords, tri)                                 # (3 a, b, 3 c, m)
         q = out[start:start + _GRADIENT_CHUNK]
@@ -86,6 +87,8 @@ def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.nda
         np.multiply(columns[0][:, :, None, :], inverse[0], out=q)
         q += columns[1][:, :, None, :] * inverse[1]
         q += columns[2][:, :, None, :] * inverse[2]
+    # A few shapes at a time keep the temporaries in cache; the chunks run on a few threads.
+    map_threads(chunk, range(0, len(batch), _GRADIENT_CHUNK))
     return out.reshape(lead + (3, 3, len(tri)))
 
 

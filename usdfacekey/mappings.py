@@ -143,8 +143,10 @@ def symmetric_exp(matrices: np.ndarray) -> np.ndarray:
 
 _EXP_SCALED_NORM = 0.125
 
-#: Rows (triangles) blended at a time, 64 KiB per float64 row array.
-_BLEND_BLOCK = 8192
+#: Rows (triangles) blended at a time: bounds the working set on big meshes. Larger
+#: blocks mean fewer numpy calls (on the ICT face, 8192 rows measured 1.3x slower
+#: than one block, and threads did not help them).
+_BLEND_BLOCK = 32768
 _INV_FACTORIALS = 1.0 / np.cumprod(np.concatenate([[1.0], np.arange(1.0, 9.0)]))
 
 
@@ -398,11 +400,14 @@ class PolarMappings:
             out[entry] = np.moveaxis(self.blend_components(batch[entry], rotation), -1, 0)
         return out.reshape(weights.shape[:-1] + (3, 3))
 
-    def blend_components(self, weights: np.ndarray, rotation: str = "slerp") -> np.ndarray:
+    def blend_components(self, weights: np.ndarray, rotation: str = "slerp",
+                         right: np.ndarray | None = None) -> np.ndarray:
         """One blend laid out by component: ``(m, K)`` weights -> ``(3, 3, m)``, det > 0.
 
         Triangles whose weights are all 0 keep the identity without work, and a
-        sample enters only the triangles where its weight is not 0.
+        sample enters only the triangles where its weight is not 0. With
+        ``right`` ``(3, 3, m)`` (e.g. a transfer's gradients) the result is
+        ``G @ right``, formed block by block while the blend is in cache.
         """
         weights = np.asarray(weights, dtype=np.float64)
         k, m = self.sample_count, self.triangle_count
@@ -413,14 +418,18 @@ class PolarMappings:
         active = np.flatnonzero(np.any(weights != 0, axis=1))
         everywhere = len(active) == m
         by_sample = np.ascontiguousarray(weights.T)                         # (K, m)
-        out = np.zeros((3, 3, m))
-        out[0, 0] = out[1, 1] = out[2, 2] = 1.0
-        # Blocks of rows: their temporaries stay in cache and small enough for the
-        # allocator's heap (numpy temporaries of a whole 18k-triangle face measured
-        # 4x slower).
+        if right is None:
+            out = np.zeros((3, 3, m))
+            out[0, 0] = out[1, 1] = out[2, 2] = 1.0
+        else:
+            out = np.array(right, dtype=np.float64)
+            if out.shape != (3, 3, m):
+                raise ValueError(f"right must be (3, 3, {m}), got {out.shape}")
+        # Blocks of rows bound the temporaries on big meshes.
         for start in range(0, len(active), _BLEND_BLOCK):
             rows = slice(start, min(start + _BLEND_BLOCK, m)) if everywhere else active[start:start + _BLEND_BLOCK]
-            out[..., rows] = self._blend_rows(by_sample[:, rows], rows, rotation)
+            blended = self._blend_rows(by_sample[:, rows], rows, rotation)
+            out[..., rows] = blended if right is None else compose_components(blended, out[..., rows])
         return out
 
     def _blend_rows(self, weights: np.ndarray, rows, rotation: str) -> np.ndarray:

@@ -19,7 +19,8 @@ import scipy.sparse as sp
 from .gradients import gradient_components, inverse_frames
 from .flips import folded_triangles, repair_flips as repair_flips_of
 from .guards import DEFAULT_CHANGE_FLOOR, DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
-from .mappings import PolarMappings, compose_components, mappings_from_components
+from .mappings import PolarMappings, mappings_from_components
+from .parallel import map_threads
 from .mesh import degenerate_triangles
 from .transfer import TransferSolver, components_on_target
 from .style import fit_shrunk_style, vertex_regions
@@ -336,11 +337,13 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
             triangle_weights = per_triangle_soft(region_weights[todo], soft)
         else:
             triangle_weights = per_triangle(region_weights[todo], triangle_regions)
-        # G(E) S^E, one expression at a time (the working set stays in cache).
+        # G(E) S^E, one expression at a time (the working set stays in cache), on a few threads.
         mapped_grads = np.empty((len(todo),) + transfer_grads.shape[1:])
-        for i, e in enumerate(todo):
-            mapped_grads[i] = compose_components(polar.blend_components(triangle_weights[i], rotation_blend),
-                                                 transfer_grads[e])
+
+        def blend(i):
+            mapped_grads[i] = polar.blend_components(triangle_weights[i], rotation_blend,
+                                                     right=transfer_grads[todo[i]])
+        map_threads(blend, range(len(todo)))
         # Translation: where the mapped field rests the shape agrees with the styled
         # transfer; a component with no resting vertex keeps its mean offset.
         anchors = solver.resting_components(mapped_grads)
@@ -415,7 +418,7 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
             w = _automatic_weights(similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points), bound)  # (1, R, K-1)
             tw = per_triangle_soft(w, soft) if soft is not None else per_triangle(w, triangle_regions)
-            g = compose_components(polar.subset(others).blend_components(tw[0], rotation_blend), loo_grads[j])[None]
+            g = polar.subset(others).blend_components(tw[0], rotation_blend, right=loo_grads[j])[None]
             q = solver.solve_components(g, reference_offsets=loo_base[j], anchor_weights=solver.resting_components(g))[0]
             if not np.all(np.isfinite(q)):
                 continue
