@@ -51,7 +51,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
@@ -59,7 +58,7 @@ from .alignment import Similarity, fit_similarity
 from .gradients import triangle_frames
 from .mesh import (degenerate_triangles, mean_edge_length, triangle_adjacency, triangle_centroids,
                    triangle_cross, triangle_normals)
-from .transfer import gradients_on_target
+from .transfer import factor_spd, gradients_on_target
 
 #: Fewest markers accepted. A similarity has 7 degrees of freedom and three
 #: non-collinear pairs fix it, but three points are always coplanar, so a
@@ -466,9 +465,7 @@ def deform_to_target(source_points: np.ndarray, source_triangles: np.ndarray,
         rhs[cp_vertices] += wc * cp_points
         k = (base_ff + sp.diags(diag[free])).tocsc()
         b = rhs[free] - base_fc @ x[fixed]
-        # Symmetric positive definite: SuperLU in symmetric mode with a fill-reducing ordering.
-        lu = spla.splu(k, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                       options={"SymmetricMode": True})
+        lu = factor_spd(k)   # symmetric positive definite
         out = x.copy()
         out[free] = lu.solve(np.ascontiguousarray(b))
         return out

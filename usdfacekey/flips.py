@@ -48,7 +48,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import triangle_cross
+from .mesh import triangle_cross_components
 
 #: (margin, pull toward the rest) per repair level; level 0 = untouched.
 LEVELS = ((0.0, 0.0), (0.1, 0.0), (0.25, 0.0), (0.5, 0.0), (0.5, 0.25), (0.5, 0.5), (0.5, 0.75),
@@ -185,10 +185,12 @@ def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
     d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
     vt[:, 2, :] *= d[:, None]
     rotation = np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)                   # deformed ~ R rest
-    rest_normals = triangle_cross(rest, triangles)
-    turned = np.einsum("kij,mj->kmi", rotation, rest_normals)
-    return (np.einsum("kmi,kmi->km", triangle_cross(deformed, triangles), turned) < 0) & \
-        (np.linalg.norm(rest_normals, axis=1) > 0)
+    rest_normals = triangle_cross_components(rest, triangles)                # (3, m)
+    normals = triangle_cross_components(deformed, triangles)                 # (3, k, m)
+    # n' . (R n) = (R^T n') . n
+    back = np.einsum("kij,ikm->jkm", rotation, normals)
+    alignment = back[0] * rest_normals[0] + back[1] * rest_normals[1] + back[2] * rest_normals[2]
+    return (alignment < 0) & np.any(rest_normals != 0, axis=0)
 
 
 def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_points: np.ndarray,

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import tolerances
+from .parallel import map_threads
 
 
 def polar_decomposition(matrices: np.ndarray):
@@ -333,34 +334,18 @@ class PolarMappings:
         if valid is not None:
             ok &= valid
         mappings = np.where(ok[..., None, None, :], mappings, np.eye(3)[:, :, None])
-        # Polar decomposition from one eigen-decomposition of G^T G = V diag(l) V^T:
-        # U = V diag(sqrt l) V^T, log U = V diag(log l / 2) V^T, R = G V diag(l^-1/2) V^T.
         shape = mappings.shape[:-3] + (mappings.shape[-1],)
         g = np.moveaxis(mappings, (-3, -2), (0, 1)).reshape(3, 3, -1)      # (3, 3, r), r = K m
-        gram = np.stack([np.einsum("cr,cr->r", g[:, i], g[:, j]) for i, j in SYMMETRIC_PAIRS])  # G^T G, (6, r)
-        values, vectors = symmetric_eigen_components(gram)
-        # Numerically singular G^T G (a tiny eigenvalue lost to rounding) has no
-        # usable polar decomposition: such a mapping is invalid too.
-        usable = np.all(values > 0, axis=0)
-        values = np.where(usable, values, 1.0)
-        vectors = np.where(usable, vectors, np.eye(3)[:, :, None])
-        g = np.where(usable, g, np.eye(3)[:, :, None])
+        r = g.shape[-1]
+        axis, angle = np.empty((3, r)), np.empty(r)
+        log_stretch, usable = np.empty((6, r)), np.empty(r, dtype=bool)
+
+        def block(start):
+            rows = slice(start, start + _BLEND_BLOCK)
+            axis[:, rows], angle[rows], log_stretch[:, rows], usable[rows] = _polar_parts(g[..., rows])
+        map_threads(block, range(0, r, _BLEND_BLOCK))
         ok &= usable.reshape(shape)
-        log_stretch = _spectral_components(vectors, 0.5 * np.log(values))
-        inverse_root = _spectral_components(vectors, values ** -0.5)
-        rotation = np.empty_like(g)
-        for c in range(3):
-            for d in range(3):
-                u = _SYMMETRIC_INDEX
-                rotation[c, d] = g[c, 0] * inverse_root[u[0][d]] + g[c, 1] * inverse_root[u[1][d]] + \
-                    g[c, 2] * inverse_root[u[2][d]]
-        qw, qx, qy, qz = _quaternion_components(rotation)
-        sin_half = np.sqrt(qx * qx + qy * qy + qz * qz)
-        angle = 2.0 * np.arctan2(sin_half, qw)
-        axis = np.divide(np.stack([qx, qy, qz]), sin_half, out=np.zeros((3, len(qw))), where=sin_half > 0)
-        axis[0, sin_half == 0] = 1.0
-        lead = shape[:-1]
-        m = shape[-1]
+        lead, m = shape[:-1], shape[-1]
         return cls(np.moveaxis(axis.reshape((3,) + lead + (m,)), 0, -2).copy(), angle.reshape(shape),
                    np.moveaxis(log_stretch.reshape((6,) + lead + (m,)), 0, -2).copy(), ok)
 
@@ -495,6 +480,36 @@ def _quaternion_product(a, b):
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _polar_parts(g: np.ndarray):
+    """Rotation axis ``(3, r)`` and angle ``(r,)``, log stretch ``(6, r)`` and a usable mask of ``G = R U``.
+
+    From one eigen-decomposition of ``G^T G = V diag(l) V^T``:
+    ``log U = V diag(log l / 2) V^T`` and ``R = G V diag(l^-1/2) V^T``.
+    """
+    gram = np.stack([np.einsum("cr,cr->r", g[:, i], g[:, j]) for i, j in SYMMETRIC_PAIRS])  # G^T G, (6, r)
+    values, vectors = symmetric_eigen_components(gram)
+    # Numerically singular G^T G (a tiny eigenvalue lost to rounding) has no
+    # usable polar decomposition: such a mapping is invalid too.
+    usable = np.all(values > 0, axis=0)
+    values = np.where(usable, values, 1.0)
+    vectors = np.where(usable, vectors, np.eye(3)[:, :, None])
+    g = np.where(usable, g, np.eye(3)[:, :, None])
+    log_stretch = _spectral_components(vectors, 0.5 * np.log(values))
+    inverse_root = _spectral_components(vectors, values ** -0.5)
+    u = _SYMMETRIC_INDEX
+    rotation = np.empty_like(g)
+    for c in range(3):
+        for d in range(3):
+            rotation[c, d] = g[c, 0] * inverse_root[u[0][d]] + g[c, 1] * inverse_root[u[1][d]] + \
+                g[c, 2] * inverse_root[u[2][d]]
+    qw, qx, qy, qz = _quaternion_components(rotation)
+    sin_half = np.sqrt(qx * qx + qy * qy + qz * qz)
+    angle = 2.0 * np.arctan2(sin_half, qw)
+    axis = np.divide(np.stack([qx, qy, qz]), sin_half, out=np.zeros((3, len(qw))), where=sin_half > 0)
+    axis[0, sin_half == 0] = 1.0
+    return axis, angle, log_stretch, usable
 
 
 def symmetric_eigen_components(matrices: np.ndarray, max_sweeps: int = 24):

@@ -125,8 +125,21 @@ def triangle_corners(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 def triangle_cross(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Unnormalised normals (v2 - v1) x (v3 - v1), ``(..., m, 3)``."""
-    c = triangle_corners(points, triangles)
-    return np.cross(c[..., 1, :] - c[..., 0, :], c[..., 2, :] - c[..., 0, :])
+    return np.moveaxis(triangle_cross_components(points, triangles), 0, -1)
+
+
+def triangle_cross_components(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """``triangle_cross`` laid out by component, ``(3, ..., m)``.
+
+    Gathers and products run on contiguous coordinate rows, several times
+    faster than gathering ``(..., m, 3, 3)`` corners.
+    """
+    coords = np.ascontiguousarray(np.moveaxis(np.asarray(points, dtype=np.float64), -1, 0))   # (3, ..., n)
+    tri = np.asarray(triangles, dtype=np.int64)
+    corner = np.take(coords, tri[:, 0], axis=-1)
+    ax, ay, az = np.take(coords, tri[:, 1], axis=-1) - corner
+    bx, by, bz = np.take(coords, tri[:, 2], axis=-1) - corner
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
 
 
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

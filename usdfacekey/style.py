@@ -42,7 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+from .transfer import factor_spd
 
 MODELS = ("gain", "linear", "affine")
 
@@ -127,7 +128,7 @@ def fit_point_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spma
         rhs_data = np.einsum("k,kni,kni->n", w, transfer, artist)
         scale = _scale(data)
         system = sp.diags(data / scale + prior) + smoothness * laplacian
-        g = spla.spsolve(system.tocsc(), rhs_data / scale + prior)
+        g = factor_spd(system).solve(rhs_data / scale + prior)
         maps = g[:, None, None] * np.eye(3)[None]
         return PointStyle(model, maps, np.ones(n))
     gram = np.einsum("k,knf,kng->nfg", w, phi, phi)                   # (n, f, f)
@@ -141,7 +142,7 @@ def fit_point_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spma
     block = sp.csr_matrix(((gram / scale).ravel(), (rows.ravel(), cols.ravel())), shape=(n * f, n * f))
     system = block + sp.identity(n * f) * prior + smoothness * sp.kron(laplacian, sp.identity(f))
     rhs = (cross / scale + prior * prior_map[None]).transpose(0, 2, 1).reshape(n * f, 3)  # (n f, 3)
-    solution = spla.splu(system.tocsc()).solve(np.ascontiguousarray(rhs))
+    solution = factor_spd(system).solve(np.ascontiguousarray(rhs))
     maps = solution.reshape(n, f, 3).transpose(0, 2, 1)
     return PointStyle(model, maps, np.ones(n))
 
@@ -289,5 +290,5 @@ def vertex_regions(triangles: np.ndarray, triangle_regions: np.ndarray, point_co
     tri = np.asarray(triangles, dtype=np.int64)
     regions = np.asarray(triangle_regions, dtype=np.int64)
     r = int(regions.max()) + 1
-    counts = sp.csr_matrix((np.ones(tri.size), (tri.ravel(), np.repeat(regions, 3))), shape=(point_count, r))
-    return np.asarray(counts.argmax(axis=1)).ravel().astype(np.int64)
+    counts = np.bincount(tri.ravel() * r + np.repeat(regions, 3), minlength=point_count * r)
+    return counts.reshape(point_count, r).argmax(axis=1).astype(np.int64)   # ties: the lowest region
