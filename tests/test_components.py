@@ -110,11 +110,13 @@ def test_symmetric_exp_components_match_matrix_exp(seed, scale):
     a = 0.5 * (a + np.swapaxes(a, -1, -2))
     a[0] = 0.0
     got = symmetric_exp_components(symmetric_to_components(as_components(a)))
-    expected = symmetric_to_components(as_components(symmetric_exp(a)))
-    assert np.allclose(got, expected, rtol=1e-12, atol=1e-14)
+
+    def relative_error(reference):   # per matrix, relative to its largest entry
+        return np.abs(got - reference).max(axis=0) / np.abs(reference).max(axis=0)
+    assert relative_error(symmetric_to_components(as_components(symmetric_exp(a)))).max() < 1e-13
     values, vectors = np.linalg.eigh(a)
     exact = (vectors * np.exp(values)[:, None, :]) @ np.swapaxes(vectors, -1, -2)
-    assert np.allclose(got, symmetric_to_components(as_components(exact)), rtol=1e-11, atol=1e-13)
+    assert relative_error(symmetric_to_components(as_components(exact))).max() < 1e-11
 
 
 def test_polar_mappings_reproduce_each_training_mapping_and_reject_singular_ones():

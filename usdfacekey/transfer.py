@@ -41,23 +41,31 @@ def factor_spd(matrix: sp.spmatrix):
 
 
 def gradient_operator(points: np.ndarray, triangles: np.ndarray,
-                      degenerate: np.ndarray) -> sp.csr_matrix:
+                      degenerate: np.ndarray, weights: np.ndarray | None = None) -> sp.csr_matrix:
     """Piecewise-linear gradient ``D`` as a sparse ``(3m, n)`` matrix.
 
-    Row ``3j + d`` gives component d of the gradient of a scalar per-vertex
-    function on triangle j. Degenerate triangles get zero rows.
+    Row ``d * m + j`` gives component d of the gradient of a scalar per-vertex
+    function on triangle j: rows are grouped by component, like
+    ``gradients.gradient_components``. Degenerate triangles get zero rows.
+    With ``weights`` ``(m,)`` the rows of triangle j are scaled by ``weights[j]``.
     """
-    m, n = len(triangles), len(points)
-    frames = triangle_frames(points, triangles)
-    edges = frames[:, :, :2]                                   # (m, 3, 2) columns e1, e2
-    gram = np.einsum("mki,mkj->mij", edges, edges)             # (m, 2, 2)
-    gram[degenerate] = np.eye(2)
-    pseudo = np.linalg.solve(gram, np.swapaxes(edges, 1, 2))   # E^+ = (E^T E)^-1 E^T, (m, 2, 3)
-    pseudo[degenerate] = 0.0
-    coeff = np.stack([-(pseudo[:, 0] + pseudo[:, 1]), pseudo[:, 0], pseudo[:, 1]], axis=1)  # (m, 3 corners, 3 d)
-    rows = (3 * np.arange(m)[:, None, None] + np.arange(3)[None, None, :]).repeat(3, axis=1)
-    cols = np.broadcast_to(triangles[:, :, None], (m, 3, 3))
-    return sp.csr_matrix((coeff.ravel(), (rows.ravel(), cols.ravel())), shape=(3 * m, n))
+    tri = np.asarray(triangles, dtype=np.int64)
+    m, n = len(tri), len(points)
+    e1 = points[tri[:, 1]] - points[tri[:, 0]]
+    e2 = points[tri[:, 2]] - points[tri[:, 0]]
+    a, b, c = np.einsum("mx,mx->m", e1, e1), np.einsum("mx,mx->m", e1, e2), np.einsum("mx,mx->m", e2, e2)
+    # Rows of the pseudo-inverse E^+ = (E^T E)^-1 E^T with the 2x2 inverse in closed form:
+    # the gradients of the barycentric coordinates of corners 1 and 2.
+    scale = np.divide(1.0, a * c - b * b, out=np.zeros(m), where=~np.asarray(degenerate, dtype=bool))
+    if weights is not None:
+        scale = scale * weights
+    grad1 = (c * scale)[:, None] * e1 - (b * scale)[:, None] * e2
+    grad2 = (a * scale)[:, None] * e2 - (b * scale)[:, None] * e1
+    coeff = np.stack([-(grad1 + grad2), grad1, grad2])                    # (3 corners, m, 3 d)
+    # Every row holds the three corners of its triangle: CSR arrays directly.
+    data = coeff.transpose(2, 1, 0).ravel()                                # (d, j, corner)
+    indices = np.broadcast_to(tri[None], (3, m, 3)).ravel()
+    return sp.csr_matrix((data, indices, np.arange(0, 9 * m + 1, 3)), shape=(3 * m, n))
 
 
 class TransferSolver:
@@ -95,14 +103,15 @@ class TransferSolver:
         areas[self.degenerate] = 0.0
         self.areas = areas
         operator = gradient_operator(self.rest_points, self.triangles, self.degenerate)
-        # D^T A with its columns ordered by gradient component, d * m + j, so that
-        # the right-hand side of coordinate c is the contiguous row Q[c].ravel()
-        # of the gradients laid out by component (``gradient_components``).
-        by_component = (3 * np.arange(m)[None, :] + np.arange(3)[:, None]).ravel()
-        self._weighted_transpose = (operator[by_component].T @ sp.diags(np.tile(areas, 3))).tocsr()  # (n, 3m)
-        laplacian = (self._weighted_transpose @ operator[by_component]).tocsc()
+        # D^T A, columns ordered by gradient component (d * m + j): the right-hand
+        # side of coordinate c is then the contiguous row Q[c].ravel() of gradients
+        # laid out by component (``gradient_components``).
+        self._weighted_transpose = gradient_operator(self.rest_points, self.triangles, self.degenerate,
+                                                     areas).T.tocsr()                     # (n, 3m)
+        laplacian = (self._weighted_transpose @ operator).tocsc()
 
         self.component_count, self.component_labels = vertex_components(live, n)
+        self._component_sizes = np.bincount(self.component_labels, minlength=self.component_count).astype(np.float64)
         # Pin the first vertex of every component (isolated vertices included).
         _, first = np.unique(self.component_labels, return_index=True)
         self.pinned = np.sort(first)
@@ -162,14 +171,18 @@ class TransferSolver:
         if grads.shape != (k, 3, 3, self.triangle_count):
             raise ValueError(f"target gradients must be (k, 3, 3, {self.triangle_count}), got {grads.shape}")
         n = self.point_count
+        if anchor_weights is None:
+            anchor_weights = self.resting_components(grads)
+        anchors = np.broadcast_to(np.asarray(anchor_weights, dtype=np.float64), (k, n))
+        reference = None if reference_offsets is None else np.broadcast_to(reference_offsets, (k, n, 3))
         offsets = np.zeros((k, n, 3))
-        if self._lu is not None:
-            rhs = np.empty((3, 3, m))
-            b = np.empty((n, 3), order="F")
-            # One expression at a time: its x, y, z are one 3-column SuperLU solve
-            # (the multi-column solve slows down sharply past a few columns:
-            # 159 at once measured ~20x slower) and its temporaries stay in cache.
-            for e in range(k):
+        rhs = np.empty((3, 3, m))
+        b = np.empty((n, 3), order="F")
+        # One expression at a time: its x, y, z are one 3-column SuperLU solve
+        # (the multi-column solve slows down sharply past a few columns:
+        # 159 at once measured ~20x slower) and its temporaries stay in cache.
+        for e in range(k):
+            if self._lu is not None:
                 # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
                 rhs[...] = grads[e]
                 for c in range(3):
@@ -177,12 +190,9 @@ class TransferSolver:
                 for c in range(3):
                     b[:, c] = self._weighted_transpose @ rhs[c].ravel()
                 offsets[e, self.free] = self._lu.solve(b[self.free])
-        if anchor_weights is None:
-            anchor_weights = self.resting_components(grads)
-        reference = np.zeros_like(offsets) if reference_offsets is None else \
-            np.broadcast_to(reference_offsets, offsets.shape)
-        anchors = np.broadcast_to(np.asarray(anchor_weights, dtype=np.float64), (k, n))
-        return offsets - self._translation(offsets - reference, anchors)
+            difference = offsets[e] if reference is None else offsets[e] - reference[e]
+            offsets[e] -= self._translation(difference, anchors[e])[self.component_labels]
+        return offsets
 
     def resting_vertices(self, target_gradients: np.ndarray) -> np.ndarray:
         """Vertices none of whose (non-degenerate) triangles deforms, ``(k, n) bool``."""
@@ -206,19 +216,19 @@ class TransferSolver:
         return (np.asarray(moving_count) == 0).T
 
     def _translation(self, difference: np.ndarray, anchors: np.ndarray) -> np.ndarray:
-        """Per-vertex shift ``(k, n, 3)``: the anchored mean of ``difference`` per component."""
-        k, n = anchors.shape
+        """Shift of every component ``(c, 3)``: the anchored mean of ``difference`` ``(n, 3)`` over it.
+
+        ``anchors`` ``(n,)`` are the weights; a component without any falls back
+        to uniform weights.
+        """
         labels, c = self.component_labels, self.component_count
-        flat = (np.arange(k)[:, None] * c + labels[None, :]).ravel()
-        weight_sum = np.bincount(flat, weights=anchors.ravel(), minlength=k * c)
-        count = np.bincount(flat, minlength=k * c).astype(np.float64)
-        # Components with no anchor fall back to uniform weights.
-        uniform = (weight_sum <= 0)[flat].reshape(k, n)
-        weights = np.where(uniform, 1.0, anchors)
-        total = np.where(weight_sum > 0, weight_sum, count)
-        shift = np.stack([np.bincount(flat, weights=(difference[..., axis] * weights).ravel(), minlength=k * c)
-                          for axis in range(3)], axis=-1) / np.maximum(total, 1e-300)[:, None]
-        return shift.reshape(k, c, 3)[:, labels, :]
+        weight_sum = np.bincount(labels, weights=anchors, minlength=c)
+        empty = weight_sum <= 0
+        weights = np.where(empty[labels], 1.0, anchors) if empty.any() else anchors
+        total = np.where(empty, self._component_sizes, weight_sum)
+        shift = np.stack([np.bincount(labels, weights=difference[:, axis] * weights, minlength=c)
+                          for axis in range(3)], axis=-1)
+        return shift / np.maximum(total, 1e-300)[:, None]
 
 
 def gradients_on_target(correspondence, source_gradients: np.ndarray,
