@@ -204,8 +204,9 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     solve : callable
         ``solve(gradients (k', m, 3, 3), index (k',) int) -> offsets (k', n, 3)``: the
         same solve (translation fix, fades) that produced ``offsets`` for those shapes.
-    target_gradients : (k, m, 3, 3)
-        The target gradients ``offsets`` were solved from.
+    target_gradients : (k, m, 3, 3), or a callable ``index -> (len(index), m, 3, 3)``
+        The target gradients ``offsets`` were solved from (a callable builds
+        them only for the shapes that need a repair).
     offsets : (k, n, 3)
     rest_points : (n, 3), triangles : (m, 3)
     live : (m,) bool, optional
@@ -246,7 +247,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         return repaired, info
     basis, normal = tangent_frames(rest_points, tri)
     neighbours = _triangle_neighbours(tri, len(rest_points))
-    original = np.asarray(target_gradients, dtype=np.float64)[todo]
+    original = np.asarray(target_gradients(todo) if callable(target_gradients) else
+                          np.asarray(target_gradients)[todo], dtype=np.float64)
     level = np.zeros((len(todo), len(tri)), dtype=np.int64)
     current = flips[todo]
     patch = np.zeros_like(current)

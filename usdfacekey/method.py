@@ -42,6 +42,9 @@ ROTATION_BLENDS = ("slerp", "log")
 #: (measured on ICT -> MakeHuman: 0.869 mm mean RMS against 0.906 without).
 STATIC_FRACTION = 0.02
 
+#: Expressions whose gradients are held at once (memory stays bounded; each is 9 m floats).
+_EXPRESSION_CHUNK = 8
+
 #: Rounds of the mapped shapes' flip guard across topologies (see ``_safety``).
 ACROSS_TOPOLOGY_FLIP_ITERATIONS = 8
 
@@ -123,15 +126,15 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     guards : dict
     """
     source_offsets = np.asarray(source_offsets, dtype=np.float64)
-    grads, degenerate = source_gradient_components(source_points, source_triangles, source_offsets)
+    source_points = np.asarray(source_points, dtype=np.float64)
+    degenerate = degenerate_triangles(source_points, source_triangles)
+    inverse = inverse_frames(source_points, source_triangles, degenerate)
     static = None
     if correspondence is None:
         if len(source_triangles) != solver.triangle_count or len(source_points) != solver.point_count:
             raise ValueError("source and target topologies differ: a correspondence is needed")
-        carried = grads
         reference = source_offsets
     else:
-        carried = components_on_target(correspondence, grads, solver.triangle_count)
         reference = None
         if vertex_correspondence is not None:
             vmap = sp.csr_matrix(vertex_correspondence)
@@ -145,12 +148,27 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             length = np.linalg.norm(reference, axis=-1)
             static = covered & (length <= STATIC_FRACTION * length.max(axis=-1, keepdims=True))
 
+    def carried(index):
+        """Target gradients ``(b, 3, 3, m_t)`` of the expressions ``index``."""
+        grads = gradient_components(inverse, source_points[None] + source_offsets[index], source_triangles)
+        if degenerate.any():
+            grads[..., degenerate] = np.eye(3)[None, :, :, None]
+        return grads if correspondence is None else components_on_target(correspondence, grads,
+                                                                          solver.triangle_count)
+
     def anchors_for(resting, index=slice(None)):
         # Where the source rests the transfer rests too, at the source's own offsets there.
         return resting if static is None else resting | static[index]
 
-    offsets = solver.solve_components(carried, reference_offsets=reference,
-                                      anchor_weights=anchors_for(solver.resting_components(carried)))
+    # A few expressions at a time: their gradients are built, solved and dropped
+    # (all 53 ICT shapes' gradients at once are 70 MB of fresh memory).
+    offsets = np.empty((len(source_offsets), solver.point_count, 3))
+    for start in range(0, len(source_offsets), _EXPRESSION_CHUNK):
+        index = np.arange(start, min(start + _EXPRESSION_CHUNK, len(source_offsets)))
+        grads = carried(index)
+        offsets[index] = solver.solve_components(
+            grads, reference_offsets=None if reference is None else reference[index],
+            anchor_weights=anchors_for(solver.resting_components(grads), index))
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
@@ -163,9 +181,8 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         # source's folds have no counterpart and every flip is repaired.
         accepted = folded_triangles(source_points, source_triangles, source_offsets) \
             if correspondence is None else None
-        offsets, info = repair_flips_of(solve, np.moveaxis(carried, -1, 1), offsets, solver.rest_points,
-                                        solver.triangles,
-                                        ~solver.degenerate, accepted)
+        offsets, info = repair_flips_of(solve, lambda index: np.moveaxis(carried(index), -1, 1), offsets,
+                                        solver.rest_points, solver.triangles, ~solver.degenerate, accepted)
         counted = slice(None) if counted is None else np.asarray(counted, dtype=bool)
         guards["flips_before_repair"] = int(info["flips_before"][counted].sum())
         guards["flip_repaired_triangles"] = int(info["repaired_triangles"][counted].sum())
@@ -312,16 +329,17 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
 
     # Gradients laid out by component, (k, 3, 3, m): see gradients.gradient_components.
     inverse = inverse_frames(target_points, target_triangles, solver.degenerate)
-    plain_grads = gradient_components(inverse, target_points[None] + transfer, target_triangles)
-    transfer_grads = plain_grads if base is transfer else \
-        gradient_components(inverse, target_points[None] + base, target_triangles)
-    artist_grads = gradient_components(inverse, target_points[None] + artist, target_triangles)
-    mappings, valid = mappings_from_components(artist_grads, transfer_grads[training_index])
+
+    def gradients_of(offsets):
+        return gradient_components(inverse, target_points[None] + offsets, target_triangles)
+
+    artist_grads = gradients_of(artist)
+    mappings, valid = mappings_from_components(artist_grads, gradients_of(base[training_index]))
     valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
     polar = PolarMappings.from_components(mappings, valid)
     guards["invalid_mappings"] = int((~polar.valid).sum())
 
-    similarity = _similarity(weight_model, transfer, plain_grads, source_offsets, source_triangles,
+    similarity = _similarity(weight_model, transfer, gradients_of, source_offsets, source_triangles,
                              source_triangle_regions, correspondence, solver)
     region_weights = _region_weights(weights, transfer, training_index, names, training_names,
                                      region_names, target_triangles, triangle_regions, len(target_points),
@@ -332,22 +350,26 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     mapped[training_index] = artist
     guards["non_finite_shapes"] = 0
     if len(todo):
-        if soft_rings > 0:
-            soft = soft_region_weights(target_triangles, triangle_regions, len(region_names), soft_rings)
-            triangle_weights = per_triangle_soft(region_weights[todo], soft)
-        else:
-            triangle_weights = per_triangle(region_weights[todo], triangle_regions)
-        # G(E) S^E, one expression at a time (the working set stays in cache), on a few threads.
-        mapped_grads = np.empty((len(todo),) + transfer_grads.shape[1:])
+        soft = soft_region_weights(target_triangles, triangle_regions, len(region_names), soft_rings) \
+            if soft_rings > 0 else None
+        solved = np.empty((len(todo),) + base.shape[1:])
+        mapped_grads = np.empty((min(len(todo), _EXPRESSION_CHUNK), 3, 3, len(target_triangles)))
+        # G(E) S^E for a few expressions at a time, one per thread, then their solves.
+        for start in range(0, len(todo), _EXPRESSION_CHUNK):
+            part = todo[start:start + _EXPRESSION_CHUNK]
 
-        def blend(i):
-            mapped_grads[i] = polar.blend_components(triangle_weights[i], rotation_blend,
-                                                     right=transfer_grads[todo[i]])
-        map_threads(blend, range(len(todo)))
-        # Translation: where the mapped field rests the shape agrees with the styled
-        # transfer; a component with no resting vertex keeps its mean offset.
-        anchors = solver.resting_components(mapped_grads)
-        solved = solver.solve_components(mapped_grads, reference_offsets=base[todo], anchor_weights=anchors)
+            def blend(i):
+                e = part[i]
+                triangle_weights = soft @ region_weights[e] if soft is not None else \
+                    per_triangle(region_weights[e], triangle_regions)
+                mapped_grads[i] = polar.blend_components(triangle_weights, rotation_blend,
+                                                         right=gradients_of(base[e][None])[0])
+            map_threads(blend, range(len(part)))
+            grads = mapped_grads[:len(part)]
+            # Translation: where the mapped field rests the shape agrees with the styled
+            # transfer; a component with no resting vertex keeps its mean offset.
+            solved[start:start + len(part)] = solver.solve_components(
+                grads, reference_offsets=base[part], anchor_weights=solver.resting_components(grads))
         bad = ~np.all(np.isfinite(solved), axis=(1, 2))
         solved[bad] = base[todo][bad]
         guards["non_finite_shapes"] = int(bad.sum())
@@ -451,15 +473,18 @@ def _automatic_weights(similarity, expr_index, train_index, triangles, triangle_
                               areas=extra, bound=bound)
 
 
-def _similarity(weight_model, transfer, plain_grads, source_offsets, source_triangles,
+def _similarity(weight_model, transfer, gradients_of, source_offsets, source_triangles,
                 source_triangle_regions, correspondence, solver):
-    """What automatic weights compare: ``(kind, data)`` for ``_region_weights``."""
+    """What automatic weights compare: ``(kind, data)`` for ``_region_weights``.
+
+    ``gradients_of(offsets)`` gives target gradients by component (the log model only).
+    """
     if weight_model == "auto":
         return ("offsets", transfer, None)
     if weight_model == "auto-r2":
         return ("offsets-r2", transfer, None)
     if weight_model == "log":
-        return ("log", np.moveaxis(plain_grads, -1, 1), solver.areas)
+        return ("log", np.moveaxis(gradients_of(transfer), -1, 1), solver.areas)
     if weight_model == "source":
         if source_triangle_regions is None:
             if correspondence is not None:

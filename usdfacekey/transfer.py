@@ -117,6 +117,7 @@ class TransferSolver:
         self.pinned = np.sort(first)
         self.free = np.setdiff1d(np.arange(n), self.pinned)
         reduced = laplacian[self.free][:, self.free].tocsc()
+        self._free_weighted_transpose = self._weighted_transpose[self.free]      # rows of the free vertices
         self._lu = factor_spd(reduced) if len(self.free) else None
         self._incidence = vertex_triangle_incidence(live, n)
         self._live_index = np.flatnonzero(~self.degenerate)
@@ -176,20 +177,22 @@ class TransferSolver:
         anchors = np.broadcast_to(np.asarray(anchor_weights, dtype=np.float64), (k, n))
         reference = None if reference_offsets is None else np.broadcast_to(reference_offsets, (k, n, 3))
         offsets = np.zeros((k, n, 3))
-        rhs = np.empty((3, 3, m))
-        b = np.empty((n, 3), order="F")
-        # One expression at a time: its x, y, z are one 3-column SuperLU solve
-        # (the multi-column solve slows down sharply past a few columns:
-        # 159 at once measured ~20x slower) and its temporaries stay in cache.
-        for e in range(k):
-            if self._lu is not None:
+        if self._lu is not None:
+            # All right-hand sides first, then the solves back to back: the factor
+            # (~6 MB on the ICT face) then stays in cache (a solve measured 2.6 ms
+            # between other work and 1.1 ms in a row). Each expression's x, y, z are
+            # one 3-column solve: many columns at once are slower per column.
+            rhs = np.empty((3, 3, m))
+            b = np.empty((k, 3, len(self.free)))             # b[e].T is the Fortran-ordered (n_free, 3)
+            for e in range(k):
                 # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
                 rhs[...] = grads[e]
                 for c in range(3):
                     rhs[c, c] -= 1.0
-                for c in range(3):
-                    b[:, c] = self._weighted_transpose @ rhs[c].ravel()
-                offsets[e, self.free] = self._lu.solve(b[self.free])
+                    b[e, c] = self._free_weighted_transpose @ rhs[c].ravel()
+            for e in range(k):
+                offsets[e, self.free] = self._lu.solve(b[e].T)
+        for e in range(k):
             difference = offsets[e] if reference is None else offsets[e] - reference[e]
             offsets[e] -= self._translation(difference, anchors[e])[self.component_labels]
         return offsets
