@@ -293,9 +293,16 @@ def symmetric_exp_components(log: np.ndarray) -> np.ndarray:
     result += x
     result[:3] += 1.0
     most = int(squarings.max()) if squarings.size else 0
+    flat_squarings = squarings.ravel()
     for step in range(most):
-        squared = symmetric_product_components(result, result)
-        result = np.where(squarings > step, squared, result)
+        # Usually only a few rows need squaring: square just those.
+        rows = np.flatnonzero(flat_squarings > step)
+        if rows.size == flat_squarings.size:
+            result = symmetric_product_components(result, result)
+        else:
+            flat = result.reshape(6, -1)
+            part = flat[:, rows]
+            flat[:, rows] = symmetric_product_components(part, part)
     return result
 
 
@@ -459,12 +466,12 @@ class PolarMappings:
         q = (np.ones(r), np.zeros(r), np.zeros(r), np.zeros(r))
         for position, sample in enumerate(samples):
             w = weights[sample]
-            half = w * self.rotation_angles[sample, rows]
-            half *= 0.5
-            sin_half = np.sin(half, out=np.zeros(r), where=w != 0)
+            half = w * (0.5 * self.rotation_angles[sample, rows])
+            zero = w == 0
+            sin_half = np.sin(half, out=np.zeros(r), where=~zero) if zero.any() else np.sin(half)
             cos_half = np.sqrt(1.0 - sin_half * sin_half)
-            wide = np.abs(half) > 0.25 * np.pi
-            if wide.any():
+            if np.abs(w).max() * self.rotation_angles[sample].max() > 0.5 * np.pi:   # some half-angle may pass pi/4
+                wide = np.abs(half) > 0.25 * np.pi
                 np.cos(half, out=cos_half, where=wide)
             ax, ay, az = self.rotation_axes[sample][:, rows]
             factor = (cos_half, sin_half * ax, sin_half * ay, sin_half * az)
