@@ -190,5 +190,22 @@ def test_thread_count_setting(monkeypatch):
     assert 1 <= parallel.thread_count() <= parallel.MAX_THREADS
 
 
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_pipelined_consumes_in_order_and_raises(monkeypatch, threads):
+    monkeypatch.setenv("USDFACEKEY_THREADS", threads)
+    seen = []
+    parallel.pipelined(lambda x: x * 10, lambda x, produced: seen.append((x, produced)), range(6))
+    assert seen == [(x, 10 * x) for x in range(6)]
+
+    def produce(x):
+        if x == 3:
+            raise ValueError("boom")
+        return x
+    consumed = []
+    with pytest.raises(ValueError, match="boom"):
+        parallel.pipelined(produce, lambda x, produced: consumed.append(x), range(6))
+    assert consumed == [0, 1, 2]
+
+
 def test_symmetric_pairs_cover_the_upper_triangle():
     assert sorted(SYMMETRIC_PAIRS) == [(i, j) for i in range(3) for j in range(i, 3)]

@@ -20,7 +20,7 @@ from .gradients import gradient_components, inverse_frames
 from .flips import folded_triangles, repair_flips as repair_flips_of
 from .guards import DEFAULT_CHANGE_FLOOR, DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
 from .mappings import PolarMappings, mappings_from_components
-from .parallel import map_threads
+from .parallel import map_threads, pipelined
 from .mesh import degenerate_triangles
 from .transfer import TransferSolver, components_on_target
 from .style import fit_shrunk_style, vertex_regions
@@ -161,14 +161,15 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         return resting if static is None else resting | static[index]
 
     # A few expressions at a time: their gradients are built, solved and dropped
-    # (all 53 ICT shapes' gradients at once are 70 MB of fresh memory).
+    # (all 53 ICT shapes' gradients at once are 70 MB of fresh memory); the next
+    # batch's gradients are built while this one is solved.
     offsets = np.empty((len(source_offsets), solver.point_count, 3))
-    for start in range(0, len(source_offsets), _EXPRESSION_CHUNK):
-        index = np.arange(start, min(start + _EXPRESSION_CHUNK, len(source_offsets)))
-        grads = carried(index)
+
+    def solve_batch(index, grads):
         offsets[index] = solver.solve_components(
             grads, reference_offsets=None if reference is None else reference[index],
             anchor_weights=anchors_for(solver.resting_components(grads), index))
+    pipelined(carried, solve_batch, _batches(len(source_offsets)))
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
@@ -353,23 +354,27 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         soft = soft_region_weights(target_triangles, triangle_regions, len(region_names), soft_rings) \
             if soft_rings > 0 else None
         solved = np.empty((len(todo),) + base.shape[1:])
-        mapped_grads = np.empty((min(len(todo), _EXPRESSION_CHUNK), 3, 3, len(target_triangles)))
-        # G(E) S^E for a few expressions at a time, one per thread, then their solves.
-        for start in range(0, len(todo), _EXPRESSION_CHUNK):
-            part = todo[start:start + _EXPRESSION_CHUNK]
+
+        def blend_batch(batch):
+            """G(E) S^E of the expressions ``todo[batch]``, one per thread, ``(b, 3, 3, m)``."""
+            grads = np.empty((len(batch), 3, 3, len(target_triangles)))
 
             def blend(i):
-                e = part[i]
+                e = todo[batch[i]]
                 triangle_weights = soft @ region_weights[e] if soft is not None else \
                     per_triangle(region_weights[e], triangle_regions)
-                mapped_grads[i] = polar.blend_components(triangle_weights, rotation_blend,
-                                                         right=gradients_of(base[e][None])[0])
-            map_threads(blend, range(len(part)))
-            grads = mapped_grads[:len(part)]
+                grads[i] = polar.blend_components(triangle_weights, rotation_blend,
+                                                  right=gradients_of(base[e][None])[0])
+            map_threads(blend, range(len(batch)))
+            return grads
+
+        def solve_batch(batch, grads):
             # Translation: where the mapped field rests the shape agrees with the styled
             # transfer; a component with no resting vertex keeps its mean offset.
-            solved[start:start + len(part)] = solver.solve_components(
-                grads, reference_offsets=base[part], anchor_weights=solver.resting_components(grads))
+            solved[batch] = solver.solve_components(grads, reference_offsets=base[todo[batch]],
+                                                    anchor_weights=solver.resting_components(grads))
+        # The next batch is blended while this one is solved.
+        pipelined(blend_batch, solve_batch, _batches(len(todo)))
         bad = ~np.all(np.isfinite(solved), axis=(1, 2))
         solved[bad] = base[todo][bad]
         guards["non_finite_shapes"] = int(bad.sum())
@@ -388,6 +393,11 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips,
             correspondence is not None)
     return result
+
+
+def _batches(count: int) -> list:
+    """Index arrays of ``_EXPRESSION_CHUNK`` consecutive expressions covering ``range(count)``."""
+    return [np.arange(start, min(start + _EXPRESSION_CHUNK, count)) for start in range(0, count, _EXPRESSION_CHUNK)]
 
 
 def _safety(result: MethodResult, points, triangles, training_index, change_floor, guard_flips,
