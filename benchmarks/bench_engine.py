@@ -3,15 +3,18 @@
 The ICT face of ../shared/data is transferred onto a smoothly warped copy of
 itself; 8 of its shapes, passed through the same warp, are the training
 samples. Every figure is the best of a few repetitions; the last line is one
-JSON object. Run from any folder:
+JSON object. The engine runs on ``usdfacekey.parallel.thread_count()``
+threads (``USDFACEKEY_THREADS``, default the cores up to 4); the mapped job is
+also timed on one thread, in the same run. Run from any folder:
 
-    python benchmarks/bench_engine.py [--repeat 5]
+    python benchmarks/bench_engine.py [--repeat 7]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import time
@@ -26,6 +29,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from shared_data import load_face  # noqa: E402
 from usdfacekey.mesh import TriangleMesh  # noqa: E402
 from usdfacekey.method import PUBLISHED_BLEND, generate_shapes, plain_transfer  # noqa: E402
+from usdfacekey.parallel import thread_count  # noqa: E402
 from usdfacekey.transfer import TransferSolver  # noqa: E402
 
 TRAINING = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
@@ -52,7 +56,7 @@ def best_of(repeat: int, job):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=7)
     args = parser.parse_args(argv)
 
     face = load_face("ict_source.usdc")
@@ -74,6 +78,20 @@ def main(argv=None) -> int:
         target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
         regions, face.region_names))
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    threads = thread_count()
+    previous = os.environ.get("USDFACEKEY_THREADS")
+    os.environ["USDFACEKEY_THREADS"] = "1"
+    try:
+        single_s, single = best_of(args.repeat, lambda: generate_shapes(
+            target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
+            regions, face.region_names, **PUBLISHED_BLEND))
+    finally:
+        if previous is None:
+            del os.environ["USDFACEKEY_THREADS"]
+        else:
+            os.environ["USDFACEKEY_THREADS"] = previous
+    if not np.array_equal(single.offsets, result.offsets):
+        raise SystemExit("the mapped job differs between 1 and several threads")
 
     print(f"ICT face onto a warped copy: {mesh.point_count} points, {mesh.triangle_count} triangles, "
           f"{len(face.names)} shapes, {len(TRAINING)} training")
@@ -83,13 +101,17 @@ def main(argv=None) -> int:
           f"({repair_guards['flips_before_repair']} flipped triangles repaired, the default)")
     print(f"  factor + transfer            {(factor_s + transfer_s) * 1000:8.1f} ms   (goal < 400 ms)")
     print(f"  mapped job, all shapes       {mapped_s * 1000:8.1f} ms   (published blend; goal < 1000 ms; "
-          "includes factor + transfer)")
+          f"includes factor + transfer; {threads} threads)")
+    print(f"  ... on one thread            {single_s * 1000:8.1f} ms   ({single_s / mapped_s:.2f}x the threaded time, "
+          "same numbers)")
     print(f"  default job, all shapes      {default_s * 1000:8.1f} ms   (learned style + cross-validation)")
     print(f"  peak memory (max RSS)        {peak_mb:8.1f} MB")
     print(f"  guards                       {result.guards}")
     print(json.dumps({"points": mesh.point_count, "triangles": mesh.triangle_count, "shapes": len(face.names),
                       "training": len(TRAINING), "factor_s": round(factor_s, 4),
-                      "transfer_s": round(transfer_s, 4), "transfer_repaired_s": round(repaired_s, 4), "mapped_s": round(mapped_s, 4), "default_s": round(default_s, 4),
+                      "transfer_s": round(transfer_s, 4), "transfer_repaired_s": round(repaired_s, 4),
+                      "mapped_s": round(mapped_s, 4), "mapped_one_thread_s": round(single_s, 4),
+                      "default_s": round(default_s, 4), "threads": threads,
                       "peak_mb": round(peak_mb, 1)}))
     return 0
 

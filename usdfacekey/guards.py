@@ -119,7 +119,6 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
     if not todo.size:
         return guarded, before, after
     adj = _vertex_adjacency(tri, n)
-    norm = 1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1.0)
     for e in todo:
         weight = np.zeros(n)
         bad = bad0[e]

@@ -24,7 +24,7 @@ from .parallel import map_threads, pipelined
 from .mesh import degenerate_triangles
 from .transfer import TransferSolver, components_on_target
 from .style import fit_shrunk_style, vertex_regions
-from .weights import (WEIGHT_MODELS, authored_region_weights, log_region_weights, nonnegative_region_weights,
+from .weights import (WEIGHT_MODELS, authored_region_weights, log_region_weights,
                       offset_region_weights, per_triangle, per_triangle_soft, region_vertex_membership,
                       soft_region_weights, weights_as_mapping)
 

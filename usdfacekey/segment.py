@@ -116,7 +116,6 @@ def segment_regions(points: np.ndarray, triangles: np.ndarray, triangle_face: np
         u, s, _ = np.linalg.svd(x, full_matrices=False)
         reduced = u[:, :components] * s[:components]
         labels[moving] = 1 + kmeans(reduced, count)
-    names = ["rest"] + [f"motion{c}" for c in range(1, count + 1)]
     if split_left_right:
         centroids = triangle_centroids(points, triangles)
         mid = 0.5 * (points[:, 0].max() + points[:, 0].min())

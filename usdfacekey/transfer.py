@@ -25,7 +25,6 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import tolerances
-from .gradients import triangle_frames
 from .mesh import degenerate_triangles, vertex_components, vertex_triangle_incidence
 
 
@@ -92,7 +91,7 @@ class TransferSolver:
     def __init__(self, rest_points, triangles, degenerate=None):
         self.rest_points = np.asarray(rest_points, dtype=np.float64)
         self.triangles = np.asarray(triangles, dtype=np.int64)
-        n, m = len(self.rest_points), len(self.triangles)
+        n = len(self.rest_points)
         if degenerate is None:
             degenerate = degenerate_triangles(self.rest_points, self.triangles)
         self.degenerate = np.asarray(degenerate, dtype=bool)

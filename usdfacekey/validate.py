@@ -320,7 +320,7 @@ def _choose_mesh(stage, file, mesh_path, report):
                      "with UsdSkel.BindingAPI" + hint, file)
         return None
     if len(candidates) > 1:
-        report.error("mesh.several", f"several face meshes; choose one with --mesh PRIMPATH",
+        report.error("mesh.several", "several face meshes; choose one with --mesh PRIMPATH",
                      file, location=locate("meshes", candidates))
         return None
     return stage.GetPrimAtPath(candidates[0])
@@ -456,7 +456,7 @@ def _check_shapes(stage, prim, points, file, report, facts):
         lists_ok = False
     dupes = _repeated(names)
     if dupes:
-        report.error("blendshape.duplicate_names", f"duplicate names in skel:blendShapes",
+        report.error("blendshape.duplicate_names", "duplicate names in skel:blendShapes",
                      file, path, locate("names", dupes))
     tdupes = _repeated(targets)
     if tdupes:

@@ -156,6 +156,19 @@ def _diff_property(pa, pb, out, rtol, atol):
                  rtol, atol)
 
 
+def _diff_named(specs_a, specs_b, only_in, compare, out):
+    """Pair specs by name: ``only_in(spec) + " A"/" B"`` for the unpaired, ``compare(a, b)`` for pairs."""
+    named_a = {spec.name: spec for spec in specs_a}
+    named_b = {spec.name: spec for spec in specs_b}
+    for name in sorted(set(named_a) | set(named_b)):
+        if name not in named_b:
+            out.append(f"{only_in(named_a[name])} A")
+        elif name not in named_a:
+            out.append(f"{only_in(named_b[name])} B")
+        else:
+            compare(named_a[name], named_b[name])
+
+
 def _diff_prim(sa, sb, out, rtol, atol):
     where = str(sa.path)
     if sa.specifier != sb.specifier:
@@ -164,24 +177,12 @@ def _diff_prim(sa, sb, out, rtol, atol):
         out.append(f"{where}: type '{sa.typeName}' vs '{sb.typeName}'")
     _diff_fields(where, _fields(sa, _SKIP_PRIM_FIELDS), _fields(sb, _SKIP_PRIM_FIELDS), out,
                  rtol, atol)
-    props_a = {p.name: p for p in sa.properties}
-    props_b = {p.name: p for p in sb.properties}
-    for name in sorted(set(props_a) | set(props_b)):
-        if name not in props_b:
-            out.append(f"{where}.{name}: only in A")
-        elif name not in props_a:
-            out.append(f"{where}.{name}: only in B")
-        else:
-            _diff_property(props_a[name], props_b[name], out, rtol, atol)
+    _diff_named(sa.properties, sb.properties, lambda spec: f"{where}.{spec.name}: only in",
+                lambda a, b: _diff_property(a, b, out, rtol, atol), out)
     kids_a = {c.name: c for c in sa.nameChildren}
     kids_b = {c.name: c for c in sb.nameChildren}
-    for name in sorted(set(kids_a) | set(kids_b)):
-        if name not in kids_b:
-            out.append(f"{kids_a[name].path}: prim only in A")
-        elif name not in kids_a:
-            out.append(f"{kids_b[name].path}: prim only in B")
-        else:
-            _diff_prim(kids_a[name], kids_b[name], out, rtol, atol)
+    _diff_named(sa.nameChildren, sb.nameChildren, lambda spec: f"{spec.path}: prim only in",
+                lambda a, b: _diff_prim(a, b, out, rtol, atol), out)
     order_a = [c.name for c in sa.nameChildren if c.name in kids_b]
     order_b = [c.name for c in sb.nameChildren if c.name in kids_a]
     if order_a != order_b:
