@@ -15,8 +15,10 @@ reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
 the wall time and the guards of the JSON summary.
 
 Result (2-core machine, default mapped method with flip repair, 45 shapes in
-batches of 4): peak RSS 3.59 GiB (3.86 GB) < 4 GB, 823 s wall. Without the
-pipeline's batching the same job passed 11.8 GB.
+batches of 12): peak RSS 3.00 GiB (3.22 GB) < 4 GB, 128 s wall (it was 823 s
+before the engine streamed its expressions, solved the style field by
+conjugate gradients and factored big meshes with COLAMD). Without the
+pipeline's batching the same job once passed 11.8 GB.
 """
 
 from __future__ import annotations

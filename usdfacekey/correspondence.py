@@ -58,7 +58,8 @@ from .alignment import Similarity, fit_similarity
 from .gradients import triangle_frames
 from .mesh import (degenerate_triangles, mean_edge_length, triangle_adjacency, triangle_centroids,
                    triangle_cross, triangle_normals)
-from .transfer import factor_spd, gradients_on_target
+from .spd import factor_spd
+from .transfer import gradients_on_target
 
 #: Fewest markers accepted. A similarity has 7 degrees of freedom and three
 #: non-collinear pairs fix it, but three points are always coplanar, so a

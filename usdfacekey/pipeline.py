@@ -267,14 +267,17 @@ def _correspondence_summary(info, target_char, mm_per_unit, marker_origin):
 
 
 #: Working memory the engine may use per batch of expressions (bytes). The
-#: engine holds a few (expressions, triangles, 3, 3) float64 arrays at once, so
-#: a 150k-point target (295k triangles) with every shape at once needs more
-#: than 4 GB; batches keep the peak bounded. Results do not depend on the
-#: batching (every expression is solved on its own; the training samples are
-#: in every batch, in the same order).
+#: engine streams its gradients a few expressions at a time, but offsets, fold
+#: counts and the flip repair still grow with the expressions, so a 150k-point
+#: target (295k triangles) with every shape at once comes near 4 GB; batches
+#: keep the peak bounded. Results do not depend on the batching (every
+#: expression is solved on its own; the training samples are in every batch, in
+#: the same order).
 BATCH_MEMORY_BYTES = 5 << 29
-#: Bytes the engine needs per expression and target triangle (measured, with margin).
-BYTES_PER_EXPRESSION_TRIANGLE = 10 * 9 * 8
+#: Bytes a run needs per expression and target triangle, with margin: on the
+#: 148k-point face (295k triangles) the generate process peaked at 2.87 GiB with
+#: batches of 4 shapes and 3.87 GiB with batches of 29 (~150 bytes each).
+BYTES_PER_EXPRESSION_TRIANGLE = 440
 #: Guards that count per expression are summed over batches; the others (counts
 #: over the target mesh or the training samples) are the same in every batch.
 #: Guards that count generated shapes (or their triangles): summed over batches.

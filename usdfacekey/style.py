@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .transfer import factor_spd
+from .spd import factor_spd, solve_spd
 
 MODELS = ("gain", "linear", "affine")
 
@@ -128,7 +128,7 @@ def fit_point_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spma
         rhs_data = np.einsum("k,kni,kni->n", w, transfer, artist)
         scale = _scale(data)
         system = sp.diags(data / scale + prior) + smoothness * laplacian
-        g = factor_spd(system).solve(rhs_data / scale + prior)
+        g = solve_spd(system, rhs_data / scale + prior)
         maps = g[:, None, None] * np.eye(3)[None]
         return PointStyle(model, maps, np.ones(n))
     gram = np.einsum("k,knf,kng->nfg", w, phi, phi)                   # (n, f, f)

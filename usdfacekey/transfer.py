@@ -22,21 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from . import tolerances
 from .mesh import degenerate_triangles, vertex_components, vertex_triangle_incidence
-
-
-def factor_spd(matrix: sp.spmatrix):
-    """SuperLU factorization of a symmetric positive definite sparse matrix.
-
-    Symmetric mode with the fill-reducing ordering of A^T + A and no
-    pivoting: ~14x faster to factor than scipy's defaults on a face
-    Laplacian. Returns the ``SuperLU`` object (``.solve(b)``).
-    """
-    return spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                     options={"SymmetricMode": True})
+from .spd import factor_spd
 
 
 def gradient_operator(points: np.ndarray, triangles: np.ndarray,

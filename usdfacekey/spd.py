@@ -1,0 +1,52 @@
+"""Sparse symmetric positive definite solves: one direct factorization, or CG.
+
+``factor_spd`` is for a matrix solved many times (the transfer's Laplacian,
+the correspondence fit): SuperLU in symmetric mode without pivoting. Its
+fill-reducing ordering depends on the size, measured on the ICT face and its
+subdivisions (factor / 3-column solve):
+
+==========  ===========================  =========================
+points      minimum degree of A^T + A    column approximate m.d.
+==========  ===========================  =========================
+9,409       24 ms / 1.1 ms               35 ms / 1.6 ms
+37,280      486 ms / 12.0 ms             244 ms / 11.6 ms
+148,402     6.4 s / 76 ms                2.8 s / 85 ms
+==========  ===========================  =========================
+
+``solve_spd`` is for a system solved once and well conditioned (a diagonal
+plus a smoothness Laplacian, as in the style fit): Jacobi-preconditioned
+conjugate gradients, 0.15 s where a factorization takes 2.5 s on the
+148k-point face, with a direct factorization when CG does not converge.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+#: Above this many unknowns the column ordering (COLAMD) factors faster.
+MINIMUM_DEGREE_LIMIT = 20000
+
+#: Relative residual at which conjugate gradients stop.
+CG_TOLERANCE = 1e-12
+
+
+def factor_spd(matrix: sp.spmatrix):
+    """SuperLU factorization of a symmetric positive definite sparse matrix (``.solve(b)``)."""
+    matrix = sp.csc_matrix(matrix)
+    ordering = "MMD_AT_PLUS_A" if matrix.shape[0] <= MINIMUM_DEGREE_LIMIT else "COLAMD"
+    return spla.splu(matrix, permc_spec=ordering, diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
+def solve_spd(matrix: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+    """``matrix^-1 rhs`` for a symmetric positive definite sparse matrix and ``(n,)`` right-hand side."""
+    matrix = sp.csr_matrix(matrix)
+    rhs = np.asarray(rhs, dtype=np.float64)
+    diagonal = matrix.diagonal()
+    if np.all(diagonal > 0) and np.any(rhs):
+        solution, info = spla.cg(matrix, rhs, rtol=CG_TOLERANCE, atol=0.0, maxiter=10 * int(np.sqrt(len(rhs))) + 100,
+                                 M=sp.diags(1.0 / diagonal))
+        if info == 0 and np.all(np.isfinite(solution)):
+            return solution
+    return factor_spd(matrix).solve(rhs)
