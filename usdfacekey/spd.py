@@ -2,16 +2,17 @@
 
 ``factor_spd`` is for a matrix solved many times (the transfer's Laplacian,
 the correspondence fit): SuperLU in symmetric mode without pivoting. Its
-fill-reducing ordering depends on the size, measured on the ICT face and its
-subdivisions (factor / 3-column solve):
+fill-reducing ordering depends on the size; measured (factor / 3-column
+solve; for the correspondence, all its factorizations):
 
-==========  ===========================  =========================
-points      minimum degree of A^T + A    column approximate m.d.
-==========  ===========================  =========================
-9,409       24 ms / 1.1 ms               35 ms / 1.6 ms
-37,280      486 ms / 12.0 ms             244 ms / 11.6 ms
-148,402     6.4 s / 76 ms                2.8 s / 85 ms
-==========  ===========================  =========================
+=============================  =========================  ======================
+matrix                         minimum degree of A^T + A  column approximate m.d.
+=============================  =========================  ======================
+Laplacian, 9,409 points        24 ms / 1.1 ms             35 ms / 1.6 ms
+Laplacian, 37,280 points       486 ms / 12.0 ms           244 ms / 11.6 ms
+Laplacian, 148,402 points      6.4 s / 76 ms              2.8 s / 85 ms
+correspondence, 27,820 rows    2.7 s                      5.0 s
+=============================  =========================  ======================
 
 ``solve_spd`` is for a system solved once and well conditioned (a diagonal
 plus a smoothness Laplacian, as in the style fit): Jacobi-preconditioned
@@ -25,8 +26,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-#: Above this many unknowns the column ordering (COLAMD) factors faster.
-MINIMUM_DEGREE_LIMIT = 20000
+#: Above this many unknowns the column ordering (COLAMD) is used: it factors
+#: big meshes faster (see the table above; the crossover depends on the matrix).
+MINIMUM_DEGREE_LIMIT = 50000
 
 #: Relative residual at which conjugate gradients stop.
 CG_TOLERANCE = 1e-12
