@@ -183,9 +183,10 @@ def test_thread_count_setting(monkeypatch):
     monkeypatch.setenv("USDFACEKEY_THREADS", "3")
     assert parallel.thread_count() == 3
     assert parallel.map_threads(lambda x: x + 1, range(7)) == list(range(1, 8))
-    monkeypatch.setenv("USDFACEKEY_THREADS", "many")
-    with pytest.raises(ValueError, match="USDFACEKEY_THREADS"):
-        parallel.thread_count()
+    for bad in ("many", "0", "-2"):
+        monkeypatch.setenv("USDFACEKEY_THREADS", bad)
+        with pytest.raises(ValueError, match="USDFACEKEY_THREADS"):
+            parallel.thread_count()
     monkeypatch.delenv("USDFACEKEY_THREADS")
     assert 1 <= parallel.thread_count() <= parallel.MAX_THREADS
 

@@ -156,6 +156,20 @@ def test_valid_pair_generates_and_reruns(pair, capfd):
         assert np.all(np.isfinite(np.array(bs.GetOffsetsAttr().Get())))
 
 
+def test_bad_thread_setting_is_a_usage_error(pair, capfd, monkeypatch):
+    folder, src, tgt = pair
+    before = _snapshot(folder)
+    monkeypatch.setenv("USDFACEKEY_THREADS", "lots")
+    rc, err = _generate(folder, capfd)
+    assert rc == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert lines == ["usdfacekey: error: USDFACEKEY_THREADS must be a whole number of at least 1, got 'lots'"]
+    assert _snapshot(folder) == before                    # nothing read further, nothing written
+    monkeypatch.setenv("USDFACEKEY_THREADS", "1")
+    rc, err = _generate(folder, capfd)
+    assert rc == 0, err
+
+
 def test_summary_reports_guards_and_warnings(pair, capfd):
     folder, src, tgt = pair
     # Two zero-area faces on the target: handled (left out of the energy), a warning, not an error.

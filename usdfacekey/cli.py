@@ -292,6 +292,11 @@ def main(argv=None) -> int:
         return int(e.code or 0) if not isinstance(e.code, str) else EXIT_BAD_INPUT
     debug = getattr(args, "debug", False)
     from .errors import UsdFaceKeyError
+    from .parallel import thread_count
+    try:
+        thread_count()       # a bad USDFACEKEY_THREADS is a usage error, before any work
+    except ValueError as e:
+        return _fail(str(e))
     _terminate_as_interrupt()
     try:
         return _COMMANDS[args.command](args)

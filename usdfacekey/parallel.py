@@ -30,9 +30,12 @@ def thread_count() -> int:
     value = os.environ.get("USDFACEKEY_THREADS", "").strip()
     if value:
         try:
-            return max(1, int(value))
+            count = int(value)
         except ValueError:
-            raise ValueError(f"USDFACEKEY_THREADS must be a whole number, got {value!r}") from None
+            count = 0
+        if count < 1:
+            raise ValueError(f"USDFACEKEY_THREADS must be a whole number of at least 1, got {value!r}")
+        return count
     return max(1, min(MAX_THREADS, os.cpu_count() or 1))
 
 
