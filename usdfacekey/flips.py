@@ -143,26 +143,39 @@ def _spread(level: np.ndarray, neighbours: sp.csr_matrix, rings: int) -> np.ndar
 
 
 def _neighbour_max(values: np.ndarray, neighbours: sp.csr_matrix) -> np.ndarray:
-    rows = np.repeat(np.arange(neighbours.shape[0]), np.diff(neighbours.indptr))
+    """Max of non-negative ``values`` ``(k, m)`` over each triangle's neighbours.
+
+    ``neighbours`` is symmetric with its diagonal, so each non-zero value is
+    scattered to its neighbours: the fields are zero away from the few flipped
+    triangles, and this costs what they have, not the mesh.
+    """
     out = np.zeros_like(values)
-    for e in range(len(values)):                      # over shapes, not triangles
-        np.maximum.at(out[e], rows, values[e][neighbours.indices])
+    shape_index, triangle_index = np.nonzero(values)
+    if not len(triangle_index):
+        return out
+    starts, stops = neighbours.indptr[triangle_index], neighbours.indptr[triangle_index + 1]
+    counts = stops - starts
+    # Concatenated neighbour lists of the non-zero triangles.
+    offsets = np.repeat(starts - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    targets = neighbours.indices[np.arange(counts.sum()) + offsets]
+    np.maximum.at(out, (np.repeat(shape_index, counts), targets),
+                  np.repeat(values[shape_index, triangle_index], counts))
     return out
 
 
 def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np.ndarray:
     """Repaired target gradients for a fractional level field (linear between LEVELS)."""
-    table = np.asarray(LEVELS)
-    lo = np.clip(np.floor(level_field).astype(np.int64), 0, len(table) - 1)
-    hi = np.clip(lo + 1, 0, len(table) - 1)
-    t = np.clip(level_field - lo, 0.0, 1.0)
-    params = table[lo] * (1 - t)[..., None] + table[hi] * t[..., None]   # (k, m, 2)
     out = original.copy()
-    touched = level_field > 0
-    if not touched.any():
+    e_idx, j_idx = np.nonzero(level_field > 0)        # the few touched triangles only
+    if not len(e_idx):
         return out
-    e_idx, j_idx = np.nonzero(touched)
-    margin, pull = params[e_idx, j_idx, 0], params[e_idx, j_idx, 1]
+    table = np.asarray(LEVELS)
+    level = level_field[e_idx, j_idx]
+    lo = np.clip(np.floor(level).astype(np.int64), 0, len(table) - 1)
+    hi = np.clip(lo + 1, 0, len(table) - 1)
+    t = np.clip(level - lo, 0.0, 1.0)
+    params = table[lo] * (1 - t)[:, None] + table[hi] * t[:, None]       # (touched, 2)
+    margin, pull = params[:, 0], params[:, 1]
     g = (1 - pull)[:, None, None] * original[e_idx, j_idx] + pull[:, None, None] * np.eye(3)
     out[e_idx, j_idx] = project_orientation(g, basis[j_idx], normal[j_idx], margin)
     return out

@@ -15,6 +15,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from . import tolerances
+from .parallel import map_threads
 
 
 class MeshError(ValueError):
@@ -134,12 +135,24 @@ def triangle_cross_components(points: np.ndarray, triangles: np.ndarray) -> np.n
     Gathers and products run on contiguous coordinate rows, several times
     faster than gathering ``(..., m, 3, 3)`` corners.
     """
-    coords = np.ascontiguousarray(np.moveaxis(np.asarray(points, dtype=np.float64), -1, 0))   # (3, ..., n)
+    points = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)
+    if points.ndim == 3 and len(points) > _CROSS_CHUNK:
+        # Many shapes: a few at a time, on the thread pool.
+        out = np.empty((3, len(points), len(tri)))
+
+        def chunk(start):
+            out[:, start:start + _CROSS_CHUNK] = triangle_cross_components(points[start:start + _CROSS_CHUNK], tri)
+        map_threads(chunk, range(0, len(points), _CROSS_CHUNK))
+        return out
+    coords = np.ascontiguousarray(np.moveaxis(points, -1, 0))                 # (3, ..., n)
     corner = np.take(coords, tri[:, 0], axis=-1)
     ax, ay, az = np.take(coords, tri[:, 1], axis=-1) - corner
     bx, by, bz = np.take(coords, tri[:, 2], axis=-1) - corner
     return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+
+
+_CROSS_CHUNK = 4
 
 
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:

@@ -174,9 +174,10 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
         def solve(grads, index):
-            ref = None if reference is None else reference[index]
-            return solver.solve(grads, reference_offsets=ref,
-                                anchor_weights=anchors_for(solver.resting_vertices(grads), index))
+            components = np.ascontiguousarray(np.moveaxis(grads, 1, -1))
+            return solver.solve_components(
+                components, reference_offsets=None if reference is None else reference[index],
+                anchor_weights=anchors_for(solver.resting_components(components), index))
         # On the source's own mesh a fold of the source's shape is the artist's (lips
         # pressed together): it is reproduced, not repaired. Across topologies the
         # source's folds have no counterpart and every flip is repaired.

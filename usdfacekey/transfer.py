@@ -146,7 +146,8 @@ class TransferSolver:
             grads = grads[None]
         if grads.ndim != 4 or grads.shape[1] != self.triangle_count or grads.shape[2:] != (3, 3):
             raise ValueError(f"target gradients must be (k, {self.triangle_count}, 3, 3), got {grads.shape}")
-        offsets = self.solve_components(np.moveaxis(grads, 1, -1), reference_offsets, anchor_weights)
+        offsets = self.solve_components(np.ascontiguousarray(np.moveaxis(grads, 1, -1)), reference_offsets,
+                                        anchor_weights)
         return offsets[0] if single else offsets
 
     def solve_components(self, target_components: np.ndarray, reference_offsets: np.ndarray | None = None,
