@@ -166,14 +166,19 @@ def test_results_do_not_depend_on_the_thread_count(patch, monkeypatch):
     target = smooth_warp(patch.points)
     offsets = np.stack([bump_offsets(patch.points, [x, y, 0.3], 0.8, [0.1, -0.05, 0.2])
                         for x, y in ((0.2, 0.3), (-0.4, 0.6), (0.5, -0.5))])
-    training = {"b": smooth_warp(patch.points + offsets[1]) - target}
-    runs = []
-    for threads in ("1", "2", "3"):
-        monkeypatch.setenv("USDFACEKEY_THREADS", threads)
-        result = generate_shapes(target, patch.triangles, patch.points, patch.triangles, offsets,
-                                 ["a", "b", "c"], training, **PUBLISHED_BLEND)
-        runs.append(result.offsets)
-    assert all(np.array_equal(runs[0], run) for run in runs[1:])
+    training = {"b": smooth_warp(patch.points + offsets[1]) - target,
+                "c": smooth_warp(patch.points + offsets[2]) - target}
+    regions = (patch.points[patch.triangles].mean(axis=1)[:, 0] > 0).astype(int)
+    for options in (PUBLISHED_BLEND, {}):          # the published method and the default one
+        runs = []
+        for threads in ("1", "2", "3"):
+            monkeypatch.setenv("USDFACEKEY_THREADS", threads)
+            result = generate_shapes(target, patch.triangles, patch.points, patch.triangles, offsets,
+                                     ["a", "b", "c"], training, regions, ["left", "right"], **options)
+            runs.append(result.offsets)
+        assert all(np.array_equal(runs[0], run) for run in runs[1:])
+        if options:                                                    # the published blend changes shape a
+            assert not np.allclose(runs[0][0], result.transfer[0])
 
 
 def test_thread_count_setting(monkeypatch):

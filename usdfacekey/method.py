@@ -446,21 +446,27 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
     if k >= 2:
         loo_grads = gradient_components(inverse, points[None] + loo_base, triangles)
         soft = soft_region_weights(triangles, triangle_regions, region_count, soft_rings) if soft_rings > 0 else None
-        for j in range(k):
+        def blend_fold(j):
+            """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
             others = [i for i in range(k) if i != j]
             w = _automatic_weights(similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points), bound)  # (1, R, K-1)
             tw = per_triangle_soft(w, soft) if soft is not None else per_triangle(w, triangle_regions)
-            g = polar.subset(others).blend_components(tw[0], rotation_blend, right=loo_grads[j])[None]
-            q = solver.solve_components(g, reference_offsets=loo_base[j], anchor_weights=solver.resting_components(g))[0]
+            return polar.subset(others).blend_components(tw[0], rotation_blend, right=loo_grads[j])[None]
+
+        def score_fold(j, g):
+            q = solver.solve_components(g, reference_offsets=loo_base[j],
+                                        anchor_weights=solver.resting_components(g))[0]
             if not np.all(np.isfinite(q)):
-                continue
+                return
             delta, target = q - loo_base[j], artist[j] - loo_base[j]
             fold = np.bincount(vertex_groups, weights=np.sum(delta * target, axis=1), minlength=count)
             fold_num[j] = fold.sum()
             fold_scale[j] = np.sum(target * target)
-            num += fold
-            den += np.bincount(vertex_groups, weights=np.sum(delta * delta, axis=1), minlength=count)
+            num[:] += fold
+            den[:] += np.bincount(vertex_groups, weights=np.sum(delta * delta, axis=1), minlength=count)
+        # The next fold is blended while this one is solved; folds are scored in order.
+        pipelined(blend_fold, score_fold, range(k))
     beta_groups, beta_global, _ = shrinkage_from_evidence(num, den, 1.0, fold_num, DEFAULT_CONFIDENCE,
                                                                  fold_scale)
     laplacian = vertex_laplacian(triangles, len(points))
