@@ -381,7 +381,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         guards["non_finite_shapes"] = int(bad.sum())
         if blend_shrink:
             beta, beta_global = _blend_shrinkage(
-                polar, similarity, weight_bound, rotation_blend, soft_rings, solver, inverse, transfer,
+                polar, similarity, weight_bound, rotation_blend, soft, solver, inverse, transfer,
                 training_index, artist, loo_base, target_points, target_triangles, triangle_regions,
                 len(region_names), vertex_regions(target_triangles, triangle_regions, len(target_points)))
             solved = base[todo] + beta[None, :, None] * (solved - base[todo])
@@ -428,7 +428,7 @@ def _safety(result: MethodResult, points, triangles, training_index, change_floo
     result.offsets[todo] = offsets
 
 
-def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solver, inverse, transfer,
+def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft, solver, inverse, transfer,
                      training_index, artist, loo_base, points, triangles, triangle_regions, region_count,
                      vertex_groups):
     """Per-vertex shrinkage of the blend by leave-one-training-sample-out cross-validation.
@@ -436,7 +436,8 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
     Each training sample j is predicted by blending the OTHER samples' mappings
     (automatic weights over them) on top of j's left-out base (the styled
     transfer fitted without j, or the plain transfer); the change it makes is
-    scored against the artist's sample per region.
+    scored against the artist's sample per region. ``soft`` is the ``(m, R)``
+    soft region membership, or None for hard regions.
     """
     from .style import DEFAULT_CONFIDENCE, shrinkage_from_evidence, smooth_vertex_field, vertex_laplacian
     k = len(training_index)
@@ -445,7 +446,6 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft_rings, solve
     fold_num, fold_scale = np.zeros(k), np.zeros(k)
     if k >= 2:
         loo_grads = gradient_components(inverse, points[None] + loo_base, triangles)
-        soft = soft_region_weights(triangles, triangle_regions, region_count, soft_rings) if soft_rings > 0 else None
         def blend_fold(j):
             """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
             others = [i for i in range(k) if i != j]
