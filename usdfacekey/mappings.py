@@ -48,43 +48,18 @@ def polar_decomposition(matrices: np.ndarray):
 def quaternion_from_rotation(rotation: np.ndarray) -> np.ndarray:
     """Unit quaternions (w, x, y, z) with w >= 0 (shortest arc), ``(..., 4)``.
 
-    Shepperd's method: pick the largest of the four squared components to
-    divide by, so that no branch loses precision.
+    Shepperd's method (``_quaternion_components``): pick the largest of the
+    four squared components to divide by, so that no branch loses precision.
     """
     r = np.asarray(rotation, dtype=np.float64)
-    trace = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
-    candidates = np.stack([trace, r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]], axis=-1)
-    pick = np.argmax(candidates, axis=-1)
-    q = np.empty(r.shape[:-2] + (4,))
-    # Each case computes all four components from the pivot component.
-    cases = [
-        lambda: np.stack([1 + trace, r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0],
-                          r[..., 1, 0] - r[..., 0, 1]], axis=-1),
-        lambda: np.stack([r[..., 2, 1] - r[..., 1, 2], 1 + r[..., 0, 0] - r[..., 1, 1] - r[..., 2, 2],
-                          r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0]], axis=-1),
-        lambda: np.stack([r[..., 0, 2] - r[..., 2, 0], r[..., 0, 1] + r[..., 1, 0],
-                          1 - r[..., 0, 0] + r[..., 1, 1] - r[..., 2, 2], r[..., 1, 2] + r[..., 2, 1]], axis=-1),
-        lambda: np.stack([r[..., 1, 0] - r[..., 0, 1], r[..., 0, 2] + r[..., 2, 0],
-                          r[..., 1, 2] + r[..., 2, 1], 1 - r[..., 0, 0] - r[..., 1, 1] + r[..., 2, 2]], axis=-1),
-    ]
-    for case, build in enumerate(cases):
-        mask = pick == case
-        if np.any(mask):
-            q[mask] = build()[mask]
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., :1] < 0, -q, q)
+    components = np.moveaxis(r.reshape(-1, 3, 3), 0, -1)                  # (3, 3, N)
+    return np.stack(_quaternion_components(components), axis=-1).reshape(r.shape[:-2] + (4,))
 
 
 def rotation_from_quaternion(q: np.ndarray) -> np.ndarray:
     """Rotation matrices from (not necessarily unit) quaternions, ``(..., 3, 3)``."""
     q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=-2)
+    return np.moveaxis(_rotation_components(*np.moveaxis(q, -1, 0)), (0, 1), (-2, -1))
 
 
 def rotation_vector_from_quaternion(q: np.ndarray) -> np.ndarray:
@@ -121,25 +96,12 @@ def symmetric_log(matrices: np.ndarray) -> np.ndarray:
 def symmetric_exp(matrices: np.ndarray) -> np.ndarray:
     """Matrix exponential of symmetric matrices, ``(..., 3, 3)`` (always SPD).
 
-    Scaling and squaring with a degree-8 Taylor polynomial (Paterson-Stockmeyer,
-    four products): an eigen-decomposition per matrix is several times slower
-    and this is the hot path of blending. After scaling, the infinity norm is
-    at most 1/8, so the truncation error is below 1e-13 relative.
+    Computed on the 6 distinct entries by ``symmetric_exp_components``.
     """
     a = np.asarray(matrices, dtype=np.float64)
-    shape = a.shape
-    a = a.reshape(-1, 3, 3)
-    norm = np.abs(a).sum(axis=-1).max(axis=-1)
-    squarings = np.ceil(np.log2(np.maximum(norm, 1e-300) / _EXP_SCALED_NORM)).clip(0).astype(np.int64)
-    out = np.empty_like(a)
-    for count in np.unique(squarings):  # a few groups by scale, not a loop over matrices
-        group = squarings == count
-        x = a[group] / (2.0 ** count)
-        result = _taylor_exp8(x)
-        for _ in range(int(count)):
-            result = result @ result
-        out[group] = result
-    return out.reshape(shape)
+    rows = symmetric_exp_components(np.stack([a[..., i, j] for i, j in SYMMETRIC_PAIRS]))   # (6, ...)
+    return np.stack([np.stack([rows[_SYMMETRIC_INDEX[i][j]] for j in range(3)], axis=-1) for i in range(3)],
+                    axis=-2)
 
 
 _EXP_SCALED_NORM = 0.125
@@ -149,30 +111,6 @@ _EXP_SCALED_NORM = 0.125
 #: than one block, and threads did not help them).
 _BLEND_BLOCK = 32768
 _INV_FACTORIALS = 1.0 / np.cumprod(np.concatenate([[1.0], np.arange(1.0, 9.0)]))
-
-
-def _taylor_exp8(x: np.ndarray) -> np.ndarray:
-    """sum_{j<=8} x^j / j! for ``(N, 3, 3)``, in four matrix products (in place: hot path)."""
-    c = _INV_FACTORIALS
-    x2 = x @ x
-    x3 = x2 @ x
-    x4 = x2 @ x2
-    high = c[8] * x4
-    high += c[7] * x3
-    high += c[6] * x2
-    high += c[5] * x
-    _add_to_diagonal(high, c[4])
-    result = x4 @ high
-    result += c[3] * x3
-    result += c[2] * x2
-    result += x
-    _add_to_diagonal(result, 1.0)
-    return result
-
-
-def _add_to_diagonal(matrices: np.ndarray, value: float) -> None:
-    for i in range(3):
-        matrices[..., i, i] += value
 
 
 def mappings_from_gradients(artist_gradients: np.ndarray, transfer_gradients: np.ndarray):
@@ -267,10 +205,13 @@ def symmetric_product_components(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def symmetric_exp_components(log: np.ndarray) -> np.ndarray:
-    """``symmetric_exp`` of symmetric matrices as 6 component rows, ``(6, m) -> (6, m)``.
+    """Matrix exponential of symmetric matrices as 6 component rows, ``(6, ...) -> (6, ...)``.
 
-    The same scaling and squaring as ``symmetric_exp``; every row is scaled by
-    its own power of two and squared as often as it needs.
+    Scaling and squaring with a degree-8 Taylor polynomial (Paterson-Stockmeyer,
+    four products): an eigen-decomposition per matrix is several times slower
+    and this is the hot path of blending. Every row is scaled by its own power
+    of two, to an infinity norm of at most 1/8 (truncation error below 1e-13
+    relative), and squared as often as it needs.
     """
     a = np.asarray(log, dtype=np.float64)
     absolute = np.abs(a)
@@ -578,7 +519,7 @@ def _spectral_components(vectors: np.ndarray, values: np.ndarray) -> np.ndarray:
 
 
 def _quaternion_components(rotation: np.ndarray):
-    """Unit quaternions (w, x, y, z), w >= 0, of rotations ``(3, 3, r)`` (Shepperd, as ``quaternion_from_rotation``)."""
+    """Unit quaternions (w, x, y, z), w >= 0, of rotations ``(3, 3, r)`` (Shepperd's method)."""
     def case(r, pivot):
         trace = r[0, 0] + r[1, 1] + r[2, 2]
         if pivot == 0:
