@@ -99,9 +99,11 @@ def symmetric_exp(matrices: np.ndarray) -> np.ndarray:
     Computed on the 6 distinct entries by ``symmetric_exp_components``.
     """
     a = np.asarray(matrices, dtype=np.float64)
-    rows = symmetric_exp_components(np.stack([a[..., i, j] for i, j in SYMMETRIC_PAIRS]))   # (6, ...)
-    return np.stack([np.stack([rows[_SYMMETRIC_INDEX[i][j]] for j in range(3)], axis=-1) for i in range(3)],
-                    axis=-2)
+    flat = a.reshape(-1, 3, 3)
+    rows = symmetric_exp_components(np.stack([flat[:, i, j] for i, j in SYMMETRIC_PAIRS]))   # (6, N)
+    out = np.stack([np.stack([rows[_SYMMETRIC_INDEX[i][j]] for j in range(3)], axis=-1) for i in range(3)],
+                   axis=-2)
+    return out.reshape(a.shape)
 
 
 _EXP_SCALED_NORM = 0.125
