@@ -29,13 +29,12 @@ from .spd import factor_spd
 
 
 def gradient_operator(points: np.ndarray, triangles: np.ndarray,
-                      degenerate: np.ndarray, weights: np.ndarray | None = None) -> sp.csr_matrix:
+                      degenerate: np.ndarray) -> sp.csr_matrix:
     """Piecewise-linear gradient ``D`` as a sparse ``(3m, n)`` matrix.
 
     Row ``d * m + j`` gives component d of the gradient of a scalar per-vertex
     function on triangle j: rows are grouped by component, like
     ``gradients.gradient_components``. Degenerate triangles get zero rows.
-    With ``weights`` ``(m,)`` the rows of triangle j are scaled by ``weights[j]``.
     """
     tri = np.asarray(triangles, dtype=np.int64)
     m, n = len(tri), len(points)
@@ -45,8 +44,6 @@ def gradient_operator(points: np.ndarray, triangles: np.ndarray,
     # Rows of the pseudo-inverse E^+ = (E^T E)^-1 E^T with the 2x2 inverse in closed form:
     # the gradients of the barycentric coordinates of corners 1 and 2.
     scale = np.divide(1.0, a * c - b * b, out=np.zeros(m), where=~np.asarray(degenerate, dtype=bool))
-    if weights is not None:
-        scale = scale * weights
     grad1 = (c * scale)[:, None] * e1 - (b * scale)[:, None] * e2
     grad2 = (a * scale)[:, None] * e2 - (b * scale)[:, None] * e1
     coeff = np.stack([-(grad1 + grad2), grad1, grad2])                    # (3 corners, m, 3 d)
@@ -94,9 +91,8 @@ class TransferSolver:
         # D^T A, columns ordered by gradient component (d * m + j): the right-hand
         # side of coordinate c is then the contiguous row Q[c].ravel() of gradients
         # laid out by component (``gradient_components``).
-        self._weighted_transpose = gradient_operator(self.rest_points, self.triangles, self.degenerate,
-                                                     areas).T.tocsr()                     # (n, 3m)
-        laplacian = (self._weighted_transpose @ operator).tocsc()
+        weighted_transpose = (sp.diags(np.tile(areas, 3)) @ operator).T.tocsr()        # (n, 3m)
+        laplacian = (weighted_transpose @ operator).tocsc()
 
         self.component_count, self.component_labels = vertex_components(live, n)
         self._component_sizes = np.bincount(self.component_labels, minlength=self.component_count).astype(np.float64)
@@ -105,7 +101,7 @@ class TransferSolver:
         self.pinned = np.sort(first)
         self.free = np.setdiff1d(np.arange(n), self.pinned)
         reduced = laplacian[self.free][:, self.free].tocsc()
-        self._free_weighted_transpose = self._weighted_transpose[self.free]      # rows of the free vertices
+        self._free_weighted_transpose = weighted_transpose[self.free]            # rows of the free vertices
         self._lu = factor_spd(reduced) if len(self.free) else None
         self._incidence = vertex_triangle_incidence(live, n)
         self._live_index = np.flatnonzero(~self.degenerate)
