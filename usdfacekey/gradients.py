@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import triangle_corners
+from .mesh import cross_components, edge_components, triangle_corners
 from .parallel import map_threads
 
 
@@ -80,33 +80,30 @@ def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.nda
     out = np.empty((len(batch), 3, 3, len(tri)))
 
     def chunk(start):
-        coords = np.ascontiguousarray(batch[start:start + _GRADIENT_CHUNK].transpose(0, 2, 1))  # (b, 3, n)
-        columns = frame_columns(coords, tri)                                 # (3 a, b, 3 c, m)
+        coords = np.ascontiguousarray(np.moveaxis(batch[start:start + _GRADIENT_CHUNK], -1, 0))  # (3, b, n)
+        columns = frame_columns(coords, tri)                                 # (3 a, 3 c, b, m)
         q = out[start:start + _GRADIENT_CHUNK]
         # Q[c, d] = sum_a V'[c, a] V^-1[a, d]
-        np.multiply(columns[0][:, :, None, :], inverse[0], out=q)
-        q += columns[1][:, :, None, :] * inverse[1]
-        q += columns[2][:, :, None, :] * inverse[2]
+        for c in range(3):
+            np.multiply(columns[0, c][:, None, :], inverse[0], out=q[:, c])
+            q[:, c] += columns[1, c][:, None, :] * inverse[1]
+            q[:, c] += columns[2, c][:, None, :] * inverse[2]
     # A few shapes at a time keep the temporaries in cache; the chunks run on a few threads.
     map_threads(chunk, range(0, len(batch), _GRADIENT_CHUNK))
     return out.reshape(lead + (3, 3, len(tri)))
 
 
 def frame_columns(coordinates: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Sumner's frame columns ``e1, e2, n / sqrt|n|`` by component, ``(3, ..., 3, m)``.
+    """Sumner's frame columns ``e1, e2, n / sqrt|n|`` by component, ``(3 column, 3 xyz, ..., m)``.
 
-    ``coordinates`` is ``(..., 3, n)`` (x, y, z rows of the points).
+    ``coordinates`` is ``(3, ..., n)`` (x, y, z rows of the points).
     """
-    corner0 = np.take(coordinates, triangles[:, 0], axis=-1)
-    e1 = np.take(coordinates, triangles[:, 1], axis=-1) - corner0
-    e2 = np.take(coordinates, triangles[:, 2], axis=-1) - corner0
-    ax, ay, az = e1[..., 0, :], e1[..., 1, :], e1[..., 2, :]
-    bx, by, bz = e2[..., 0, :], e2[..., 1, :], e2[..., 2, :]
-    normal = np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-2)
+    e1, e2 = edge_components(coordinates, triangles)
+    normal = cross_components(e1, e2)
     # n / sqrt(|n|): divide by |n|^(1/2) = (n.n)^(1/4); degenerate triangles get 0.
-    root = np.sqrt(np.sqrt(np.einsum("...cm,...cm->...m", normal, normal)))[..., None, :]
+    root = np.sqrt(np.sqrt(np.einsum("c...,c...->...", normal, normal)))
     np.divide(normal, root, out=normal, where=root > 0)
-    normal[np.broadcast_to(root == 0, normal.shape)] = 0.0
+    normal[:, root == 0] = 0.0
     return np.stack([e1, e2, normal])
 
 

@@ -145,14 +145,26 @@ def triangle_cross_components(points: np.ndarray, triangles: np.ndarray) -> np.n
             out[:, start:start + _CROSS_CHUNK] = triangle_cross_components(points[start:start + _CROSS_CHUNK], tri)
         map_threads(chunk, range(0, len(points), _CROSS_CHUNK))
         return out
-    coords = np.ascontiguousarray(np.moveaxis(points, -1, 0))                 # (3, ..., n)
-    corner = np.take(coords, tri[:, 0], axis=-1)
-    ax, ay, az = np.take(coords, tri[:, 1], axis=-1) - corner
-    bx, by, bz = np.take(coords, tri[:, 2], axis=-1) - corner
-    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+    return cross_components(*edge_components(np.ascontiguousarray(np.moveaxis(points, -1, 0)), tri))
 
 
 _CROSS_CHUNK = 4
+
+
+def edge_components(coordinates: np.ndarray, triangles: np.ndarray):
+    """Edges ``v2 - v1`` and ``v3 - v1`` of every triangle, laid out by component.
+
+    ``coordinates`` is ``(3, ..., n)`` (x, y, z rows of the points); returns two
+    ``(3, ..., m)`` arrays.
+    """
+    corner = np.take(coordinates, triangles[:, 0], axis=-1)
+    return (np.take(coordinates, triangles[:, 1], axis=-1) - corner,
+            np.take(coordinates, triangles[:, 2], axis=-1) - corner)
+
+
+def cross_components(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of vectors laid out by component, ``(3, ...)`` each."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
