@@ -88,19 +88,18 @@ def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
     gradients : (k, m_s, 3, 3)
     degenerate : (m_s,) bool
     """
-    grads, degenerate = source_gradient_components(source_points, source_triangles, source_offsets)
+    degenerate = degenerate_triangles(source_points, source_triangles)
+    inverse = inverse_frames(source_points, source_triangles, degenerate)
+    grads = _gradients_at_rest_where_degenerate(inverse, degenerate, source_points, source_offsets, source_triangles)
     return np.ascontiguousarray(np.moveaxis(grads, -1, 1)), degenerate
 
 
-def source_gradient_components(source_points: np.ndarray, source_triangles: np.ndarray,
-                               source_offsets: np.ndarray):
-    """``source_gradients`` laid out by component: ``(k, 3, 3, m_s)`` and ``(m_s,)`` bool."""
-    degenerate = degenerate_triangles(source_points, source_triangles)
-    inverse = inverse_frames(source_points, source_triangles, degenerate)
-    grads = gradient_components(inverse, source_points[None] + source_offsets, source_triangles)
+def _gradients_at_rest_where_degenerate(inverse, degenerate, points, offsets, triangles) -> np.ndarray:
+    """``gradient_components`` of ``points + offsets``, the identity on degenerate triangles, ``(k, 3, 3, m)``."""
+    grads = gradient_components(inverse, points[None] + offsets, triangles)
     if degenerate.any():
         grads[..., degenerate] = np.eye(3)[None, :, :, None]
-    return grads, degenerate
+    return grads
 
 
 def plain_transfer(solver: TransferSolver, source_points, source_triangles, source_offsets,
@@ -150,15 +149,18 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
 
     def carried(index):
         """Target gradients ``(b, 3, 3, m_t)`` of the expressions ``index``."""
-        grads = gradient_components(inverse, source_points[None] + source_offsets[index], source_triangles)
-        if degenerate.any():
-            grads[..., degenerate] = np.eye(3)[None, :, :, None]
+        grads = _gradients_at_rest_where_degenerate(inverse, degenerate, source_points, source_offsets[index],
+                                                    source_triangles)
         return grads if correspondence is None else components_on_target(correspondence, grads,
                                                                           solver.triangle_count)
 
-    def anchors_for(resting, index=slice(None)):
+    def solve(components, index):
+        """Offsets of the expressions ``index`` from their target gradients ``(b, 3, 3, m_t)``."""
         # Where the source rests the transfer rests too, at the source's own offsets there.
-        return resting if static is None else resting | static[index]
+        resting = solver.resting_components(components)
+        return solver.solve_components(
+            components, reference_offsets=None if reference is None else reference[index],
+            anchor_weights=resting if static is None else resting | static[index])
 
     # A few expressions at a time: their gradients are built, solved and dropped
     # (all 53 ICT shapes' gradients at once are 70 MB of fresh memory); the next
@@ -166,24 +168,19 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     offsets = np.empty((len(source_offsets), solver.point_count, 3))
 
     def solve_batch(index, grads):
-        offsets[index] = solver.solve_components(
-            grads, reference_offsets=None if reference is None else reference[index],
-            anchor_weights=anchors_for(solver.resting_components(grads), index))
+        offsets[index] = solve(grads, index)
     pipelined(carried, solve_batch, _batches(len(source_offsets)))
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
-        def solve(grads, index):
-            components = np.ascontiguousarray(np.moveaxis(grads, 1, -1))
-            return solver.solve_components(
-                components, reference_offsets=None if reference is None else reference[index],
-                anchor_weights=anchors_for(solver.resting_components(components), index))
+        def solve_matrices(grads, index):   # the repair's (k', m, 3, 3) layout
+            return solve(np.ascontiguousarray(np.moveaxis(grads, 1, -1)), index)
         # On the source's own mesh a fold of the source's shape is the artist's (lips
         # pressed together): it is reproduced, not repaired. Across topologies the
         # source's folds have no counterpart and every flip is repaired.
         accepted = folded_triangles(source_points, source_triangles, source_offsets) \
             if correspondence is None else None
-        offsets, info = repair_flips_of(solve, lambda index: np.moveaxis(carried(index), -1, 1), offsets,
+        offsets, info = repair_flips_of(solve_matrices, lambda index: np.moveaxis(carried(index), -1, 1), offsets,
                                         solver.rest_points, solver.triangles, ~solver.degenerate, accepted)
         counted = slice(None) if counted is None else np.asarray(counted, dtype=bool)
         guards["flips_before_repair"] = int(info["flips_before"][counted].sum())
@@ -362,9 +359,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
 
             def blend(i):
                 e = todo[batch[i]]
-                triangle_weights = soft @ region_weights[e] if soft is not None else \
-                    per_triangle(region_weights[e], triangle_regions)
-                grads[i] = polar.blend_components(triangle_weights, rotation_blend,
+                grads[i] = polar.blend_components(_triangle_weights(region_weights[e], soft, triangle_regions),
+                                                  rotation_blend,
                                                   right=gradients_of(base[e][None])[0])
             map_threads(blend, range(len(batch)))
             return grads
@@ -394,6 +390,11 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips,
             correspondence is not None)
     return result
+
+
+def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.ndarray) -> np.ndarray:
+    """``(..., R, K)`` region weights per triangle, ``(..., m, K)``: through the soft memberships, or hard regions."""
+    return per_triangle_soft(region_weights, soft) if soft is not None else per_triangle(region_weights, triangle_regions)
 
 
 def _batches(count: int) -> list:
@@ -451,8 +452,8 @@ def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft, solver, inv
             others = [i for i in range(k) if i != j]
             w = _automatic_weights(similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points), bound)  # (1, R, K-1)
-            tw = per_triangle_soft(w, soft) if soft is not None else per_triangle(w, triangle_regions)
-            return polar.subset(others).blend_components(tw[0], rotation_blend, right=loo_grads[j])[None]
+            return polar.subset(others).blend_components(_triangle_weights(w[0], soft, triangle_regions),
+                                                         rotation_blend, right=loo_grads[j])[None]
 
         def score_fold(j, g):
             q = solver.solve_components(g, reference_offsets=loo_base[j],

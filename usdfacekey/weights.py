@@ -254,4 +254,4 @@ def soft_region_weights(triangles: np.ndarray, triangle_regions: np.ndarray, reg
 
 def per_triangle_soft(region_weights: np.ndarray, soft: np.ndarray) -> np.ndarray:
     """``(..., R, K)`` region weights through soft memberships ``(m, R)`` -> ``(..., m, K)``."""
-    return np.einsum("mr,...rk->...mk", soft, np.asarray(region_weights))
+    return soft @ np.asarray(region_weights)
