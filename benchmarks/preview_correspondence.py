@@ -95,18 +95,15 @@ def main(argv=None):
 
     # Close-up of the mouth / eye in both meshes.
     fig, axes = plt.subplots(1, 2, figsize=(14, 7))
-    mouth = tgt.points[markers.target_indices[list(markers.names).index("upperLipInner")]]
-    box = (mouth[:2] - 0.35, mouth[:2] + 0.35)
-    draw(axes[0], tgt.points, tmesh.triangles, "front", edges=True, box=box)
-    draw(axes[0], corr.deformed_source, smesh.triangles, "front", color=(1.0, 0.6, 0.2), alpha=0.5,
-         edges=True, box=box)
-    axes[0].set_title("mouth close-up: target (grey) + deformed source (orange)")
-    eye = tgt.points[markers.target_indices[list(markers.names).index("upperLidLeft")]]
-    box = (eye[:2] - 0.3, eye[:2] + 0.3)
-    draw(axes[1], tgt.points, tmesh.triangles, "front", edges=True, box=box)
-    draw(axes[1], corr.deformed_source, smesh.triangles, "front", color=(1.0, 0.6, 0.2), alpha=0.5,
-         edges=True, box=box)
-    axes[1].set_title("left eye close-up")
+    closeups = [("upperLipInner", 0.35, "mouth close-up: target (grey) + deformed source (orange)"),
+                ("upperLidLeft", 0.3, "left eye close-up")]
+    for ax, (marker, half, title) in zip(axes, closeups):
+        centre = tgt.points[markers.target_indices[list(markers.names).index(marker)]]
+        box = (centre[:2] - half, centre[:2] + half)
+        draw(ax, tgt.points, tmesh.triangles, "front", edges=True, box=box)
+        draw(ax, corr.deformed_source, smesh.triangles, "front", color=(1.0, 0.6, 0.2), alpha=0.5,
+             edges=True, box=box)
+        ax.set_title(title)
     fig.tight_layout()
     fig.savefig(out / "closeups.png", dpi=90)
     plt.close(fig)
