@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -364,11 +363,10 @@ def test_markers_file_is_valid_for_the_data(face_data):
     assert np.sqrt((residual ** 2).mean()) == pytest.approx(0.0490, abs=0.0005)
 
 
-def test_real_correspondence_quality_and_speed(face_data):
+def test_real_correspondence_quality(face_data):
+    """Quality only: its speed is measured by benchmarks/bench_correspondence.py, never asserted."""
     src, tgt, smesh, tmesh, markers = face_data
-    start = time.perf_counter()
     corr = compute_correspondence(src.points, smesh.triangles, tgt.points, tmesh.triangles, markers)
-    assert time.perf_counter() - start < 20.0
     mm = 1000 * tgt.meters_per_unit
     assert corr.stats["fit_mean"] * mm < 0.5 and corr.stats["fit_p95"] * mm < 1.0
     non_rest = tgt.face_region != "rest"

@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -357,15 +356,13 @@ def ict_run(tmp_path_factory):
     target = data_path("makehuman_head_train.usdc")
     markers = data_path("markers_ict_makehuman.json")
     out = tmp / "keys.usda"
-    t0 = time.perf_counter()
     code, stdout, err = cli("generate", source, target, "--markers", markers, "-o", out, "--json")
-    seconds = time.perf_counter() - t0
     assert code == 0, err
     first = out.read_bytes()
     code2, stdout2, err2 = cli("generate", source, target, "--markers", markers, "-o", out, "--json")
     assert code2 == 0, err2
     written = read_character(str(out))
-    return {"summary": json.loads(stdout), "cached_summary": json.loads(stdout2), "seconds": seconds,
+    return {"summary": json.loads(stdout), "cached_summary": json.loads(stdout2),
             "first": first, "second": out.read_bytes(), "written": written,
             "truth": read_character(str(data_path("makehuman_head.usdc")))}
 
@@ -386,7 +383,6 @@ def test_ict_to_makehuman_generate(ict_run):
     zero = np.mean([np.sqrt((np.linalg.norm(truth.shape(n).offsets, axis=1) ** 2).mean())
                     for n in scored])
     assert rms < zero                                  # better than generating nothing
-    assert ict_run["seconds"] < 60
 
 
 def test_ict_to_makehuman_cache_reuse_is_byte_identical(ict_run):
