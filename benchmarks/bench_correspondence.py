@@ -33,11 +33,11 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 import numpy as np  # noqa: E402
 
 from shared_data import DATA, TRAINING, load_face  # noqa: E402
-from usdfacekey.correspondence import (CorrespondenceParams, compute_correspondence,  # noqa: E402
+from usdfacekey.engine.correspondence import (CorrespondenceParams, compute_correspondence,  # noqa: E402
                                        load_markers_json)
-from usdfacekey.gradients import gradients_between  # noqa: E402
-from usdfacekey.mesh import TriangleMesh, degenerate_triangles, triangle_cross  # noqa: E402
-from usdfacekey.transfer import TransferSolver  # noqa: E402
+from usdfacekey.engine.gradients import gradients_between  # noqa: E402
+from usdfacekey.engine.mesh import TriangleMesh, degenerate_triangles, triangle_cross  # noqa: E402
+from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
 
 MOVING_MM = 0.1
 LAST_REPAIR: dict = {}
@@ -66,7 +66,7 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static"
     rounds of pulling the target gradients of flipped triangles and a
     growing ring around them halfway to the identity, then solving again.
     ``fade`` applies ``Correspondence.fade_uncovered``. ``engine_repair``
-    applies the engine's flip repair (``usdfacekey.flips.repair_flips``, the
+    applies the engine's flip repair (``usdfacekey.engine.flips.repair_flips``, the
     default of ``method.plain_transfer``) with this same solve.
     """
     offsets = np.stack([src.shapes[n] for n in names])
@@ -85,7 +85,7 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static"
 
     out = solve(target_grads)
     if engine_repair:
-        from usdfacekey.flips import repair_flips as engine_repair_flips
+        from usdfacekey.engine.flips import repair_flips as engine_repair_flips
         out, info = engine_repair_flips(solve, target_grads, out, tmesh.points, tmesh.triangles,
                                         ~degenerate_triangles(tmesh.points, tmesh.triangles))
         LAST_REPAIR.update({k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in info.items()})
@@ -109,7 +109,7 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static"
 
 def _triangle_adjacency_matrix(triangles):
     import scipy.sparse as sp
-    from usdfacekey.mesh import triangle_adjacency
+    from usdfacekey.engine.mesh import triangle_adjacency
     adj = triangle_adjacency(triangles)
     m = len(triangles)
     return sp.csr_matrix((np.ones(2 * len(adj)), (np.r_[adj[:, 0], adj[:, 1]], np.r_[adj[:, 1], adj[:, 0]])),

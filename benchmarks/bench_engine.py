@@ -3,7 +3,7 @@
 The ICT face of ../shared/data is transferred onto a smoothly warped copy of
 itself; 8 of its shapes, passed through the same warp, are the training
 samples. Every figure is the best of a few repetitions; the last line is one
-JSON object. The engine runs on ``usdfacekey.parallel.thread_count()``
+JSON object. The engine runs on ``usdfacekey.engine.parallel.thread_count()``
 threads (``USDFACEKEY_THREADS``, default the cores up to 4); the mapped job is
 also timed on one thread, in the same run. Run from any folder:
 
@@ -27,10 +27,10 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from shared_data import load_face  # noqa: E402
-from usdfacekey.mesh import TriangleMesh  # noqa: E402
-from usdfacekey.method import PUBLISHED_BLEND, generate_shapes, plain_transfer  # noqa: E402
-from usdfacekey.parallel import thread_count  # noqa: E402
-from usdfacekey.transfer import TransferSolver  # noqa: E402
+from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
+from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes, plain_transfer  # noqa: E402
+from usdfacekey.engine.parallel import thread_count  # noqa: E402
+from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
 
 TRAINING = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
             "mouthSmileLeft", "mouthSmileRight"]

@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 DATA = (ROOT / ".." / "shared" / "data").resolve()
 
 from usdfacekey.errors import UsdFaceKeyError  # noqa: E402
-from usdfacekey.evaluate import evaluate_pair, learning_curve, load_pair  # noqa: E402
+from usdfacekey.jobs.evaluate import evaluate_pair, learning_curve, load_pair  # noqa: E402
 
 TRAIN = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
          "mouthSmileLeft", "mouthSmileRight"]
@@ -85,7 +85,7 @@ def main(argv=None):
                  for v in report["methods"]]
         rows.append((pair_name, label, "zero", report["zero"], None))
         if not args.no_auto_regions:
-            from usdfacekey.autoregions import segment_pair
+            from usdfacekey.regions.patterns import segment_pair
             for algorithm in ("patterns", "segment"):
                 t1 = time.perf_counter()
                 seg = segment_pair(pair, algorithm=algorithm)
@@ -97,7 +97,7 @@ def main(argv=None):
         if args.curve or args.preview:
             entry["curve"] = report["curve"] = learning_curve(pair, TRAIN)
         if args.preview:
-            from usdfacekey import preview
+            from usdfacekey.review import pictures as preview
             folder = os.path.join(args.preview, pair_name)
             os.makedirs(folder, exist_ok=True)
             preview.write_report_previews(folder, report, pair, predictions)
@@ -132,10 +132,10 @@ def main(argv=None):
         else:
             summary[pair_name] = entry
     if args.json_out:
-        from usdfacekey.cli_evaluate import _clean
+        from usdfacekey.cli.evaluate import _clean
         with open(args.json_out, "w") as f:
             json.dump(_clean(out), f, indent=1)
-    from usdfacekey.cli_evaluate import _clean
+    from usdfacekey.cli.evaluate import _clean
     print(json.dumps(_clean(summary), sort_keys=True))
     return 0
 

@@ -9,7 +9,7 @@ face centres; the shapes' offsets are interpolated the same way): about
 148k points and 147k quads (295k triangles). The source carries all 53 ICT
 shapes; the target is a smoothly warped copy of the neutral carrying 8
 training shapes (the source's, warped by the same map's Jacobian, i.e. a
-character with its own proportions). Then it runs ``python -m usdfacekey.cli
+character with its own proportions). Then it runs ``python -m usdfacekey.cli.main
 generate SOURCE TARGET -o OUT --json`` for every shape in a child process and
 reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
 the wall time and the guards of the JSON summary.
@@ -153,7 +153,7 @@ def main(argv=None):
         os.remove(out)
     env = dict(os.environ, PYTHONPATH=str(REPO))
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "usdfacekey.cli", "generate", src, tgt, "-o", out,
+    proc = subprocess.run([sys.executable, "-m", "usdfacekey.cli.main", "generate", src, tgt, "-o", out,
                            "--method", args.method, "--json"], env=env, capture_output=True,
                           text=True)
     wall = time.perf_counter() - t

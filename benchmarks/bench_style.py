@@ -43,10 +43,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 from shared_data import load_face  # noqa: E402
 
 from usdfacekey import evaluation as ev  # noqa: E402
-from usdfacekey.method import generate_shapes  # noqa: E402
-from usdfacekey.mesh import TriangleMesh  # noqa: E402
-from usdfacekey.style import vertex_laplacian  # noqa: E402
-from usdfacekey.transfer import TransferSolver  # noqa: E402
+from usdfacekey.engine.method import generate_shapes  # noqa: E402
+from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
+from usdfacekey.engine.style import vertex_laplacian  # noqa: E402
+from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
 
 TRAIN = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
          "mouthSmileLeft", "mouthSmileRight"]

@@ -39,7 +39,7 @@ sys.path.insert(0, str(HERE.parent))
 import numpy as np  # noqa: E402
 
 from usdfacekey import pipeline  # noqa: E402
-from usdfacekey.mesh import degenerate_triangles, triangle_cross  # noqa: E402
+from usdfacekey.engine.mesh import degenerate_triangles, triangle_cross  # noqa: E402
 from usdfacekey.usdio.read import read_character  # noqa: E402
 
 DATA = (HERE.parent / ".." / "shared" / "data").resolve()

@@ -5,11 +5,11 @@
 import sys, numpy as np, time
 from pathlib import Path; R=Path(__file__).resolve().parents[1]; sys.path.insert(0,str(R/'benchmarks')); sys.path.insert(0,str(R))
 import bench_style as b
-from usdfacekey import evaluation as ev
-from usdfacekey.method import generate_shapes, plain_transfer
-from usdfacekey.transfer import TransferSolver
-from usdfacekey.gradients import deformation_gradients, inverse_frames
-from usdfacekey.segment import segment_regions
+from usdfacekey.engine import metrics as ev
+from usdfacekey.engine.method import generate_shapes, plain_transfer
+from usdfacekey.engine.transfer import TransferSolver
+from usdfacekey.engine.gradients import deformation_gradients, inverse_frames
+from usdfacekey.regions.segment import segment_regions
 for pair in sys.argv[1].split(','):
   src,tgt,tm,training,truth,held=b.load_pair(pair)
   solver=TransferSolver(tgt.points,tm.triangles)

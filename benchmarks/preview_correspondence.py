@@ -28,8 +28,8 @@ import numpy as np  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 
 from bench_correspondence import setup, transfer_shapes  # noqa: E402
-from usdfacekey.correspondence import compute_correspondence  # noqa: E402
-from usdfacekey.mesh import triangle_normals  # noqa: E402
+from usdfacekey.engine.correspondence import compute_correspondence  # noqa: E402
+from usdfacekey.engine.mesh import triangle_normals  # noqa: E402
 
 SHAPES = ("jawOpen", "eyeBlinkLeft", "mouthSmileLeft", "mouthFunnel")
 VIEWS = {"front": (np.eye(3), None), "side": (np.array([[0, 0, -1], [0, 1, 0], [1, 0, 0]], float), None)}

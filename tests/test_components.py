@@ -9,16 +9,16 @@ import pytest
 import scipy.sparse as sp
 from hypothesis import given, settings, strategies as st
 
-from usdfacekey import parallel
-from usdfacekey.gradients import deformation_gradients, gradient_components, inverse_frames, triangle_frames
-from usdfacekey.mappings import (PolarMappings, SYMMETRIC_PAIRS, adjugate_components, compose_components,
+from usdfacekey.engine import parallel
+from usdfacekey.engine.gradients import deformation_gradients, gradient_components, inverse_frames, triangle_frames
+from usdfacekey.engine.mappings import (PolarMappings, SYMMETRIC_PAIRS, adjugate_components, compose_components,
                                  determinant_components, mappings_from_components, mappings_from_gradients,
                                  symmetric_eigen_components, symmetric_exp, symmetric_exp_components,
                                  symmetric_to_components)
-from usdfacekey.method import PUBLISHED_BLEND, generate_shapes
-from usdfacekey.transfer import TransferSolver, components_on_target, gradients_on_target
+from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes
+from usdfacekey.engine.transfer import TransferSolver, components_on_target, gradients_on_target
 
-from usdfacekey.mesh import TriangleMesh
+from usdfacekey.engine.mesh import TriangleMesh
 
 from synthetic import bump_offsets, grid_patch, smooth_warp
 

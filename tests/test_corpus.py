@@ -1,7 +1,7 @@
 """Bad input never crashes and nothing is lost (issue 6).
 
 Every case of ``make_corpus.build_corpus`` is run through the command line
-(most in-process through ``usdfacekey.cli.main``, a few as a subprocess):
+(most in-process through ``usdfacekey.cli.main.main``, a few as a subprocess):
 the exit code is non-zero, stderr holds exactly one clear error line and no
 traceback or raw USD diagnostics, no output file (nor a temporary file) is
 left, a file already at the output path is unchanged, and every input file
@@ -32,7 +32,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import make_corpus  # noqa: E402
 
-from usdfacekey import cli  # noqa: E402
+from usdfacekey.cli import main as cli  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 _ROOT = tempfile.mkdtemp(prefix="usdfacekey-corpus-")
@@ -76,7 +76,7 @@ def _run_inprocess(args, cwd, capfd):
 
 def _run_subprocess(args, cwd, **kw):
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.run([sys.executable, "-m", "usdfacekey.cli", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "usdfacekey.cli.main", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=120, **kw)
 
 
@@ -253,7 +253,7 @@ def test_check_exit_codes(pair, capfd):
 
 
 def test_check_collects_several_problems(tmp_path):
-    from usdfacekey.validate import check_asset
+    from usdfacekey.usdio.validate import check_asset
     folder = os.path.join(_ROOT, "face_in_two_regions")
     report = check_asset(os.path.join(folder, "tgt.usda"))
     found = [f for f in report if f.code == "regions.face_in_two_regions"]
@@ -264,7 +264,7 @@ def test_check_collects_several_problems(tmp_path):
 
 
 def test_missing_meters_per_unit_is_a_warning(tmp_path):
-    from usdfacekey.validate import check_asset
+    from usdfacekey.usdio.validate import check_asset
     src, _ = make_corpus.write_valid_pair(tmp_path)
     text = Path(src).read_text().replace("metersPerUnit = 0.01\n", "")
     Path(src).write_text(text)
@@ -301,7 +301,7 @@ def test_interrupt_while_writing_keeps_previous_output(pair, capfd, monkeypatch)
 def test_exception_midway_keeps_previous_output(pair, capfd, monkeypatch):
     folder, src, tgt = pair
     previous = _previous_output(folder, capfd)
-    import usdfacekey.method as method
+    import usdfacekey.engine.method as method
 
     def broken(*a, **k):
         raise RuntimeError("solver exploded")
@@ -338,7 +338,7 @@ def test_sigint_during_generate_leaves_no_partial_file(tmp_path, capfd):
     make_corpus.write_valid_pair(tmp_path)
     previous = _previous_output(tmp_path, capfd)     # a layer usdfacekey wrote: may be replaced
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "usdfacekey.cli", "generate", str(source),
+    proc = subprocess.Popen([sys.executable, "-m", "usdfacekey.cli.main", "generate", str(source),
                              str(target), "-o", "out.usda"], cwd=tmp_path, env=env,
                             stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     seen = []

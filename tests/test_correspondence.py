@@ -1,4 +1,4 @@
-"""Tests of alignment and marker-guided correspondence (usdfacekey.alignment / .correspondence)."""
+"""Tests of alignment and marker-guided correspondence (usdfacekey.engine.alignment / .correspondence)."""
 
 from __future__ import annotations
 
@@ -12,12 +12,12 @@ import scipy.sparse as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from usdfacekey.alignment import Similarity, fit_similarity, random_rotation
-from usdfacekey.correspondence import (Correspondence, CorrespondenceError, CorrespondenceParams, Markers,
+from usdfacekey.engine.alignment import Similarity, fit_similarity, random_rotation
+from usdfacekey.engine.correspondence import (Correspondence, CorrespondenceError, CorrespondenceParams, Markers,
                                        SurfaceQuery, boundary_loops, closest_points_on_triangles,
                                        compute_correspondence, content_key, load_markers_json, vertex_fade)
-from usdfacekey.gradients import gradients_between
-from usdfacekey.transfer import TransferSolver
+from usdfacekey.engine.gradients import gradients_between
+from usdfacekey.engine.transfer import TransferSolver
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 

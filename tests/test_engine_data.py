@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from usdfacekey.gradients import gradients_between
-from usdfacekey.mesh import TriangleMesh
-from usdfacekey.method import PUBLISHED_BLEND, generate_shapes
-from usdfacekey.transfer import TransferSolver
+from usdfacekey.engine.gradients import gradients_between
+from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes
+from usdfacekey.engine.transfer import TransferSolver
 
 from shared_data import load_face
 

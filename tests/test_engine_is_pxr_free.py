@@ -4,8 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-MATH_MODULES = ["mesh", "gradients", "transfer", "mappings", "weights", "method", "style", "guards",
-                "flips", "alignment", "correspondence", "evaluation", "segment", "tolerances"]
+MATH_MODULES = ["engine.mesh", "engine.gradients", "engine.transfer", "engine.mappings", "engine.weights", "engine.method", "engine.style", "engine.guards",
+                "engine.flips", "engine.alignment", "engine.correspondence", "engine.metrics", "regions.segment", "engine.tolerances"]
 
 
 def test_math_modules_import_without_pxr():

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from usd_helpers import copy_samples
-from usdfacekey.cli import main
+from usdfacekey.cli.main import main
 from usdfacekey.usdio.read import read_character
 
 TRAIN = "eyeBlinkLeft,jawOpen,mouthSmileLeft,mouthSmileRight"
@@ -121,7 +121,7 @@ def test_regions_layer_partition_and_generate_reads_it(samples, capsys):
 
 @pytest.mark.parametrize("algorithm", ["patterns", "segment"])
 def test_regions_deterministic_and_connected(samples, algorithm):
-    from usdfacekey.autoregions import face_adjacency
+    from usdfacekey.regions.patterns import face_adjacency
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     tmp, src, tgt, _ = samples
@@ -167,7 +167,7 @@ def test_evaluate_with_automatic_regions(samples, capsys):
 def test_evaluate_mapped_is_what_generate_writes_across_topologies(tmp_path):
     """ICT -> MakeHuman: evaluate's mapped prediction equals generate's output (float32 storage)."""
     from shared_data import data_path
-    from usdfacekey.evaluate import load_pair, run_variant
+    from usdfacekey.jobs.evaluate import load_pair, run_variant
     src, train_file, truth = (str(data_path(n)) for n in
                               ("ict_source.usdc", "makehuman_head_train.usdc", "makehuman_head.usdc"))
     markers = str(data_path("markers_ict_makehuman.json"))

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from usdfacekey import evaluation as ev
+from usdfacekey.engine import metrics as ev
 
 
 def square():

@@ -1,13 +1,13 @@
-"""Flip repair of transferred shapes (usdfacekey.flips, method.plain_transfer)."""
+"""Flip repair of transferred shapes (usdfacekey.engine.flips, method.plain_transfer)."""
 
 import numpy as np
 
 from synthetic import bump_offsets, grid_patch
-from usdfacekey.evaluation import flipped_triangles
-from usdfacekey.flips import project_orientation, tangent_frames, in_plane_determinant
-from usdfacekey.method import PUBLISHED_BLEND, generate_shapes, plain_transfer
-from usdfacekey.mesh import TriangleMesh
-from usdfacekey.transfer import TransferSolver
+from usdfacekey.engine.metrics import flipped_triangles
+from usdfacekey.engine.flips import project_orientation, tangent_frames, in_plane_determinant
+from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes, plain_transfer
+from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.transfer import TransferSolver
 
 
 def _case():
@@ -64,7 +64,7 @@ def test_repair_off_is_the_old_transfer():
     off, guards = plain_transfer(solver, points, tri, offsets, repair_flips=False)
     assert "flips_remaining" not in guards
     # old transfer = one solve of the carried gradients with resting anchors
-    from usdfacekey.method import source_gradients
+    from usdfacekey.engine.method import source_gradients
     grads, _ = source_gradients(points, tri, offsets)
     old = solver.solve(grads, reference_offsets=offsets, anchor_weights=solver.resting_vertices(grads))
     assert np.array_equal(off, old)

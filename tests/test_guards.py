@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from usdfacekey.evaluation import flipped_triangles
-from usdfacekey.guards import change_gate, flip_guard
-from usdfacekey.method import generate_shapes
+from usdfacekey.engine.metrics import flipped_triangles
+from usdfacekey.engine.guards import change_gate, flip_guard
+from usdfacekey.engine.method import generate_shapes
 
 from test_style import expressions, grid
 

@@ -1,12 +1,12 @@
-"""Sparse SPD solves (usdfacekey.spd): both orderings, CG and its fallback."""
+"""Sparse SPD solves (usdfacekey.engine.spd): both orderings, CG and its fallback."""
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from usdfacekey import spd
-from usdfacekey.mesh import TriangleMesh
-from usdfacekey.style import vertex_laplacian
+from usdfacekey.engine import spd
+from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.style import vertex_laplacian
 
 from synthetic import grid_patch
 

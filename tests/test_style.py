@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from usdfacekey import style as st
-from usdfacekey.method import generate_shapes
-from usdfacekey.mesh import TriangleMesh
-from usdfacekey.weights import soft_region_weights
+from usdfacekey.engine import style as st
+from usdfacekey.engine.method import generate_shapes
+from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.weights import soft_region_weights
 
 
 def grid(n=14):
@@ -116,8 +116,8 @@ def test_fields_are_unit_free():
 
 
 def test_segmentation_is_deterministic_and_covers_faces():
-    from usdfacekey.gradients import gradients_between
-    from usdfacekey.segment import segment_regions
+    from usdfacekey.engine.gradients import gradients_between
+    from usdfacekey.regions.segment import segment_regions
     points, mesh = grid(12)
     offsets = expressions(points, 4)
     grads = np.array([gradients_between(points, points + d, mesh.triangles) for d in offsets])

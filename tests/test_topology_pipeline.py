@@ -15,7 +15,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 from shared_data import data_path
 from usd_helpers import ROOT, copy_samples, validation_messages
 from usdfacekey import pipeline
-from usdfacekey.mesh import degenerate_triangles, triangle_cross
+from usdfacekey.engine.mesh import degenerate_triangles, triangle_cross
 from usdfacekey.usdio.read import read_character
 from usdfacekey.usdio.write import PROVENANCE_KEY
 
@@ -24,7 +24,7 @@ MESH = "/SampleTarget/Geom/Face"
 
 def cli(*args, cwd=None):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    p = subprocess.run([sys.executable, "-m", "usdfacekey.cli", *map(str, args)], cwd=cwd,
+    p = subprocess.run([sys.executable, "-m", "usdfacekey.cli.main", *map(str, args)], cwd=cwd,
                        capture_output=True, text=True, env=env)
     return p.returncode, p.stdout, p.stderr
 

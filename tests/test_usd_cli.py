@@ -10,12 +10,12 @@ import sys
 import pytest
 
 from usd_helpers import ROOT, copy_samples, sha
-from usdfacekey.cli import main
+from usdfacekey.cli.main import main
 
 
 def run(*args, cwd=None):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    p = subprocess.run([sys.executable, "-m", "usdfacekey.cli", *map(str, args)], cwd=cwd,
+    p = subprocess.run([sys.executable, "-m", "usdfacekey.cli.main", *map(str, args)], cwd=cwd,
                        capture_output=True, text=True, env=env)
     return p.returncode, p.stdout, p.stderr
 

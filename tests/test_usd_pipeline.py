@@ -172,7 +172,7 @@ def test_refuses_to_overwrite_an_input(tmp_path):
 
 def test_golden_layer():
     """Regenerate with:
-    PYTHONPATH=. python -m usdfacekey.cli generate sample_assets/sample_source.usda
+    PYTHONPATH=. python -m usdfacekey.cli.main generate sample_assets/sample_source.usda
         sample_assets/sample_target.usda -o tests/baseline/sample_mapped.usda
         --shapes mouthLeft,mouthPucker,mouthStretchLeft
     """

@@ -1,4 +1,4 @@
-"""Unit tests of usdfacekey.validate on small hand-made meshes."""
+"""Unit tests of usdfacekey.usdio.validate on small hand-made meshes."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import make_corpus  # noqa: E402
 
-from usdfacekey.validate import Report, check_asset, check_pair, locate, polygon_edges  # noqa: E402
+from usdfacekey.usdio.validate import Report, check_asset, check_pair, locate, polygon_edges  # noqa: E402
 
 
 def _edit(path, fn):
@@ -95,7 +95,7 @@ def test_sizes_are_checked_before_allocation(tmp_path, monkeypatch):
     """A shape claiming a huge pointIndices/offsets mismatch is refused from the lengths alone."""
     src, tgt = make_corpus.write_valid_pair(tmp_path)
     make_corpus._edit(src, lambda s: make_corpus._set_offsets(s, "blink", lambda o: o[:1]))
-    import usdfacekey.validate as v
+    import usdfacekey.usdio.validate as v
     calls = []
     real = v.np.zeros
 

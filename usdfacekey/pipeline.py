@@ -55,7 +55,7 @@ class GenerateResult:
 
 
 def _default_engine():
-    from .method import generate_shapes
+    from .engine.method import generate_shapes
     return generate_shapes
 
 
@@ -146,7 +146,7 @@ def correspondence_cache_path(output_path):
 
 
 def _load_cached(path, key):
-    from .correspondence import Correspondence
+    from .engine.correspondence import Correspondence
     try:
         with np.load(path, allow_pickle=False) as z:
             if "key" not in z.files or str(z["key"]) != key:
@@ -208,7 +208,7 @@ def _correspondence_for(source_char: Character, target_char: Character, markers,
             f"{target_char.face_count} faces); pass --markers MARKERS.json or author "
             f"facekey:markerSourceIndices/markerTargetIndices on the target mesh",
             file=target_char.file, prim_path=target_char.mesh_path, code="topology")
-    from .correspondence import (CorrespondenceError, CorrespondenceParams, Correspondence,
+    from .engine.correspondence import (CorrespondenceError, CorrespondenceParams, Correspondence,
                                  Markers, compute_correspondence, content_key)
     t0 = time.perf_counter()
     where = {"file": markers.file or target_char.file,
@@ -483,7 +483,7 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         extra = {}
         if engine is None and (len(batches) > 1 or corr is not None):
             # One factorization of the target, reused by every batch.
-            from .transfer import TransferSolver
+            from .engine.transfer import TransferSolver
             extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)
         position = {e: i for i, e in enumerate(expressions)}
         for b, batch in enumerate(batches):

@@ -22,7 +22,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
 
 from ..errors import Diagnostics, UsdFaceKeyError
-from ..mesh import MeshError, TriangleMesh
+from ..engine.mesh import MeshError, TriangleMesh
 
 #: UsdGeom's fallback when a stage has no metersPerUnit (centimetres).
 DEFAULT_METERS_PER_UNIT = 0.01

@@ -36,7 +36,7 @@ def written_by_usdfacekey(path) -> bool:
     Only the layer's metadata is read (no composition, nothing loaded).
     """
     from pxr import Sdf, Tf
-    from ..validate import captured_stderr_fd
+    from .validate import captured_stderr_fd
     try:
         with captured_stderr_fd():
             layer = Sdf.Layer.OpenAsAnonymous(os.fspath(path), True)

@@ -36,7 +36,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdUtils, Vt
 
 from ..errors import UsdFaceKeyError
-from ..mesh import bounding_box_diagonal
+from ..engine.mesh import bounding_box_diagonal
 
 #: A point is kept in a generated BlendShape's sparse ``pointIndices`` when
 #: the length of its offset (or of any of its inbetweens' offsets) exceeds

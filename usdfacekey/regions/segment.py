@@ -19,8 +19,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .mesh import triangle_adjacency, triangle_areas, triangle_centroids
-from .weights import log_gradient_features
+from ..engine.mesh import triangle_adjacency, triangle_areas, triangle_centroids
+from ..engine.weights import log_gradient_features
 
 
 def motion_features(gradients: np.ndarray, areas: np.ndarray) -> np.ndarray:

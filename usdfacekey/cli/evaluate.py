@@ -21,7 +21,7 @@ def _progress(msg):
 
 
 def add_evaluate_parser(subparsers):
-    from .evaluate import VARIANTS
+    from ..jobs.evaluate import VARIANTS
     e = subparsers.add_parser("evaluate", help="leave-out evaluation against an artist's full shape set")
     e.add_argument("source", help="source character with the full shape set")
     e.add_argument("truth", help="target character with the artist's FULL shape set (the truth)")
@@ -81,7 +81,7 @@ def _clean(value):
 
 
 def _write_json(path, data):
-    from .errors import UsdFaceKeyError
+    from ..errors import UsdFaceKeyError
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise UsdFaceKeyError("folder of the JSON output does not exist", file=path, code="output")
@@ -93,15 +93,15 @@ def _write_json(path, data):
 
 
 def run_evaluate(args):
-    from .errors import Diagnostics, UsdFaceKeyError
-    from .evaluate import evaluate_files, format_table, learning_curve, parse_names
+    from ..errors import Diagnostics, UsdFaceKeyError
+    from ..jobs.evaluate import evaluate_files, format_table, learning_curve, parse_names
     if not parse_names(args.train):
         raise UsdFaceKeyError("--train needs at least one shape name", code="usage")
     if args.count is not None and args.count < 1:
         raise UsdFaceKeyError("--count must be at least 1", code="usage")
     preview = None
     if args.preview:
-        from . import preview as preview_mod
+        from ..review import pictures as preview_mod
         preview_mod.require_matplotlib()
         os.makedirs(args.preview, exist_ok=True)
         preview = preview_mod
@@ -140,8 +140,8 @@ def run_evaluate(args):
 
 
 def run_regions(args):
-    from .errors import Diagnostics, UsdFaceKeyError
-    from .autoregions import regions_file
+    from ..errors import Diagnostics, UsdFaceKeyError
+    from ..regions.patterns import regions_file
     if args.count is not None and args.count < 1:
         raise UsdFaceKeyError("--count must be at least 1", code="usage")
     diag = Diagnostics(echo=_progress)

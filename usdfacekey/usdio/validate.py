@@ -286,7 +286,7 @@ class AssetFacts:
 
 
 def _value(attr):
-    from .usdio.read import _get
+    from .read import _get
     return _get(attr)
 
 
@@ -339,7 +339,7 @@ def polygon_edges(counts, indices):
 
 def _check_mesh(prim, file, report, facts):
     from pxr import UsdGeom
-    from .mesh import degenerate_triangles, triangulate
+    from ..engine.mesh import degenerate_triangles, triangulate
     path = str(prim.GetPath())
     mesh = UsdGeom.Mesh(prim)
     pts = _value(mesh.GetPointsAttr())
@@ -435,7 +435,7 @@ def _check_mesh(prim, file, report, facts):
 
 def _check_shapes(stage, prim, points, file, report, facts):
     from pxr import UsdSkel
-    from .mesh import bounding_box_diagonal
+    from ..engine.mesh import bounding_box_diagonal
     path = str(prim.GetPath())
     n = len(points)
     binding = UsdSkel.BindingAPI(prim)
@@ -782,7 +782,7 @@ def _repeated(items) -> list:
 
 def _has_authored_markers(asset) -> bool:
     """The target mesh carries marker pairs through the schema (``facekey:marker*``)."""
-    from .usdio.read import MARKER_ATTRS
+    from .read import MARKER_ATTRS
     prim = asset.stage.GetPrimAtPath(asset.mesh_path) if asset.stage and asset.mesh_path else None
     attr = prim.GetAttribute(MARKER_ATTRS[0]) if prim else None
     return bool(attr and attr.HasAuthoredValue())

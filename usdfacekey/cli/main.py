@@ -22,8 +22,8 @@ import argparse
 import json
 import sys
 
-from . import __version__
-from .cli_check import add_check_parser, run_check
+from .. import __version__
+from .check import add_check_parser, run_check
 
 EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 
@@ -106,11 +106,11 @@ def _parser():
 
 def _cmd_generate(args):
     import time
-    from .errors import Diagnostics
-    from .pipeline import run
-    from .usdio.safety import guard_output
-    from .usdio.write import save_layer
-    from .cli_check import preflight
+    from ..errors import Diagnostics
+    from ..pipeline import run
+    from ..usdio.safety import guard_output
+    from ..usdio.write import save_layer
+    from .check import preflight
     diag = Diagnostics(echo=_progress)
     shapes = [s.strip() for s in args.shapes.split(",") if s.strip()] if args.shapes else None
     inputs = [args.source, args.target, args.markers,
@@ -152,9 +152,9 @@ def _cmd_generate(args):
 
 
 def _describe(path, source=None, mesh=None, region_primvar=None):
-    from .errors import Diagnostics
-    from .usdio.read import find_face_meshes, read_character
-    from .usdio.write import PROVENANCE_KEY
+    from ..errors import Diagnostics
+    from ..usdio.read import find_face_meshes, read_character
+    from ..usdio.write import PROVENANCE_KEY
     diag = Diagnostics()
     char = read_character(path, mesh_path=mesh, region_primvar=region_primvar, diagnostics=diag)
     with_shapes, bound = find_face_meshes(char.stage)
@@ -176,7 +176,7 @@ def _describe(path, source=None, mesh=None, region_primvar=None):
         "warnings": [str(w) for w in diag.warnings],
     }
     if source:
-        from .pipeline import same_topology
+        from ..pipeline import same_topology
         src = read_character(source, diagnostics=diag, role="source", read_regions=False)
         names = set(char.shape_names)
         info["plan"] = {
@@ -241,14 +241,14 @@ def _cmd_inspect(args):
 
 
 def _cmd_cat(args):
-    from .usdio.diff import flattened_layer, open_layer
+    from ..usdio.diff import flattened_layer, open_layer
     layer = flattened_layer(args.file) if args.flatten else open_layer(args.file)
     sys.stdout.write(layer.ExportToString())
     return EXIT_OK
 
 
 def _cmd_diff(args):
-    from .usdio.diff import diff_files
+    from ..usdio.diff import diff_files
     lines = diff_files(args.a, args.b, composed=args.flatten, rtol=args.tolerance,
                        atol=args.tolerance)
     if not lines:
@@ -267,7 +267,7 @@ _COMMANDS = {"generate": _cmd_generate, "inspect": _cmd_inspect, "cat": _cmd_cat
 
 
 def _evaluate_commands():
-    from . import cli_evaluate  # imported on use: it pulls in the evaluation and segmentation code
+    from . import evaluate as cli_evaluate  # imported on use: it pulls in the evaluation and segmentation code
     return cli_evaluate
 
 
@@ -291,8 +291,8 @@ def main(argv=None) -> int:
     except SystemExit as e:
         return int(e.code or 0) if not isinstance(e.code, str) else EXIT_BAD_INPUT
     debug = getattr(args, "debug", False)
-    from .errors import UsdFaceKeyError
-    from .parallel import thread_count
+    from ..errors import UsdFaceKeyError
+    from ..engine.parallel import thread_count
     try:
         thread_count()       # a bad USDFACEKEY_THREADS is a usage error, before any work
     except ValueError as e:

@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .evaluation import flipped_triangles
+from .metrics import flipped_triangles
 
 #: tau of ``change_gate``: changes below ~2% of the shape's motion are treated as noise
 #: (chosen on split-a of the style pair and the random proxy; see benchmarks/bench_style.py).

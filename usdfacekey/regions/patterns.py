@@ -31,12 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .gradients import deformation_gradients, inverse_frames
-from .mesh import triangle_adjacency
+from ..engine.gradients import deformation_gradients, inverse_frames
+from ..engine.mesh import triangle_adjacency
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from .segment import segment_regions
-from .weights import log_gradient_features
+from ..engine.weights import log_gradient_features
 
 DEFAULT_COUNT = 6
 GROUPS = ("brow", "eye", "cheek", "nose", "mouth", "jaw")
@@ -74,7 +74,7 @@ def name_regions(points, triangles, triangle_face, face_count, face_regions, reg
                  shape_names):
     """Readable names: the ARKit group whose shapes move the region most relative to their
     motion elsewhere, plus ``Left``/``Right`` off the midline; ``rest`` stays ``rest``."""
-    from .gradients import deformation_gradients, inverse_frames
+    from ..engine.gradients import deformation_gradients, inverse_frames
     inverse = inverse_frames(points, triangles)
     counts = np.maximum(np.bincount(triangle_face, minlength=face_count), 1).astype(np.float64)
     feats = np.zeros((face_count, len(offsets)))
@@ -269,7 +269,7 @@ def segment_pair(pair, count=None, algorithm=DEFAULT_ALGORITHM) -> Segmentation:
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {algorithm!r}")
-    from .method import plain_transfer
+    from ..engine.method import plain_transfer
     src = pair.source
     offsets = np.stack([pair.to_target(s.offsets) for s in src.shapes])
     transfer, _ = plain_transfer(pair.solver, pair.source_points, src.mesh.triangles, offsets,
@@ -297,7 +297,7 @@ def segment_pair(pair, count=None, algorithm=DEFAULT_ALGORITHM) -> Segmentation:
 def author_regions_layer(target, segmentation, output_path, primvar="faceRegion", provenance=None):
     """A new layer over ``target`` (Character) with the regions as an indexed uniform token primvar."""
     from pxr import Sdf, UsdUtils, Vt
-    from .usdio.write import PROVENANCE_KEY, _over_chain, _vt_dict, relative_asset_path
+    from ..usdio.write import PROVENANCE_KEY, _over_chain, _vt_dict, relative_asset_path
     fmt = "usdc" if os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") else "usda"
     layer = Sdf.Layer.CreateAnonymous("regions." + fmt)
     UsdUtils.CopyLayerMetadata(target.stage.GetRootLayer(), layer, True, False)
@@ -321,11 +321,11 @@ def author_regions_layer(target, segmentation, output_path, primvar="faceRegion"
 def regions_file(source, target, output_path, markers=None, count=None, primvar="faceRegion",
                  diagnostics=None, progress=None, cache_path=None, algorithm=DEFAULT_ALGORITHM) -> dict:
     """Read, segment, write the regions layer atomically; returns a summary."""
-    from . import __version__
-    from .errors import UsdFaceKeyError
-    from .evaluate import load_pair
-    from .pipeline import _input_record
-    from .usdio.write import check_output_path, save_layer
+    from .. import __version__
+    from ..errors import UsdFaceKeyError
+    from ..jobs.evaluate import load_pair
+    from ..pipeline import _input_record
+    from ..usdio.write import check_output_path, save_layer
     check_output_path(output_path)
     for p in (source, target):
         if os.path.exists(p) and os.path.exists(output_path) and os.path.samefile(p, output_path):

@@ -31,12 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import evaluation as ev
-from .errors import Diagnostics, UsdFaceKeyError
-from .method import PUBLISHED_BLEND, generate_shapes
-from .pipeline import fade_generated
-from .transfer import TransferSolver
-from .usdio.read import Character, read_character
+from ..engine import metrics as ev
+from ..errors import Diagnostics, UsdFaceKeyError
+from ..engine.method import PUBLISHED_BLEND, generate_shapes
+from ..pipeline import fade_generated
+from ..engine.transfer import TransferSolver
+from ..usdio.read import Character, read_character
 
 #: variant name -> generate_shapes keyword arguments. ``mapped`` is the
 #: engine's default (what ``generate`` writes); ``transfer`` the baseline;
@@ -97,7 +97,7 @@ def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, re
               diagnostics=None, progress=None, require_common=True, read_target_regions=True,
               cache_path=None) -> Pair:
     """Read both characters, correspondence and solver (everything the variants share)."""
-    from .pipeline import _correspondence_for, load_markers, same_topology
+    from ..pipeline import _correspondence_for, load_markers, same_topology
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
     t0 = time.perf_counter()
@@ -302,7 +302,7 @@ def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS
     pair = load_pair(source, truth, markers, progress=progress, **read_kwargs)
     regions = None
     if auto_regions:
-        from .autoregions import DEFAULT_ALGORITHM, segment_pair
+        from ..regions.patterns import DEFAULT_ALGORITHM, segment_pair
         t0 = time.perf_counter()
         seg = segment_pair(pair, count=region_count, algorithm=region_algorithm or DEFAULT_ALGORITHM)
         regions = (seg.face_regions[pair.truth.mesh.triangle_face], seg.region_names)

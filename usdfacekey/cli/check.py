@@ -4,7 +4,7 @@ Validates one asset, or a source/target pair, without generating anything.
 Exit codes: 0 no problems (warnings allowed), 1 problems, 2 a file could not
 be read. Registered by ``usdfacekey.cli`` with two lines::
 
-    from .cli_check import add_check_parser, run_check
+    from .check import add_check_parser, run_check
     add_check_parser(subparsers)      # sets func=run_check
 
 :func:`preflight` is the same validation for ``generate``: it returns the
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import sys
 
-from .errors import UsdFaceKeyError
+from ..errors import UsdFaceKeyError
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_UNREADABLE = 0, 1, 2
 
@@ -44,7 +44,7 @@ def add_check_parser(subparsers):
 
 
 def build_report(args):
-    from .validate import Report, check_asset, check_markers, check_pair
+    from ..usdio.validate import Report, check_asset, check_markers, check_pair
     primvar = args.region_primvar or "faceRegion"
     load = not getattr(args, "no_payloads", False)
     if args.file2:
@@ -87,7 +87,7 @@ def preflight(source, target, markers=None, region_primvar=None, source_mesh=Non
     UsdFaceKeyError
         The first error, located (file, prim, problem), with the count of the others.
     """
-    from .validate import check_pair
+    from ..usdio.validate import check_pair
     report = check_pair(source, target, markers=markers, region_primvar=region_primvar or "faceRegion",
                         source_mesh=source_mesh, target_mesh=target_mesh,
                         load_payloads=load_payloads, method=method, shapes=shapes)
