@@ -42,7 +42,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from shared_data import load_face  # noqa: E402
 
-from usdfacekey import evaluation as ev  # noqa: E402
+from usdfacekey.engine import metrics as ev  # noqa: E402
 from usdfacekey.engine.method import generate_shapes  # noqa: E402
 from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
 from usdfacekey.engine.style import vertex_laplacian  # noqa: E402
