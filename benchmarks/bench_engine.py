@@ -28,7 +28,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from shared_data import load_face  # noqa: E402
 from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
-from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes, plain_transfer  # noqa: E402
+from usdfacekey.engine.method import generate_shapes, plain_transfer  # noqa: E402
+from usdfacekey.engine.options import MethodOptions  # noqa: E402
 from usdfacekey.engine.parallel import thread_count  # noqa: E402
 from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
 
@@ -73,7 +74,7 @@ def main(argv=None) -> int:
     # The whole mapped job: generate_shapes builds its own solver and runs the plain transfer.
     mapped_s, result = best_of(args.repeat, lambda: generate_shapes(
         target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
-        regions, face.region_names, **PUBLISHED_BLEND))
+        regions, face.region_names, options=MethodOptions.published()))
     default_s, _ = best_of(max(1, args.repeat // 2), lambda: generate_shapes(
         target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
         regions, face.region_names))
@@ -84,7 +85,7 @@ def main(argv=None) -> int:
     try:
         single_s, single = best_of(args.repeat, lambda: generate_shapes(
             target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
-            regions, face.region_names, **PUBLISHED_BLEND))
+            regions, face.region_names, options=MethodOptions.published()))
     finally:
         if previous is None:
             del os.environ["USDFACEKEY_THREADS"]

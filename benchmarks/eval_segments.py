@@ -7,6 +7,7 @@ from pathlib import Path; R=Path(__file__).resolve().parents[1]; sys.path.insert
 import bench_style as b
 from usdfacekey.engine import metrics as ev
 from usdfacekey.engine.method import generate_shapes, plain_transfer
+from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver
 from usdfacekey.engine.gradients import deformation_gradients, inverse_frames
 from usdfacekey.regions.segment import segment_regions
@@ -22,7 +23,7 @@ for pair in sys.argv[1].split(','):
   out={}
   for lab,(reg,rn) in {'authored':(tgt.face_regions,tgt.region_names),'auto':(fr,names)}.items():
     for v in ['transfer','published','default']:
-      r=generate_shapes(tgt.points,tm.triangles,src.points,tm.triangles,src.offsets,src.names,training,reg[tm.triangle_face],rn,solver=solver,**b.VARIANTS[v])
+      r=generate_shapes(tgt.points,tm.triangles,src.points,tm.triangles,src.offsets,src.names,training,reg[tm.triangle_face],rn,solver=solver,options=MethodOptions(**b.VARIANTS[v]))
       out[(lab,v)]=ev.evaluate(r.offsets[idx],true,held,0.1,rest_points=tgt.points,triangles=tm.triangles)
   for k,e in out.items():
     s=ev.summary(e,out[('authored','transfer')]); print(pair,k,'rms %.3f ratio %.3f cos %.4f peak %.3f worse %d flips %d'%(s['rms'],s['rms_ratio'],s['cosine'],s['peak'],s['worse10'],s['flips']),flush=True)

@@ -15,7 +15,8 @@ from usdfacekey.engine.mappings import (PolarMappings, SYMMETRIC_PAIRS, adjugate
                                  determinant_components, mappings_from_components, mappings_from_gradients,
                                  symmetric_eigen_components, symmetric_exp, symmetric_exp_components,
                                  symmetric_to_components)
-from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes
+from usdfacekey.engine.method import generate_shapes
+from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver, components_on_target, gradients_on_target
 
 from usdfacekey.engine.mesh import TriangleMesh
@@ -169,15 +170,15 @@ def test_results_do_not_depend_on_the_thread_count(patch, monkeypatch):
     training = {"b": smooth_warp(patch.points + offsets[1]) - target,
                 "c": smooth_warp(patch.points + offsets[2]) - target}
     regions = (patch.points[patch.triangles].mean(axis=1)[:, 0] > 0).astype(int)
-    for options in (PUBLISHED_BLEND, {}):          # the published method and the default one
+    for options in (MethodOptions.published(), MethodOptions.default()):
         runs = []
         for threads in ("1", "2", "3"):
             monkeypatch.setenv("USDFACEKEY_THREADS", threads)
             result = generate_shapes(target, patch.triangles, patch.points, patch.triangles, offsets,
-                                     ["a", "b", "c"], training, regions, ["left", "right"], **options)
+                                     ["a", "b", "c"], training, regions, ["left", "right"], options=options)
             runs.append(result.offsets)
         assert all(np.array_equal(runs[0], run) for run in runs[1:])
-        if options:                                                    # the published blend changes shape a
+        if options == MethodOptions.published():      # the published blend changes shape a
             assert not np.allclose(runs[0][0], result.transfer[0])
 
 

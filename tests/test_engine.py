@@ -13,7 +13,8 @@ from usdfacekey.engine.mappings import (PolarMappings, mappings_from_gradients, 
                                  slerp_from_identity, symmetric_exp, symmetric_log)
 from usdfacekey.engine.mesh import (MeshError, TriangleMesh, degenerate_triangles, triangle_adjacency,
                              triangle_areas, triangle_normals, triangulate)
-from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes
+from usdfacekey.engine.method import generate_shapes
+from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver, gradients_on_target
 from usdfacekey.engine.weights import authored_region_weights, nonnegative_region_weights, region_vertex_membership
 
@@ -110,7 +111,7 @@ def test_rigid_motion_transfers_to_the_same_rigid_motion(patch):
     offsets = (moved - patch.points)[None]
     target = TriangleMesh(smooth_warp(patch.points), patch.triangles, patch.triangle_face, patch.face_count)
     result = generate_shapes(target.points, target.triangles, patch.points, patch.triangles, offsets,
-                             ["rigid"], {}, method="transfer")
+                             ["rigid"], {}, options=MethodOptions.transfer())
     solved = target.points + result.offsets[0]
     # Same rotation (gradients), and the translation follows the source on average.
     expected = target.points @ r.T
@@ -285,7 +286,7 @@ def test_training_shape_with_weight_one_reproduces_the_artist(same_mesh):
     src_open = src.copy()
     src_open[3] = src[0]
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src_open, names,
-                             artist, regions, ["low", "high"], weights=weights, **PUBLISHED_BLEND)
+                             artist, regions, ["low", "high"], weights=weights, options=MethodOptions.published())
     diag = np.linalg.norm(np.ptp(target_points, axis=0))
     error = result.offsets[3] - artist["open"]
     if not same_mesh:
@@ -300,14 +301,14 @@ def test_zero_weights_return_the_plain_transfer():
     source, target_points, names, src, artist, regions = synthetic_character()
     zero = {name: {} for name in names}
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
-                             artist, regions, ["low", "high"], weights=zero, **PUBLISHED_BLEND)
+                             artist, regions, ["low", "high"], weights=zero, options=MethodOptions.published())
     assert np.abs(result.offsets[2:] - result.transfer[2:]).max() < 1e-10
 
 
 def test_mapped_differs_from_transfer_and_stays_finite():
     source, target_points, names, src, artist, regions = synthetic_character()
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
-                             artist, regions, ["low", "high"], **PUBLISHED_BLEND)
+                             artist, regions, ["low", "high"], options=MethodOptions.published())
     assert result.guards["invalid_mappings"] == 0
     assert np.all(np.isfinite(result.offsets))
     assert set(result.weights) == set(names)
@@ -318,8 +319,11 @@ def test_mapped_differs_from_transfer_and_stays_finite():
 def test_bad_method_inputs_are_value_errors():
     source, target_points, names, src, artist, regions = synthetic_character()
     with pytest.raises(ValueError, match="method"):
-        generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
-                        artist, method="magic")
+        MethodOptions(method="magic")
+    with pytest.raises(ValueError, match="weight model"):
+        MethodOptions.default().with_(weight_model="magic")
+    with pytest.raises(ValueError, match="soft rings"):
+        MethodOptions(soft_rings=-1)
     with pytest.raises(ValueError, match="without a source shape"):
         generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
                         {"frown": artist["open"]})

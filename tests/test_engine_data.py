@@ -4,7 +4,8 @@ import numpy as np
 
 from usdfacekey.engine.gradients import gradients_between
 from usdfacekey.engine.mesh import TriangleMesh
-from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes
+from usdfacekey.engine.method import generate_shapes
+from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver
 
 from shared_data import load_face
@@ -36,7 +37,7 @@ def test_makehuman_training_shapes_are_reproduced_from_their_mappings():
                              np.concatenate([offsets, offsets]), all_names, training,
                              target.face_regions[mesh.triangle_face], target.region_names,
                              weights={copy: weights[name] for name, copy in zip(target.names, names)},
-                             **PUBLISHED_BLEND)
+                             options=MethodOptions.published())
     diag = np.linalg.norm(np.ptp(target.points, axis=0))
     for i, name in enumerate(target.names):
         assert np.abs(result.offsets[8 + i] - training[name]).max() < 1e-8 * diag, name

@@ -5,7 +5,8 @@ import numpy as np
 from synthetic import bump_offsets, grid_patch
 from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.flips import project_orientation, tangent_frames, in_plane_determinant
-from usdfacekey.engine.method import PUBLISHED_BLEND, generate_shapes, plain_transfer
+from usdfacekey.engine.method import generate_shapes, plain_transfer
+from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.transfer import TransferSolver
 
@@ -69,8 +70,7 @@ def test_repair_off_is_the_old_transfer():
     old = solver.solve(grads, reference_offsets=offsets, anchor_weights=solver.resting_vertices(grads))
     assert np.array_equal(off, old)
     res = generate_shapes(points, tri, points, tri, offsets, ["fold", "calm", "lift"], {"calm": offsets[1]},
-                          method="transfer", **{k: v for k, v in PUBLISHED_BLEND.items()
-                                                if k in ("repair_flips",)})
+                          options=MethodOptions.transfer().with_(repair_flips=False))
     assert np.array_equal(res.transfer, old)
 
 

@@ -6,6 +6,7 @@ import pytest
 from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.guards import change_gate, flip_guard
 from usdfacekey.engine.method import generate_shapes
+from usdfacekey.engine.options import MethodOptions
 
 from test_style import expressions, grid
 
@@ -56,7 +57,7 @@ def test_guards_leave_training_shapes_exact(options):
     names = [f"e{i}" for i in range(6)]
     regions = (points[mesh.triangles].mean(axis=1)[:, 0] > 0).astype(np.int64)
     res = generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names, train, regions,
-                          ["right", "left"], **options)
+                          ["right", "left"], options=MethodOptions(**options))
     for i in range(3):
         assert np.array_equal(res.offsets[i], train[f"e{i}"])
     assert np.all(np.isfinite(res.offsets))

@@ -5,6 +5,7 @@ import pytest
 
 from usdfacekey.engine import style as st
 from usdfacekey.engine.method import generate_shapes
+from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.weights import soft_region_weights
 
@@ -40,7 +41,8 @@ def run(points, mesh, offsets, training, **kw):
     names = [f"e{i}" for i in range(len(offsets))]
     regions = (points[mesh.triangles].mean(axis=1)[:, 0] > 0).astype(np.int64)
     return names, generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names,
-                                  {names[i]: a for i, a in training.items()}, regions, ["right", "left"], **kw)
+                                  {names[i]: a for i, a in training.items()}, regions, ["right", "left"],
+                                  options=MethodOptions(**kw))
 
 
 def test_consistent_gain_in_a_region_is_recovered_and_training_is_exact():
@@ -56,7 +58,7 @@ def test_consistent_gain_in_a_region_is_recovered_and_training_is_exact():
     err_style = np.linalg.norm(res.offsets[held] - truth)
     err_transfer = np.linalg.norm(res.transfer[held] - truth)
     assert err_style < 0.25 * err_transfer
-    assert res.style["alpha_global"] > 0.8
+    assert res.learned["alpha_global"] > 0.8
     left = points[:, 0] > 0.3
     ratio = np.linalg.norm(res.offsets[held][:, left]) / np.linalg.norm(offsets[held][:, left])
     assert ratio == pytest.approx(1.5, abs=0.12)   # ridge prior and alpha < 1 shrink a little

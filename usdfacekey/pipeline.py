@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import __version__
+from .engine.options import GENERATE_METHODS as METHODS, GENERATE_PRESETS
 from .errors import Diagnostics, UsdFaceKeyError
 from .usdio.read import Character, MarkerPairs, file_sha256, read_character
 from .usdio.write import (GeneratedShape, author_layer, check_output_path, relative_asset_path,
@@ -40,7 +41,6 @@ __all__ = ["generate", "generate_file", "run", "save_layer", "GenerateResult", "
 
 #: Joins a shape name and an inbetween name into the engine's expression name.
 INBETWEEN_SEPARATOR = "@"
-METHODS = ("mapped", "transfer")
 
 
 @dataclass
@@ -497,7 +497,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
                 tgt.triangle_regions, list(tgt.region_names),
                 correspondence=corr_info["correspondence"],
                 vertex_correspondence=corr_info["vertex_correspondence"],
-                weights=weights if isinstance(weights, dict) else "auto", method=method, **extra)
+                weights=weights if isinstance(weights, dict) else "auto",
+                options=GENERATE_PRESETS[method], **extra)
             index = {n: i for i, n in enumerate(result.names)}
             offsets = np.asarray(result.offsets, dtype=np.float64)
             if not np.all(np.isfinite(offsets)):

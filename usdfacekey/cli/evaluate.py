@@ -21,7 +21,7 @@ def _progress(msg):
 
 
 def add_evaluate_parser(subparsers):
-    from ..jobs.evaluate import VARIANTS
+    from ..engine.options import VARIANTS
     e = subparsers.add_parser("evaluate", help="leave-out evaluation against an artist's full shape set")
     e.add_argument("source", help="source character with the full shape set")
     e.add_argument("truth", help="target character with the artist's FULL shape set (the truth)")

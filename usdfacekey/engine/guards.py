@@ -44,10 +44,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .metrics import flipped_triangles
+from .options import DEFAULT_CHANGE_FLOOR
 
-#: tau of ``change_gate``: changes below ~2% of the shape's motion are treated as noise
-#: (chosen on split-a of the style pair and the random proxy; see benchmarks/bench_style.py).
-DEFAULT_CHANGE_FLOOR = 0.02
 #: Rings over which the flip guard's fallback weight fades to 0.
 DEFAULT_FLIP_RINGS = 2
 DEFAULT_FLIP_ITERATIONS = 2

@@ -18,24 +18,17 @@ import scipy.sparse as sp
 
 from .gradients import gradient_components, inverse_frames
 from .flips import folded_triangles, repair_flips as repair_flips_of
-from .guards import DEFAULT_CHANGE_FLOOR, DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
+from .guards import DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
 from .mappings import PolarMappings, mappings_from_components
 from .parallel import map_threads, pipelined
 from .mesh import degenerate_triangles
 from .transfer import TransferSolver, components_on_target
-from .style import fit_shrunk_style, vertex_regions
-from .weights import (WEIGHT_MODELS, authored_region_weights, log_region_weights,
+from .options import MethodOptions
+from .style import (DEFAULT_CONFIDENCE, fit_shrunk_style, shrinkage_from_evidence, smooth_vertex_field,
+                    vertex_laplacian, vertex_regions)
+from .weights import (authored_region_weights, log_region_weights,
                       offset_region_weights, per_triangle, per_triangle_soft, region_vertex_membership,
                       soft_region_weights, weights_as_mapping)
-
-METHODS = ("mapped", "transfer", "styled")
-STYLES = ("none", "gain", "linear", "affine")
-
-#: Options that give the published method exactly (Sumner-style transfer, the
-#: paper's NNLS weights on hard regions, no learned style, no shrinkage).
-PUBLISHED_BLEND = {"style": "none", "weight_model": "auto", "soft_rings": 0, "blend_shrink": False,
-                   "change_floor": 0.0, "guard_flips": False, "repair_flips": False}
-ROTATION_BLENDS = ("slerp", "log")
 
 #: Across topologies, covered target vertices whose carried source offset is at
 #: most this fraction of the shape's largest also pin its translation
@@ -68,6 +61,11 @@ class MethodResult:
         Training samples, in the order used by the rotation product.
     guards : dict of str -> int
         Triangles (or shapes) each numerical guard touched.
+    learned : dict
+        What cross-validation chose: the style's ``alpha_global`` and
+        ``alpha_regions``, the blend's ``blend_beta_global``.
+    change_kept : dict of str -> float
+        Per generated shape, the factor the change gate kept of its change (1: all).
     """
 
     names: list
@@ -76,7 +74,8 @@ class MethodResult:
     weights: dict = field(default_factory=dict)
     training_names: list = field(default_factory=list)
     guards: dict = field(default_factory=dict)
-    style: dict = field(default_factory=dict)
+    learned: dict = field(default_factory=dict)
+    change_kept: dict = field(default_factory=dict)
 
 
 def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
@@ -189,19 +188,79 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     return offsets, guards
 
 
+@dataclass
+class Problem:
+    """The checked inputs of one job (see ``generate_shapes`` for their shapes)."""
+
+    target_points: np.ndarray
+    target_triangles: np.ndarray
+    source_points: np.ndarray
+    source_triangles: np.ndarray
+    source_offsets: np.ndarray
+    names: list
+    triangle_regions: np.ndarray
+    region_names: list
+    training_names: list
+    training_index: list
+    artist: np.ndarray
+    correspondence: object = None
+    vertex_correspondence: object = None
+    source_triangle_regions: object = None
+
+    @property
+    def todo(self) -> np.ndarray:
+        """Indices of the expressions to generate (all but the training ones)."""
+        train = set(self.training_index)
+        return np.array([e for e in range(len(self.names)) if e not in train], dtype=np.int64)
+
+    @property
+    def across_topologies(self) -> bool:
+        return self.correspondence is not None
+
+
+def make_problem(target_points, target_triangles, source_points, source_triangles, source_offsets,
+                 source_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
+                 triangle_regions=None, region_names: Sequence[str] | None = None,
+                 correspondence=None, vertex_correspondence=None, source_triangle_regions=None) -> Problem:
+    """Check and convert the arrays of a job (ValueError on a mismatch)."""
+    target_points = np.asarray(target_points, dtype=np.float64)
+    target_triangles = np.asarray(target_triangles, dtype=np.int64)
+    source_points = np.asarray(source_points, dtype=np.float64)
+    source_offsets = np.asarray(source_offsets, dtype=np.float64)
+    names = list(source_names)
+    if source_offsets.shape != (len(names), len(source_points), 3):
+        raise ValueError(f"source offsets must be ({len(names)}, {len(source_points)}, 3), "
+                         f"got {source_offsets.shape}")
+    unknown = [name for name in training_offsets if name not in names]
+    if unknown:
+        raise ValueError(f"training shapes without a source shape: {', '.join(unknown)}")
+    if triangle_regions is None:
+        triangle_regions = np.zeros(len(target_triangles), dtype=np.int64)
+        region_names = region_names or ["face"]
+    triangle_regions = np.asarray(triangle_regions, dtype=np.int64)
+    region_names = list(region_names) if region_names is not None else \
+        [f"region{i}" for i in range(int(triangle_regions.max()) + 1)]
+    if triangle_regions.shape != (len(target_triangles),) or triangle_regions.min() < 0 \
+            or triangle_regions.max() >= len(region_names):
+        raise ValueError("triangle regions must give one region index per target triangle")
+    training_names = [name for name in names if name in training_offsets]
+    artist = np.stack([np.asarray(training_offsets[name], dtype=np.float64) for name in training_names]) \
+        if training_names else np.zeros((0, len(target_points), 3))
+    if artist.shape[1:] != target_points.shape:
+        raise ValueError(f"training offsets must be ({len(target_points)}, 3) each")
+    return Problem(target_points, target_triangles, source_points, source_triangles, source_offsets, names,
+                   triangle_regions, region_names, training_names, [names.index(n) for n in training_names],
+                   artist, correspondence, vertex_correspondence, source_triangle_regions)
+
+
 def generate_shapes(target_points, target_triangles, source_points, source_triangles,
                     source_offsets, source_names: Sequence[str],
                     training_offsets: Mapping[str, np.ndarray],
                     triangle_regions=None, region_names: Sequence[str] | None = None,
-                    correspondence=None, vertex_correspondence=None,
-                    weights="auto", method: str = "mapped", rotation_blend: str = "slerp",
-                    solver: TransferSolver | None = None, style: str = "gain",
-                    style_options: Mapping | None = None, weight_model: str = "auto-r2",
-                    weight_bound: str = "clip", soft_rings: int = 2,
-                    source_triangle_regions=None, blend_shrink: bool = True,
-                    change_floor: float = DEFAULT_CHANGE_FLOOR, guard_flips: bool = True,
-                    repair_flips: bool = True) -> MethodResult:
-    """Plain transfer and mapped key shapes of every source expression.
+                    correspondence=None, vertex_correspondence=None, weights="auto",
+                    options: MethodOptions | None = None, solver: TransferSolver | None = None,
+                    source_triangle_regions=None) -> MethodResult:
+    """Plain transfer and generated key shapes of every source expression.
 
     Parameters
     ----------
@@ -224,172 +283,161 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         Carries source offsets to target vertices (fixes translation).
     weights : "auto" or {shape: {region: {training shape: weight}}}
         Shapes missing from the mapping get automatic weights.
-    method : "mapped" or "transfer"
-    rotation_blend : "slerp" or "log"
+    options : MethodOptions, optional
+        Default ``MethodOptions.default()``; ``MethodOptions.published()`` is the paper.
     solver : TransferSolver, optional
         A solver already built for this target neutral.
-    style : "none", "gain", "linear" or "affine"
-        A learned per-vertex style field (``style.py``) applied to the plain
-        transfer, shrunk by leave-one-sample-out cross-validation; with
-        ``method="mapped"`` the published blend is then learned relative to
-        the styled transfer and applied on top, with ``method="styled"`` the
-        styled transfer is the result.
-    style_options : dict, optional
-        ``smoothness``, ``prior``, ``pooling``, ``per_region`` (bool) for the style fit.
-    weight_model : "auto" (paper: NNLS of plain-transfer offsets), "log" (NNLS of
-        log-gradients), "source" (NNLS of the source's own offsets; needs the same
-        topology or ``source_triangle_regions``)
-    weight_bound : "clip" or "simplex" (see ``weights.bound_weights``)
-    soft_rings : int
-        Rings of diffusion of the region indicator across borders (0: hard regions).
-    blend_shrink : bool
-        Shrink the blend's change (over the styled or plain transfer) per region by
-        leave-one-training-sample-out cross-validation, like the style.
-    change_floor : float
-        Per-shape gate (``guards.change_gate``): a generated shape's change over its
-        plain transfer is shrunk toward 0 when it is below about this fraction of
-        the shape's motion (0: off). Styled and mapped methods only.
-    guard_flips : bool
-        Blend generated shapes back toward their plain transfer around triangles
-        they flip and the transfer does not (``guards.flip_guard``).
-    repair_flips : bool
-        Repair the triangles the plain transfer flips (``flips.repair_flips``);
-        everything else builds on the repaired transfer. False: published transfer.
+    source_triangle_regions : (m_s,) int, optional
+        Source regions for ``weight_model="source"`` across topologies.
+
+    The job runs in three stages: the plain transfer of every expression, the
+    fit (``fit_style``, ``fit_mappings``: what the training samples teach) and
+    the apply (``apply_mappings``, ``apply_guards``).
     """
-    if style not in STYLES:
-        raise ValueError(f"style must be one of {STYLES}, got {style!r}")
-    if weight_model not in WEIGHT_MODELS:
-        raise ValueError(f"weight model must be one of {WEIGHT_MODELS}, got {weight_model!r}")
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if rotation_blend not in ROTATION_BLENDS:
-        raise ValueError(f"rotation blend must be one of {ROTATION_BLENDS}, got {rotation_blend!r}")
-    target_points = np.asarray(target_points, dtype=np.float64)
-    target_triangles = np.asarray(target_triangles, dtype=np.int64)
-    source_points = np.asarray(source_points, dtype=np.float64)
-    source_offsets = np.asarray(source_offsets, dtype=np.float64)
-    names = list(source_names)
-    if source_offsets.shape != (len(names), len(source_points), 3):
-        raise ValueError(f"source offsets must be ({len(names)}, {len(source_points)}, 3), "
-                         f"got {source_offsets.shape}")
-    unknown = [name for name in training_offsets if name not in names]
-    if unknown:
-        raise ValueError(f"training shapes without a source shape: {', '.join(unknown)}")
-    if triangle_regions is None:
-        triangle_regions = np.zeros(len(target_triangles), dtype=np.int64)
-        region_names = region_names or ["face"]
-    triangle_regions = np.asarray(triangle_regions, dtype=np.int64)
-    region_names = list(region_names) if region_names is not None else \
-        [f"region{i}" for i in range(int(triangle_regions.max()) + 1)]
-    if triangle_regions.shape != (len(target_triangles),) or triangle_regions.min() < 0 \
-            or triangle_regions.max() >= len(region_names):
-        raise ValueError("triangle regions must give one region index per target triangle")
-
+    options = options or MethodOptions.default()
+    problem = make_problem(target_points, target_triangles, source_points, source_triangles, source_offsets,
+                           source_names, training_offsets, triangle_regions, region_names, correspondence,
+                           vertex_correspondence, source_triangle_regions)
     if solver is None:
-        solver = TransferSolver(target_points, target_triangles)
-    transfer, guards = plain_transfer(solver, source_points, source_triangles, source_offsets,
-                                      correspondence, vertex_correspondence, repair_flips=repair_flips,
-                                      counted=[name not in training_offsets for name in names])
-    training_names = [name for name in names if name in training_offsets]
-    training_index = [names.index(name) for name in training_names]
-    artist = np.stack([np.asarray(training_offsets[name], dtype=np.float64) for name in training_names]) \
-        if training_names else np.zeros((0, len(target_points), 3))
-    if artist.shape[1:] != target_points.shape:
-        raise ValueError(f"training offsets must be ({len(target_points)}, 3) each")
-
-    result = MethodResult(names, transfer.copy(), transfer, {}, training_names, guards)
-    if method == "transfer" or not training_names:
-        result.offsets[training_index] = artist
+        solver = TransferSolver(problem.target_points, problem.target_triangles)
+    transfer, guards = plain_transfer(solver, problem.source_points, problem.source_triangles,
+                                      problem.source_offsets, correspondence, vertex_correspondence,
+                                      repair_flips=options.repair_flips,
+                                      counted=[name not in training_offsets for name in problem.names])
+    result = MethodResult(problem.names, transfer.copy(), transfer, {}, problem.training_names, guards)
+    if options.method == "transfer" or not problem.training_names:
+        result.offsets[problem.training_index] = problem.artist
         guards["invalid_mappings"] = 0
         return result
 
-    # Learned style field (beyond the paper): base = plain transfer moved toward the character's style.
-    base = transfer
-    loo_base = transfer[training_index]
-    if style != "none":
-        options = dict(style_options or {})
-        per_region = options.pop("per_region", True)
-        groups = vertex_regions(target_triangles, triangle_regions, len(target_points)) if per_region else None
-        fitted, info = fit_shrunk_style(transfer[training_index], artist, target_triangles, groups,
-                                        model=style, **options)
-        base = fitted.apply(transfer)
-        loo_base = info["loo"]
-        guards["style_alpha_global"] = info["alpha_global"]
-        result.style = {"alpha_global": info["alpha_global"],
-                        "alpha_regions": dict(zip(region_names, info["alpha_groups"]))
-                        if per_region else {}}
-    if method == "styled":
-        result.offsets = base.copy()
-        result.offsets[training_index] = artist
+    style = fit_style(problem, transfer, options)
+    result.learned.update(style.info)
+    if style.info:
+        guards["style_alpha_global"] = style.info["alpha_global"]
+    if options.method == "styled":
+        result.offsets = style.base.copy()
         guards["invalid_mappings"] = 0
-        _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips,
-                correspondence is not None)
-        return result
+    else:
+        model = fit_mappings(problem, transfer, style, solver, weights, options)
+        guards["invalid_mappings"] = int((~model.polar.valid).sum())
+        result.offsets = apply_mappings(problem, model, style, solver, options, result)
+        result.weights = {name: weights_as_mapping(model.region_weights[e], problem.region_names,
+                                                   problem.training_names)
+                          for e, name in enumerate(problem.names)}
+    result.offsets[problem.training_index] = problem.artist
+    apply_guards(result, problem, options)
+    return result
 
-    # Gradients laid out by component, (k, 3, 3, m): see gradients.gradient_components.
-    inverse = inverse_frames(target_points, target_triangles, solver.degenerate)
+
+@dataclass
+class FittedStyle:
+    """The learned style's effect: ``base`` (k, n_t, 3) the styled transfer of every
+    expression, ``loo_base`` (K, n_t, 3) each training sample's styled transfer fitted
+    without it (the plain transfer when no style), ``info`` what was learned."""
+
+    base: np.ndarray
+    loo_base: np.ndarray
+    info: dict
+
+
+def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions) -> FittedStyle:
+    """Learned style field (beyond the paper): the plain transfer moved toward the character's style."""
+    if options.style == "none":
+        return FittedStyle(transfer, transfer[problem.training_index], {})
+    per_region = options.style_options.per_region
+    groups = vertex_regions(problem.target_triangles, problem.triangle_regions, len(problem.target_points)) \
+        if per_region else None
+    fitted, info = fit_shrunk_style(transfer[problem.training_index], problem.artist, problem.target_triangles,
+                                    groups, model=options.style, **options.style_options.fit_arguments())
+    learned = {"alpha_global": info["alpha_global"],
+               "alpha_regions": dict(zip(problem.region_names, info["alpha_groups"])) if per_region else {}}
+    return FittedStyle(fitted.apply(transfer), info["loo"], learned)
+
+
+@dataclass
+class FittedMappings:
+    """What the training samples teach the blend: their polar mappings, the automatic
+    weights' similarity data, the ``(k, R, K)`` region weights of every expression and
+    the target's inverse rest frames (by component)."""
+
+    polar: PolarMappings
+    similarity: tuple
+    region_weights: np.ndarray
+    inverse: np.ndarray
+    soft: np.ndarray | None
+
+    def gradients_of(self, problem: Problem, offsets: np.ndarray) -> np.ndarray:
+        """Target gradients ``(b, 3, 3, m)`` of ``offsets`` (b, n_t, 3)."""
+        return gradient_components(self.inverse, problem.target_points[None] + offsets, problem.target_triangles)
+
+
+def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, solver: TransferSolver,
+                 weights, options: MethodOptions) -> FittedMappings:
+    """Mappings G^M = T^M (S^M)^-1 relative to the styled transfer, and the region weights (METHOD.md 3-4)."""
+    inverse = inverse_frames(problem.target_points, problem.target_triangles, solver.degenerate)
 
     def gradients_of(offsets):
-        return gradient_components(inverse, target_points[None] + offsets, target_triangles)
+        return gradient_components(inverse, problem.target_points[None] + offsets, problem.target_triangles)
 
-    artist_grads = gradients_of(artist)
-    mappings, valid = mappings_from_components(artist_grads, gradients_of(base[training_index]))
+    mappings, valid = mappings_from_components(gradients_of(problem.artist),
+                                               gradients_of(style.base[problem.training_index]))
     valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
     polar = PolarMappings.from_components(mappings, valid)
-    guards["invalid_mappings"] = int((~polar.valid).sum())
+    similarity = _similarity(options.weight_model, transfer, gradients_of, problem.source_offsets,
+                             problem.source_triangles, problem.source_triangle_regions, problem.correspondence,
+                             solver)
+    region_weights = _region_weights(weights, transfer, problem.training_index, problem.names,
+                                     problem.training_names, problem.region_names, problem.target_triangles,
+                                     problem.triangle_regions, len(problem.target_points),
+                                     similarity=similarity, bound=options.weight_bound)
+    soft = soft_region_weights(problem.target_triangles, problem.triangle_regions, len(problem.region_names),
+                               options.soft_rings) if options.soft_rings > 0 else None
+    return FittedMappings(polar, similarity, region_weights, inverse, soft)
 
-    similarity = _similarity(weight_model, transfer, gradients_of, source_offsets, source_triangles,
-                             source_triangle_regions, correspondence, solver)
-    region_weights = _region_weights(weights, transfer, training_index, names, training_names,
-                                     region_names, target_triangles, triangle_regions, len(target_points),
-                                     similarity=similarity, bound=weight_bound)
-    # Training expressions are the artist's own: only the others are blended and solved.
-    todo = np.array([e for e in range(len(names)) if e not in set(training_index)], dtype=np.int64)
+
+def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
+                   options: MethodOptions, result: MethodResult) -> np.ndarray:
+    """Blend the mappings per expression, solve with G S^E, shrink by cross-validation (METHOD.md 4-5).
+
+    Returns the ``(k, n_t, 3)`` offsets (training rows still the styled transfer).
+    """
+    base, todo = style.base, problem.todo
     mapped = base.copy()
-    mapped[training_index] = artist
-    guards["non_finite_shapes"] = 0
-    if len(todo):
-        soft = soft_region_weights(target_triangles, triangle_regions, len(region_names), soft_rings) \
-            if soft_rings > 0 else None
-        solved = np.empty((len(todo),) + base.shape[1:])
+    result.guards["non_finite_shapes"] = 0
+    if not len(todo):
+        return mapped
+    triangles = problem.target_triangles
+    solved = np.empty((len(todo),) + base.shape[1:])
 
-        def blend_batch(batch):
-            """G(E) S^E of the expressions ``todo[batch]``, one per thread, ``(b, 3, 3, m)``."""
-            grads = np.empty((len(batch), 3, 3, len(target_triangles)))
+    def blend_batch(batch):
+        """G(E) S^E of the expressions ``todo[batch]``, one per thread, ``(b, 3, 3, m)``."""
+        grads = np.empty((len(batch), 3, 3, len(triangles)))
 
-            def blend(i):
-                e = todo[batch[i]]
-                grads[i] = polar.blend_components(_triangle_weights(region_weights[e], soft, triangle_regions),
-                                                  rotation_blend,
-                                                  right=gradients_of(base[e][None])[0])
-            map_threads(blend, range(len(batch)))
-            return grads
+        def blend(i):
+            e = todo[batch[i]]
+            grads[i] = model.polar.blend_components(
+                _triangle_weights(model.region_weights[e], model.soft, problem.triangle_regions),
+                options.rotation_blend, right=model.gradients_of(problem, base[e][None])[0])
+        map_threads(blend, range(len(batch)))
+        return grads
 
-        def solve_batch(batch, grads):
-            # Translation: where the mapped field rests the shape agrees with the styled
-            # transfer; a component with no resting vertex keeps its mean offset.
-            solved[batch] = solver.solve_components(grads, reference_offsets=base[todo[batch]],
-                                                    anchor_weights=solver.resting_components(grads))
-        # The next batch is blended while this one is solved.
-        pipelined(blend_batch, solve_batch, _batches(len(todo)))
-        bad = ~np.all(np.isfinite(solved), axis=(1, 2))
-        solved[bad] = base[todo][bad]
-        guards["non_finite_shapes"] = int(bad.sum())
-        if blend_shrink:
-            beta, beta_global = _blend_shrinkage(
-                polar, similarity, weight_bound, rotation_blend, soft, solver, inverse, transfer,
-                training_index, artist, loo_base, target_points, target_triangles, triangle_regions,
-                len(region_names), vertex_regions(target_triangles, triangle_regions, len(target_points)))
-            solved = base[todo] + beta[None, :, None] * (solved - base[todo])
-            result.style["blend_beta_global"] = beta_global
-            guards["blend_beta_global"] = beta_global
-        mapped[todo] = solved
-    result.offsets = mapped
-    result.weights = {name: weights_as_mapping(region_weights[e], region_names, training_names)
-                      for e, name in enumerate(names)}
-    _safety(result, target_points, target_triangles, training_index, change_floor, guard_flips,
-            correspondence is not None)
-    return result
+    def solve_batch(batch, grads):
+        # Translation: where the mapped field rests the shape agrees with the styled
+        # transfer; a component with no resting vertex keeps its mean offset.
+        solved[batch] = solver.solve_components(grads, reference_offsets=base[todo[batch]],
+                                                anchor_weights=solver.resting_components(grads))
+    # The next batch is blended while this one is solved.
+    pipelined(blend_batch, solve_batch, _batches(len(todo)))
+    bad = ~np.all(np.isfinite(solved), axis=(1, 2))
+    solved[bad] = base[todo][bad]
+    result.guards["non_finite_shapes"] = int(bad.sum())
+    if options.blend_shrink:
+        beta, beta_global = _blend_shrinkage(problem, model, style, solver, options, result.transfer)
+        solved = base[todo] + beta[None, :, None] * (solved - base[todo])
+        result.learned["blend_beta_global"] = beta_global
+        result.guards["blend_beta_global"] = beta_global
+    mapped[todo] = solved
+    return mapped
 
 
 def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.ndarray) -> np.ndarray:
@@ -402,8 +450,7 @@ def _batches(count: int) -> list:
     return [np.arange(start, min(start + _EXPRESSION_CHUNK, count)) for start in range(0, count, _EXPRESSION_CHUNK)]
 
 
-def _safety(result: MethodResult, points, triangles, training_index, change_floor, guard_flips,
-            across_topologies=False):
+def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions):
     """Per-shape change gate and flip guard on the generated (non-training) shapes, in place.
 
     Across topologies the plain transfer is fold-free (``repair_flips``) and the
@@ -412,48 +459,52 @@ def _safety(result: MethodResult, points, triangles, training_index, change_floo
     on the same topology a couple of rounds, since there the artist's own
     shapes fold more than their transfer where lips press together.
     """
-    todo = np.array([e for e in range(len(result.names)) if e not in set(training_index)], dtype=np.int64)
+    todo = problem.todo
     if not len(todo):
         return
     offsets, transfer = result.offsets[todo], result.transfer[todo]
-    if change_floor > 0:
-        offsets, factors = change_gate(offsets, transfer, change_floor)
+    if options.change_floor > 0:
+        offsets, factors = change_gate(offsets, transfer, options.change_floor)
         result.guards["gated_shapes"] = int(np.sum(factors < 1.0))
-        result.style["change_kept"] = dict(zip([result.names[e] for e in todo], factors.tolist()))
-    if guard_flips:
-        offsets, before, after = flip_guard(points, triangles, offsets, transfer,
+        result.change_kept = dict(zip([result.names[e] for e in todo], factors.tolist()))
+    if options.guard_flips:
+        offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
                                             iterations=ACROSS_TOPOLOGY_FLIP_ITERATIONS
-                                            if across_topologies else DEFAULT_FLIP_ITERATIONS)
+                                            if problem.across_topologies else DEFAULT_FLIP_ITERATIONS)
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
 
 
-def _blend_shrinkage(polar, similarity, bound, rotation_blend, soft, solver, inverse, transfer,
-                     training_index, artist, loo_base, points, triangles, triangle_regions, region_count,
-                     vertex_groups):
+def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
+                     options: MethodOptions, transfer: np.ndarray):
     """Per-vertex shrinkage of the blend by leave-one-training-sample-out cross-validation.
 
     Each training sample j is predicted by blending the OTHER samples' mappings
     (automatic weights over them) on top of j's left-out base (the styled
     transfer fitted without j, or the plain transfer); the change it makes is
-    scored against the artist's sample per region. ``soft`` is the ``(m, R)``
-    soft region membership, or None for hard regions.
+    scored against the artist's sample per region. Returns the per-vertex
+    shrinkage ``(n_t,)`` in [0, 1] and its global value.
     """
-    from .style import DEFAULT_CONFIDENCE, shrinkage_from_evidence, smooth_vertex_field, vertex_laplacian
+    points, triangles, triangle_regions = problem.target_points, problem.target_triangles, problem.triangle_regions
+    training_index, artist, loo_base = problem.training_index, problem.artist, style.loo_base
+    polar, soft = model.polar, model.soft
+    region_count = len(problem.region_names)
+    vertex_groups = vertex_regions(triangles, triangle_regions, len(points))
     k = len(training_index)
     count = int(vertex_groups.max()) + 1
     num, den = np.zeros(count), np.zeros(count)
     fold_num, fold_scale = np.zeros(k), np.zeros(k)
     if k >= 2:
-        loo_grads = gradient_components(inverse, points[None] + loo_base, triangles)
+        loo_grads = model.gradients_of(problem, loo_base)
         def blend_fold(j):
             """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
             others = [i for i in range(k) if i != j]
-            w = _automatic_weights(similarity, [training_index[j]], [training_index[i] for i in others],
-                                   triangles, triangle_regions, region_count, len(points), bound)  # (1, R, K-1)
+            w = _automatic_weights(model.similarity, [training_index[j]], [training_index[i] for i in others],
+                                   triangles, triangle_regions, region_count, len(points),
+                                   options.weight_bound)  # (1, R, K-1)
             return polar.subset(others).blend_components(_triangle_weights(w[0], soft, triangle_regions),
-                                                         rotation_blend, right=loo_grads[j])[None]
+                                                         options.rotation_blend, right=loo_grads[j])[None]
 
         def score_fold(j, g):
             q = solver.solve_components(g, reference_offsets=loo_base[j],

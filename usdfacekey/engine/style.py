@@ -43,9 +43,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .options import STYLES
 from .spd import factor_spd, solve_spd
 
-MODELS = ("gain", "linear", "affine")
+MODELS = tuple(s for s in STYLES if s != "none")
 
 #: Defaults (chosen by measurement, see benchmarks/bench_style.py and the report).
 DEFAULT_MODEL = "gain"

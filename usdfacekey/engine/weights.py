@@ -120,7 +120,6 @@ def per_triangle(region_weights: np.ndarray, triangle_regions: np.ndarray) -> np
 # ---------------------------------------------------------------------------
 # Alternatives to the paper's weights (same (E, R, K) output), and soft regions.
 
-WEIGHT_MODELS = ("auto", "log", "source", "auto-r2")
 
 
 def bound_weights(weights: np.ndarray, bound: str = "clip", max_weight: float = DEFAULT_MAX_WEIGHT) -> np.ndarray:

@@ -33,30 +33,12 @@ import numpy as np
 
 from ..engine import metrics as ev
 from ..errors import Diagnostics, UsdFaceKeyError
-from ..engine.method import PUBLISHED_BLEND, generate_shapes
+from ..engine.method import generate_shapes
+from ..engine.options import DEFAULT_VARIANTS, VARIANTS
 from ..pipeline import fade_generated
 from ..engine.transfer import TransferSolver
 from ..usdio.read import Character, read_character
 
-#: variant name -> generate_shapes keyword arguments. ``mapped`` is the
-#: engine's default (what ``generate`` writes); ``transfer`` the baseline;
-#: ``published`` the paper's blend alone (NNLS weights, hard regions, slerp).
-VARIANTS = {
-    "transfer": dict(method="transfer"),
-    "mapped": dict(method="mapped"),
-    "published": dict(method="mapped", rotation_blend="slerp", **PUBLISHED_BLEND),
-    "published-log-soft2": dict(method="mapped", style="none", weight_model="auto", blend_shrink=False,
-                                soft_rings=2, rotation_blend="log"),
-    "mapped-logw": dict(method="mapped", weight_model="log"),
-    "mapped-source": dict(method="mapped", weight_model="source"),
-    "mapped-soft2": dict(method="mapped", soft_rings=2, rotation_blend="log"),
-    "styled-gain": dict(method="styled", style="gain"),
-    "styled-linear": dict(method="styled", style="linear"),
-    "styled-affine": dict(method="styled", style="affine"),
-    "gain+published": dict(method="mapped", style="gain", weight_model="auto", blend_shrink=False),
-    "affine+mapped": dict(method="mapped", style="affine"),
-}
-DEFAULT_VARIANTS = ("transfer", "mapped")
 CURVE_COUNTS = (0, 2, 4, 8, 16)
 
 
@@ -163,11 +145,10 @@ def run_variant(pair: Pair, variant: str, train, triangle_regions=None, region_n
     training = {n: pair.truth.shape(n).offsets for n in train}
     regions = pair.triangle_regions if triangle_regions is None else triangle_regions
     rnames = pair.region_names if region_names is None else region_names
-    options = dict(VARIANTS[variant])
     t0 = time.perf_counter()
     result = generate_shapes(pair.truth.points, pair.truth.mesh.triangles, pair.source_points,
                              pair.source.mesh.triangles, pair.source_offsets, pair.names, training,
-                             regions, rnames, solver=pair.solver, **pair.correspondence, **options)
+                             regions, rnames, solver=pair.solver, options=VARIANTS[variant], **pair.correspondence)
     if pair.corr is not None:
         result.offsets = fade_generated(pair.corr, result.offsets, pair.names, training)
         result.transfer = pair.corr.fade_uncovered(np.asarray(result.transfer))
@@ -235,7 +216,7 @@ def evaluate_pair(pair: Pair, train, variants=DEFAULT_VARIANTS, regions=None, pr
         e = score(pair, offsets[index], true, held)
         evaluations[variant] = e
         predictions[variant] = offsets
-        report_methods[variant] = {"options": VARIANTS[variant], "time_s": round(seconds, 3),
+        report_methods[variant] = {"options": VARIANTS[variant].as_dict(), "time_s": round(seconds, 3),
                                    "training_max_error_mm": exact, "training_exact": exact == 0.0,
                                    "guards": {k: (int(v) if float(v).is_integer() else float(v))
                                               for k, v in result.guards.items()}}

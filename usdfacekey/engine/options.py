@@ -1,0 +1,144 @@
+"""How one job runs: the method's options and its named presets, in one place.
+
+Every name a user can choose (methods, style models, weight models, rotation
+blends, evaluation variants) is declared here once; the engine validates
+against these tuples and the command line builds its ``choices`` from them.
+This module is pure Python (no numpy), so the command line can read it
+without loading the engine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Mapping
+
+#: ``transfer``: plain deformation transfer; ``styled``: the transfer moved by
+#: the learned style field only; ``mapped``: style, then the blended mappings.
+METHODS = ("mapped", "transfer", "styled")
+#: The methods ``generate`` offers (``styled`` is an evaluation variant).
+GENERATE_METHODS = ("mapped", "transfer")
+#: Learned per-vertex style models (``style.py``).
+STYLES = ("none", "gain", "linear", "affine")
+#: What automatic region weights compare (``weights.py``).
+WEIGHT_MODELS = ("auto", "log", "source", "auto-r2")
+#: How weights are bounded (``weights.bound_weights``).
+WEIGHT_BOUNDS = ("clip", "simplex")
+#: How rotations are blended (``mappings.PolarMappings.blend``).
+ROTATION_BLENDS = ("slerp", "log")
+
+#: tau of ``guards.change_gate``: a generated shape's change over its transfer
+#: below ~2% of the shape's motion is treated as noise and shrunk toward 0
+#: (chosen on split-a of the style pair and the random proxy; see benchmarks/bench_style.py).
+DEFAULT_CHANGE_FLOOR = 0.02
+
+
+@dataclass(frozen=True)
+class StyleOptions:
+    """Options of the learned style field (``style.fit_shrunk_style``); None keeps the fit's default."""
+
+    smoothness: float | None = None
+    prior: float | None = None
+    pooling: float | None = None
+    per_region: bool = True
+
+    def fit_arguments(self) -> dict:
+        """The keyword arguments of ``fit_shrunk_style`` that are set."""
+        return {k: v for k, v in asdict(self).items() if k != "per_region" and v is not None}
+
+
+@dataclass(frozen=True)
+class MethodOptions:
+    """Every choice of ``method.generate_shapes`` (checked on construction).
+
+    Attributes
+    ----------
+    method : one of METHODS
+    style : one of STYLES
+        Learned per-vertex style field applied to the plain transfer.
+    style_options : StyleOptions
+    weight_model : one of WEIGHT_MODELS
+    weight_bound : one of WEIGHT_BOUNDS
+    rotation_blend : one of ROTATION_BLENDS
+    soft_rings : int >= 0
+        Rings of diffusion of the region indicator across borders (0: hard regions).
+    blend_shrink : bool
+        Shrink the blend's change per region by leave-one-sample-out cross-validation.
+    change_floor : float >= 0
+        Per-shape change gate (0: off).
+    guard_flips : bool
+        Blend generated shapes back toward their transfer around triangles they flip.
+    repair_flips : bool
+        Repair the triangles the plain transfer flips; False: the published transfer.
+    """
+
+    method: str = "mapped"
+    style: str = "gain"
+    style_options: StyleOptions = field(default_factory=StyleOptions)
+    weight_model: str = "auto-r2"
+    weight_bound: str = "clip"
+    rotation_blend: str = "slerp"
+    soft_rings: int = 2
+    blend_shrink: bool = True
+    change_floor: float = DEFAULT_CHANGE_FLOOR
+    guard_flips: bool = True
+    repair_flips: bool = True
+
+    def __post_init__(self):
+        for name, allowed in (("method", METHODS), ("style", STYLES), ("weight_model", WEIGHT_MODELS),
+                              ("weight_bound", WEIGHT_BOUNDS), ("rotation_blend", ROTATION_BLENDS)):
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"{name.replace('_', ' ')} must be one of {allowed}, got {value!r}")
+        if isinstance(self.style_options, Mapping):   # a plain dict is accepted and frozen
+            object.__setattr__(self, "style_options", StyleOptions(**self.style_options))
+        if not isinstance(self.soft_rings, int) or self.soft_rings < 0:
+            raise ValueError(f"soft rings must be a whole number >= 0, got {self.soft_rings!r}")
+        if not self.change_floor >= 0:
+            raise ValueError(f"change floor must be >= 0, got {self.change_floor!r}")
+
+    def as_dict(self) -> dict:
+        """JSON-able: every option by name (``style_options`` nested)."""
+        return asdict(self)
+
+    def with_(self, **changes) -> "MethodOptions":
+        """A copy with ``changes`` (checked again)."""
+        return replace(self, **changes)
+
+    @classmethod
+    def default(cls) -> "MethodOptions":
+        """What ``generate`` writes: style, mapped blend, shrinkage and guards."""
+        return cls()
+
+    @classmethod
+    def transfer(cls) -> "MethodOptions":
+        """Plain deformation transfer (with the flip repair, as ``generate --method transfer``)."""
+        return cls(method="transfer")
+
+    @classmethod
+    def published(cls) -> "MethodOptions":
+        """The published method exactly: Sumner transfer, NNLS weights on hard regions, slerp, no extras."""
+        return cls(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False,
+                   change_floor=0.0, guard_flips=False, repair_flips=False, rotation_blend="slerp")
+
+
+#: ``generate --method NAME`` -> options.
+GENERATE_PRESETS = {"mapped": MethodOptions.default(), "transfer": MethodOptions.transfer()}
+
+#: ``evaluate --variants NAME`` -> options. ``mapped`` is what ``generate``
+#: writes; ``transfer`` the baseline; ``published`` the paper's blend alone.
+VARIANTS = {
+    "transfer": MethodOptions.transfer(),
+    "mapped": MethodOptions.default(),
+    "published": MethodOptions.published(),
+    "published-log-soft2": MethodOptions(style="none", weight_model="auto", blend_shrink=False,
+                                         soft_rings=2, rotation_blend="log"),
+    "mapped-logw": MethodOptions(weight_model="log"),
+    "mapped-source": MethodOptions(weight_model="source"),
+    "mapped-soft2": MethodOptions(soft_rings=2, rotation_blend="log"),
+    "styled-gain": MethodOptions(method="styled", style="gain"),
+    "styled-linear": MethodOptions(method="styled", style="linear"),
+    "styled-affine": MethodOptions(method="styled", style="affine"),
+    "gain+published": MethodOptions(style="gain", weight_model="auto", blend_shrink=False),
+    "affine+mapped": MethodOptions(style="affine"),
+}
+DEFAULT_VARIANTS = ("transfer", "mapped")
