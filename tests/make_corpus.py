@@ -476,14 +476,18 @@ def build_corpus(root, use_samples=True):
     # --- markers
     case("markers_out_of_range", "a marker's target index is past the point count",
          _gen("--markers", "m.json"),
-         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (40, BIG)]),
+         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (20, 30), (40, BIG)]),
          "out of range")
     case("markers_negative", "a marker's source index is negative", _gen("--markers", "m.json"),
-         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (-3, 40)]),
+         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (20, 30), (-3, 40)]),
          "out of range")
     case("markers_duplicates", "two markers use the same target point", _gen("--markers", "m.json"),
-         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (40, 10)]),
+         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (20, 30), (40, 10)]),
          "several markers")
+    case("markers_too_few", "three markers: check and generate both need four (one MIN_MARKERS)",
+         _gen("--markers", "m.json"),
+         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (20, 30)]),
+         "at least 4")
     case("markers_bad_json", "markers file is not JSON", _gen("--markers", "m.json"),
          write_bytes("m.json", b"{not json"), "not valid JSON")
     case("markers_wrong_format", "markers file lacks the markers list", _gen("--markers", "m.json"),

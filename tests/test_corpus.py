@@ -301,12 +301,12 @@ def test_interrupt_while_writing_keeps_previous_output(pair, capfd, monkeypatch)
 def test_exception_midway_keeps_previous_output(pair, capfd, monkeypatch):
     folder, src, tgt = pair
     previous = _previous_output(folder, capfd)
-    import usdfacekey.engine.method as method
+    import usdfacekey.jobs.generate as job
 
     def broken(*a, **k):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(method, "generate_shapes", broken)
+    monkeypatch.setattr(job, "generate_shapes", broken)
     rc, err = _generate(folder, capfd)
     monkeypatch.undo()
     assert rc == cli.EXIT_INTERNAL and "solver exploded" in err and "Traceback" not in err
@@ -382,8 +382,8 @@ def test_payloads_followed_unless_no_payloads(tmp_path, capfd):
 
 
 def test_batched_engine_runs_agree_with_one_batch(tmp_path, monkeypatch):
-    """Memory batching (pipeline.BATCH_MEMORY_BYTES) does not change the results."""
-    import usdfacekey.pipeline as pl
+    """Memory batching (jobs.generate.BATCH_MEMORY_BYTES) does not change the results."""
+    import usdfacekey.jobs.generate as pl
     src, tgt = make_corpus.base_pair(tmp_path)
     one = pl.run(src, tgt, str(tmp_path / "o.usda"))
     info = make_corpus.describe(src, tgt)

@@ -121,7 +121,7 @@ def test_regions_layer_partition_and_generate_reads_it(samples, capsys):
 
 @pytest.mark.parametrize("algorithm", ["patterns", "segment"])
 def test_regions_deterministic_and_connected(samples, algorithm):
-    from usdfacekey.regions.patterns import face_adjacency
+    from usdfacekey.regions.segmentation import face_adjacency
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     tmp, src, tgt, _ = samples

@@ -119,7 +119,7 @@ def test_fields_are_unit_free():
 
 def test_segmentation_is_deterministic_and_covers_faces():
     from usdfacekey.engine.gradients import gradients_between
-    from usdfacekey.regions.segment import segment_regions
+    from usdfacekey.regions.gradient_kmeans import segment_regions
     points, mesh = grid(12)
     offsets = expressions(points, 4)
     grads = np.array([gradients_between(points, points + d, mesh.triangles) for d in offsets])

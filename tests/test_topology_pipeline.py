@@ -254,7 +254,7 @@ def _bad_marker_cases(pair, tmp_path):
     return {
         "out of range": (s_idx, out_of_range, "out of range"),
         "duplicated": (dup, t_idx, "duplicated"),
-        "too few": (s_idx[:3], t_idx[:3], "too few"),
+        "too few": (s_idx[:3], t_idx[:3], "at least 4"),
         "mirrored": (s_idx, mirror, "reflection"),
     }
 

@@ -101,15 +101,15 @@ def _second_mesh(stage, mesh):
 
 
 @pytest.mark.parametrize("edit, code, text", [
-    (_mismatched_lists, "blendshape-lists", "3 names but skel:blendShapeTargets has 4"),
-    (_out_of_range, "point-indices", "99999"),
-    (_negative, "point-indices", "-1"),
+    (_mismatched_lists, "blendshape.names_targets_length", "3 names but skel:blendShapeTargets has 4"),
+    (_out_of_range, "offsets.point_indices_range", "99999"),
+    (_negative, "offsets.point_indices_range", "-1"),
     (_wrong_length, "offsets", "pointIndices has"),
-    (_missing_target, "blendshape-target", "missing prim"),
+    (_missing_target, "blendshape.missing_prim", "missing prim"),
     (_region_wrong_length, "regions", "has 667 values but the mesh has 672 faces"),
     (_region_bad_index, "regions", "1 face(s) are in no region"),
     (_region_vertex_interp, "regions", "interpolation 'vertex'"),
-    (_second_mesh, "mesh", "--mesh"),
+    (_second_mesh, "mesh.several", "--mesh"),
 ])
 def test_located_errors(tmp_path, edit, code, text):
     path = edited(tmp_path, edit)
@@ -155,7 +155,7 @@ def test_warnings_no_regions_no_units_normal_offsets(tmp_path):
     diag = Diagnostics()
     c = read_character(edited(tmp_path, edit), region_primvar="nothing", diagnostics=diag)
     codes = sorted(w.code for w in diag.warnings)
-    assert codes == ["no-regions", "normal-offsets", "units"]
+    assert codes == ["blendshape.normal_offsets_ignored", "regions.none", "units"]
     assert c.meters_per_unit == 0.01 and c.region_names == ["face"]
 
 

@@ -1,26 +1,22 @@
 """usdfacekey: generate a character's facial key shapes from another character's.
 
-The numerical core (``mesh``, ``gradients``, ``transfer``, ``mappings``,
-``weights``, ``method``) works on numpy arrays and never imports pxr; USD is
-touched only by the reading and authoring modules.
+Layers, from USD in to USD out: ``usdio`` (every pxr import: read, validate,
+write, diff), ``jobs`` (prepare, generate, evaluate, regions), ``engine``
+(the pxr-free math), ``regions`` (pxr-free segmenters), ``cli`` (the
+command), ``pipeline`` (the Python facade for hooks).
 """
 
 __version__ = "0.1.0"
 
 
 def _register_schema_plugin():
-    """Register the codeless schema shipped in ``usdfacekey/schema`` with USD.
-
-    Done on import, before any stage is opened, so that ``FaceKeyGeneratedAPI``
-    is a known applied API schema. Silently skipped when pxr is not installed
-    (the math modules do not need it).
-    """
+    """Register the codeless schema on import, before any stage is opened; silently
+    skipped when pxr is not installed (the engine does not need it)."""
     try:
-        from pxr import Plug
-    except ImportError:  # pragma: no cover - pxr-free use of the math modules
+        from .usdio.schema import register_schema_plugin  # deferred: pxr is optional for the engine
+    except ImportError:  # pragma: no cover - pxr-free use of the engine
         return
-    import os
-    Plug.Registry().RegisterPlugins(os.path.join(os.path.dirname(__file__), "schema"))
+    register_schema_plugin()
 
 
 _register_schema_plugin()

@@ -9,6 +9,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+#: Exit codes of the command line (and of every job that reports one).
+EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+#: The one vocabulary of problem codes: ``topic`` or ``topic.detail`` (e.g.
+#: ``file.missing``, ``blendshape.names_targets_length``), shared by errors,
+#: warnings and the validator's findings. A test keeps every code in the
+#: package on one of these topics.
+CODE_TOPICS = ("file", "stage", "mesh", "blendshape", "offsets", "inbetween", "regions", "markers",
+               "weights", "units", "pair", "training", "correspondence", "output", "usage", "numerics",
+               "dependency", "internal")
+
+
+def code_topic(code: str) -> str:
+    """``"file.missing"`` -> ``"file"``."""
+    return code.split(".", 1)[0]
+
 
 def _located(file, prim_path, message):
     """``file: <prim>: message`` with the parts that are known."""
@@ -28,12 +44,12 @@ class UsdFaceKeyError(Exception):
     prim_path : str or None
         The prim concerned, e.g. ``/Head/Geom/Face/jawOpen``.
     code : str
-        A stable machine-readable kind, e.g. ``"blendshape-lists"``.
+        A stable machine-readable kind from ``CODE_TOPICS``, e.g. ``"blendshape.names_targets_length"``.
     details : dict
         Extra data (e.g. the offending face indices), JSON-serialisable.
     """
 
-    def __init__(self, message, file=None, prim_path=None, code="error", details=None):
+    def __init__(self, message, file=None, prim_path=None, code="internal", details=None):
         super().__init__(message)
         self.message = message
         self.file = None if file is None else str(file)
@@ -50,13 +66,13 @@ class UsdFaceKeyError(Exception):
 
 
 @dataclass
-class Warning_:
+class Finding:
     """A located, non-fatal finding (collected, printed, counted)."""
 
     message: str
     file: str | None = None
     prim_path: str | None = None
-    code: str = "warning"
+    code: str = "internal"
 
     def __str__(self):
         return _located(self.file, self.prim_path, self.message)
@@ -73,8 +89,8 @@ class Diagnostics:
     warnings: list = field(default_factory=list)
     echo: object = None  # callable(str) or None
 
-    def warn(self, message, file=None, prim_path=None, code="warning"):
-        w = Warning_(message, file, prim_path, code)
+    def warn(self, message, file=None, prim_path=None, code="internal"):
+        w = Finding(message, file, prim_path, code)
         self.warnings.append(w)
         if self.echo is not None:
             self.echo(f"warning: {w}")

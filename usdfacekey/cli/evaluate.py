@@ -1,27 +1,22 @@
-"""``usdfacekey evaluate`` and ``usdfacekey regions`` (registered by cli.py).
+"""``usdfacekey evaluate SOURCE TRUTH --train NAME,...``: leave-out evaluation against an artist's set.
 
     usdfacekey evaluate SOURCE TRUTH --train NAME,NAME,... [--markers M.json]
                         [--variants mapped,transfer,...] [--regions authored|auto] [--count N]
                         [--json OUT.json] [--preview DIR] [--curve]
-    usdfacekey regions SOURCE TARGET [--markers M.json] -o OUT.usda [--count N]
-
-Errors are one line on stderr and exit 2 (bad input) like every subcommand.
 """
 
 from __future__ import annotations
 
-import json
-import math
 import os
-import sys
+
+from ..engine.options import VARIANTS
+from ..errors import Diagnostics, UsdFaceKeyError
+from ..names import parse_names
+from ..regions import DEFAULT_SEGMENTER, SEGMENTERS
+from .common import progress, write_json
 
 
-def _progress(msg):
-    print(f"usdfacekey: {msg}", file=sys.stderr, flush=True)
-
-
-def add_evaluate_parser(subparsers):
-    from ..engine.options import VARIANTS
+def add_parser(subparsers):
     e = subparsers.add_parser("evaluate", help="leave-out evaluation against an artist's full shape set")
     e.add_argument("source", help="source character with the full shape set")
     e.add_argument("truth", help="target character with the artist's FULL shape set (the truth)")
@@ -34,8 +29,8 @@ def add_evaluate_parser(subparsers):
                    help="regions the methods use: the truth's faceRegion (default) or automatic ones "
                         "(figures are always per the truth's regions)")
     e.add_argument("--count", type=int, default=None, metavar="N", help="clusters for --regions auto")
-    e.add_argument("--algorithm", choices=["patterns", "segment"], default=None,
-                   help="segmentation for --regions auto (default patterns)")
+    e.add_argument("--algorithm", choices=tuple(SEGMENTERS), default=None,
+                   help=f"segmentation for --regions auto (default {DEFAULT_SEGMENTER})")
     e.add_argument("--region-primvar", metavar="NAME")
     e.add_argument("--cache", metavar="CORR.npz", help="correspondence cache to reuse/refresh (different topology)")
     e.add_argument("--json", metavar="OUT.json", dest="json_out", help="write every figure as JSON")
@@ -45,63 +40,20 @@ def add_evaluate_parser(subparsers):
     e.add_argument("--max-sheets", type=int, default=None, metavar="N",
                    help="contact sheets for at most N held-out shapes (default all)")
     e.add_argument("--sheets", metavar="NAME,...", help="contact sheets only for these held-out shapes")
-    e.add_argument("--debug", action="store_true")
+    e.add_argument("--debug", action="store_true", help="show tracebacks")
     return e
 
 
-def add_regions_parser(subparsers):
-    r = subparsers.add_parser("regions", help="segment the target's faces by how they move; new layer")
-    r.add_argument("source", help="source character with the full shape set")
-    r.add_argument("target", help="target character to segment")
-    r.add_argument("-o", "--output", required=True, help="new layer to write (.usda or .usdc)")
-    r.add_argument("--markers", metavar="MARKERS.json", help="landmark pairs (different topology)")
-    r.add_argument("--count", type=int, default=None, metavar="N",
-                   help="motion clusters before the left/right split (default 6)")
-    r.add_argument("--cache", metavar="CORR.npz", help="correspondence cache to reuse/refresh (different topology)")
-    r.add_argument("--algorithm", choices=["patterns", "segment"], default="patterns",
-                   help="patterns (default): clusters of which shapes move a face; segment: "
-                        "segment.segment_regions")
-    r.add_argument("--primvar", default="faceRegion", help="primvar to author (default faceRegion)")
-    r.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
-    r.add_argument("--debug", action="store_true")
-    return r
-
-
-def _clean(value):
-    """JSON without NaN/inf (they become null)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if hasattr(value, "item"):
-        return _clean(value.item())
-    return value
-
-
-def _write_json(path, data):
-    from ..errors import UsdFaceKeyError
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise UsdFaceKeyError("folder of the JSON output does not exist", file=path, code="output")
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(_clean(data), f, indent=1, sort_keys=True)
-        f.write("\n")
-    os.replace(tmp, path)
-
-
-def run_evaluate(args):
-    from ..errors import Diagnostics, UsdFaceKeyError
-    from ..jobs.evaluate import evaluate_files, format_table, learning_curve, parse_names
+def run(args) -> int:
+    # Deferred: the job loads pxr, numpy and scipy; the parser must not (start-up time).
+    from ..jobs.evaluate import evaluate_files, format_table, learning_curve
     if not parse_names(args.train):
         raise UsdFaceKeyError("--train needs at least one shape name", code="usage")
     if args.count is not None and args.count < 1:
         raise UsdFaceKeyError("--count must be at least 1", code="usage")
     preview = None
     if args.preview:
-        from ..review import pictures as preview_mod
+        from ..review import pictures as preview_mod  # deferred: matplotlib is optional
         preview_mod.require_matplotlib()
         os.makedirs(args.preview, exist_ok=True)
         preview = preview_mod
@@ -109,14 +61,14 @@ def run_evaluate(args):
         raise UsdFaceKeyError("--json must be a file, not a folder", file=args.json_out, code="output")
     if args.json_out and not os.path.isdir(os.path.dirname(os.path.abspath(args.json_out))):
         raise UsdFaceKeyError("folder of the JSON output does not exist", file=args.json_out, code="output")
-    diag = Diagnostics(echo=_progress)
+    diag = Diagnostics(echo=progress)
     report, pair, predictions = evaluate_files(
         args.source, args.truth, args.train, markers=args.markers, variants=args.variants,
-        auto_regions=args.regions == "auto", region_count=args.count, progress=_progress,
+        auto_regions=args.regions == "auto", region_count=args.count, progress=progress,
         region_algorithm=args.algorithm,
         region_primvar=args.region_primvar, diagnostics=diag, cache_path=args.cache)
     if args.curve or preview is not None:
-        report["curve"] = learning_curve(pair, report["training"], progress=_progress)
+        report["curve"] = learning_curve(pair, report["training"], progress=progress)
     print(format_table(report))
     if "curve" in report:
         c = report["curve"]
@@ -130,27 +82,10 @@ def run_evaluate(args):
         if bad:
             raise UsdFaceKeyError(f"--sheets names shapes that are not held out: {', '.join(bad)}", code="usage")
         written = preview.write_report_previews(args.preview, report, pair, predictions,
-                                                max_sheets=args.max_sheets, progress=_progress, sheets=sheets)
+                                                max_sheets=args.max_sheets, progress=progress, sheets=sheets)
         report["preview"] = {"folder": args.preview, "files": written}
-        _progress(f"wrote {len(written)} PNG files to {args.preview}")
+        progress(f"wrote {len(written)} PNG files to {args.preview}")
     if args.json_out:
-        _write_json(args.json_out, report)
-        _progress(f"wrote {args.json_out}")
-    return 0
-
-
-def run_regions(args):
-    from ..errors import Diagnostics, UsdFaceKeyError
-    from ..regions.patterns import regions_file
-    if args.count is not None and args.count < 1:
-        raise UsdFaceKeyError("--count must be at least 1", code="usage")
-    diag = Diagnostics(echo=_progress)
-    summary = regions_file(args.source, args.target, args.output, markers=args.markers, count=args.count,
-                           primvar=args.primvar, diagnostics=diag, progress=_progress,
-                           cache_path=args.cache, algorithm=args.algorithm)
-    if args.json:
-        print(json.dumps(_clean(summary), indent=2, sort_keys=True))
-    else:
-        counts = ", ".join(f"{k} {v}" for k, v in summary["regions"].items())
-        print(f"{args.output}: {len(summary['regions'])} regions ({counts})")
+        write_json(args.json_out, report)
+        progress(f"wrote {args.json_out}")
     return 0

@@ -12,9 +12,8 @@ points, leak, cosine, peak-motion ratio, excess flipped triangles). The zero
 shape (no motion) is scored for scale. Training shapes must come out exactly
 the artist's; the report says whether they do.
 
-Reading uses :func:`usdfacekey.usdio.read.read_character`; the source ->
-target correspondence comes from the pipeline's one hook
-(:func:`usdfacekey.pipeline._correspondence_for`), so same and different
+Reading and the source -> target correspondence come from
+:mod:`usdfacekey.jobs.prepare`, as for ``generate``, so same and different
 topologies are evaluated the same way ``generate`` runs.
 
 Learning curve (:func:`learning_curve`): mean held-out error against the
@@ -35,9 +34,12 @@ from ..engine import metrics as ev
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..engine.method import generate_shapes
 from ..engine.options import DEFAULT_VARIANTS, VARIANTS
-from ..pipeline import fade_generated
 from ..engine.transfer import TransferSolver
-from ..usdio.read import Character, read_character
+from ..usdio.read import Character
+from ..names import parse_names
+from ..regions import DEFAULT_SEGMENTER
+from .prepare import PreparedPair, fade_generated, read_pair, relate_pair
+from .regions import segment_pair
 
 CURVE_COUNTS = (0, 2, 4, 8, 16)
 
@@ -58,6 +60,7 @@ class Pair:
     timings: dict = field(default_factory=dict)
     corr: object = None               # usdfacekey.correspondence.Correspondence, None = same topology
     to_target: object = None          # source offsets -> target frame and units
+    prepared: PreparedPair | None = None
     _delta: object = None             # across topologies: generate's re-pinning shift (k, n_t, 3)
     _plain: object = None             # ... and the re-pinned plain transfers
 
@@ -66,58 +69,31 @@ class Pair:
             np.zeros((0, self.truth.point_count, 3))
 
 
-def parse_names(text):
-    """``"a,b, c"`` -> ``["a", "b", "c"]`` (empty entries dropped)."""
-    if text is None:
-        return []
-    if isinstance(text, str):
-        text = text.split(",")
-    return [t.strip() for t in text if t and t.strip()]
-
-
 def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, region_primvar=None,
               diagnostics=None, progress=None, require_common=True, read_target_regions=True,
               cache_path=None) -> Pair:
     """Read both characters, correspondence and solver (everything the variants share)."""
-    from ..pipeline import _correspondence_for, load_markers, same_topology
-    say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
     t0 = time.perf_counter()
-    say("reading source")
-    src = read_character(source, mesh_path=source_mesh, diagnostics=diag, role="source", read_regions=False)
-    say("reading truth" if require_common else "reading target")
-    tru = read_character(truth, mesh_path=truth_mesh, region_primvar=region_primvar, diagnostics=diag,
-                         role="truth" if require_common else "target", read_regions=read_target_regions)
+    src, tru = read_pair(source, truth, source_mesh=source_mesh, target_mesh=truth_mesh,
+                         region_primvar=region_primvar, diagnostics=diag, progress=progress,
+                         target_role="truth" if require_common else "target",
+                         read_target_regions=read_target_regions)
     timings = {"read": time.perf_counter() - t0}
     names = [n for n in src.shape_names if n in set(tru.shape_names)]
     if not names and require_common:
         raise UsdFaceKeyError("the truth has no shape named like a source shape: nothing to evaluate",
                               file=tru.file, prim_path=tru.mesh_path, code="usage")
-    t1 = time.perf_counter()
-    marker_pairs = load_markers(markers) if markers else getattr(tru, "markers", None)
-    if marker_pairs is not None and not same_topology(src, tru):
-        say(f"correspondence from {len(marker_pairs.source_indices)} markers")
-    info = _correspondence_for(src, tru, marker_pairs, cache_path, say)
-    timings["correspond"] = time.perf_counter() - t1
-    corr = info.get("corr")
-    if markers and corr is None:
-        diag.warn("same topology: the markers are not needed and were ignored", markers, code="markers")
-    if corr is None:
-        scale = src.meters_per_unit / tru.meters_per_unit
-        source_points = src.points * scale
-        to_target = lambda d: d * scale  # noqa: E731
-    else:   # the similarity fitted to the markers brings the source into the target's frame and units
-        source_points = corr.similarity.apply(src.points)
-        to_target = corr.similarity.apply_offsets
-    engine_kwargs = {"correspondence": info["correspondence"],
-                     "vertex_correspondence": info["vertex_correspondence"]}
-    offsets = np.stack([to_target(src.shape(n).offsets) for n in names]) if names else \
+    prepared = relate_pair(src, tru, markers, cache_path, diag, progress)
+    timings["correspond"] = prepared.timings["correspond"]
+    offsets = np.stack([prepared.to_target(src.shape(n).offsets) for n in names]) if names else \
         np.zeros((0, src.point_count, 3))
     t2 = time.perf_counter()
     solver = TransferSolver(tru.points, tru.mesh.triangles)
     timings["factor"] = time.perf_counter() - t2
-    return Pair(src, tru, source_points, offsets, names, engine_kwargs, tru.triangle_regions,
-                list(tru.region_names), solver, timings, corr, to_target)
+    return Pair(src, tru, prepared.source_points, offsets, names, prepared.engine_correspondence,
+                tru.triangle_regions, list(tru.region_names), solver, timings, prepared.corr, prepared.to_target,
+                prepared=prepared)
 
 
 def check_training(pair: Pair, train):
@@ -137,7 +113,7 @@ def run_variant(pair: Pair, variant: str, train, triangle_regions=None, region_n
     """Generate every shape of ``pair.names`` with one variant; returns (MethodResult, seconds).
 
     Across topologies target parts the source lacks are faded to rest exactly as
-    ``generate`` does (``pipeline.fade_generated``). Training shapes always stay
+    ``generate`` does (``jobs.prepare.fade_generated``). Training shapes always stay
     the artist's.
     """
     if variant not in VARIANTS:
@@ -283,9 +259,8 @@ def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS
     pair = load_pair(source, truth, markers, progress=progress, **read_kwargs)
     regions = None
     if auto_regions:
-        from ..regions.patterns import DEFAULT_ALGORITHM, segment_pair
         t0 = time.perf_counter()
-        seg = segment_pair(pair, count=region_count, algorithm=region_algorithm or DEFAULT_ALGORITHM)
+        seg = segment_pair(pair.prepared, pair.solver, region_count, region_algorithm or DEFAULT_SEGMENTER)
         regions = (seg.face_regions[pair.truth.mesh.triangle_face], seg.region_names)
         pair.timings["regions"] = time.perf_counter() - t0
     t0 = time.perf_counter()

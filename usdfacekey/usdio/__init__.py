@@ -1,1 +1,1 @@
-"""USD reading and authoring for usdfacekey (the only place, with the CLI, that imports pxr)."""
+"""USD reading and authoring for usdfacekey: the only package that imports pxr."""

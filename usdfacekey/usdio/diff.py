@@ -15,7 +15,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, Vt
 
 from ..errors import UsdFaceKeyError
-from .read import tf_message
+from .stage import tf_message
 
 #: Default tolerances of :func:`diff_files` (float32 storage is ~6e-8 relative).
 RTOL = 1e-6
@@ -33,9 +33,9 @@ def open_layer(path):
         layer = Sdf.Layer.FindOrOpen(path)
     except Tf.ErrorException as e:
         raise UsdFaceKeyError(f"cannot open as a USD layer ({tf_message(e, path)})", file=path,
-                              code="unreadable") from None
+                              code="file.unreadable") from None
     if layer is None:
-        raise UsdFaceKeyError("cannot open as a USD layer", file=path, code="unreadable")
+        raise UsdFaceKeyError("cannot open as a USD layer", file=path, code="file.unreadable")
     return layer
 
 
@@ -45,7 +45,7 @@ def flattened_layer(path):
         stage = Usd.Stage.Open(path)
     except Tf.ErrorException as e:
         raise UsdFaceKeyError(f"cannot open as a USD stage ({tf_message(e, path)})", file=path,
-                              code="unreadable") from None
+                              code="file.unreadable") from None
     return stage.Flatten()
 
 

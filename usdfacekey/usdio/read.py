@@ -15,14 +15,15 @@ from __future__ import annotations
 
 import hashlib
 import os
-import re
 from dataclasses import dataclass, field
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
+from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..engine.mesh import MeshError, TriangleMesh
+from .markers import MarkerPairs, read_marker_attributes
+from .stage import attribute_value, choose_mesh, open_stage, summarise
 
 #: UsdGeom's fallback when a stage has no metersPerUnit (centimetres).
 DEFAULT_METERS_PER_UNIT = 0.01
@@ -30,8 +31,6 @@ DEFAULT_METERS_PER_UNIT = 0.01
 DEFAULT_REGION_PRIMVAR = "faceRegion"
 #: Name of the single region used when the asset has no region data.
 WHOLE_FACE_REGION = "face"
-#: How many offending items an error message lists before "...".
-_LIST_MAX = 10
 
 
 @dataclass
@@ -154,91 +153,8 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
-def _summarise(items):
-    items = [int(i) if isinstance(i, (np.integer, int)) else i for i in items]
-    head = ", ".join(str(i) for i in items[:_LIST_MAX])
-    return head + (f", ... ({len(items)} in all)" if len(items) > _LIST_MAX else "")
-
-
-def tf_message(error, path=None):
-    """The first human message of a Tf.ErrorException, without C++ locations."""
-    text = str(error)
-    found = re.findall(r" : '(.*?)'\s*(?=\n\s*Error in|$)", text, flags=re.S)
-    msg = (found[0] if found else text.strip().splitlines()[-1] if text.strip() else "unknown error")
-    msg = " ".join(msg.split())
-    if path:
-        for p in sorted({os.path.abspath(path), os.path.realpath(path), path}, key=len, reverse=True):
-            msg = msg.replace(p + ":", "line ").replace(f"@{p}@", "the file")
-    return msg
-
-
-def open_stage(path_or_stage, role="input"):
-    """Open a stage read-only-in-spirit (never saved). Returns ``(stage, file)``."""
-    if isinstance(path_or_stage, Usd.Stage):
-        layer = path_or_stage.GetRootLayer()
-        real = layer.realPath or None
-        return path_or_stage, (real if real else None)
-    path = os.fspath(path_or_stage)
-    if not os.path.exists(path):
-        raise UsdFaceKeyError(f"{role} file does not exist", file=path, code="missing-file")
-    if os.path.isdir(path):
-        raise UsdFaceKeyError(f"{role} is a directory, not a USD file", file=path, code="missing-file")
-    try:
-        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
-    except Tf.ErrorException as e:
-        raise UsdFaceKeyError(f"cannot open as a USD stage ({tf_message(e, path)})",
-                              file=path, code="unreadable") from None
-    if stage is None:
-        raise UsdFaceKeyError("cannot open as a USD stage", file=path, code="unreadable")
-    return stage, path
-
-
-def find_face_meshes(stage):
-    """Paths of candidate face meshes: Meshes with SkelBindingAPI that have blend shapes."""
-    with_shapes, bound = [], []
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.Mesh) or not prim.HasAPI(UsdSkel.BindingAPI):
-            continue
-        binding = UsdSkel.BindingAPI(prim)
-        names = binding.GetBlendShapesAttr().Get() if binding.GetBlendShapesAttr() else None
-        targets = binding.GetBlendShapeTargetsRel().GetTargets() if binding.GetBlendShapeTargetsRel() else []
-        (with_shapes if (names or targets) else bound).append(str(prim.GetPath()))
-    return with_shapes, bound
-
-
-def _choose_mesh(stage, file, mesh_path):
-    if mesh_path:
-        prim = stage.GetPrimAtPath(mesh_path)
-        if not prim or not prim.IsValid():
-            raise UsdFaceKeyError("no prim at the given mesh path", file, mesh_path, code="mesh")
-        if not prim.IsA(UsdGeom.Mesh):
-            raise UsdFaceKeyError(f"prim is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh",
-                                  file, mesh_path, code="mesh")
-        return prim
-    with_shapes, bound = find_face_meshes(stage)
-    candidates = with_shapes or bound
-    if not candidates:
-        raise UsdFaceKeyError("no Mesh with SkelBindingAPI found (the face mesh must be bound "
-                              "with UsdSkel.BindingAPI)", file, code="mesh")
-    if len(candidates) > 1:
-        raise UsdFaceKeyError(f"several face meshes ({_summarise(candidates)}); choose one with "
-                              f"--mesh PRIMPATH", file, code="mesh",
-                              details={"candidates": candidates})
-    return stage.GetPrimAtPath(candidates[0])
-
-
-def _get(attr):
-    """Attribute value at the default time, else its earliest sample."""
-    if not attr:
-        return None
-    value = attr.Get(Usd.TimeCode.Default())
-    if value is None and attr.GetNumTimeSamples():
-        value = attr.Get(Usd.TimeCode.EarliestTime())
-    return value
-
-
 def _read_offsets(attr, point_indices, n, file, path, what):
-    value = _get(attr)
+    value = attribute_value(attr)
     if value is None:
         raise UsdFaceKeyError(f"{what} has no value", file, path, code="offsets")
     off = np.asarray(value, dtype=np.float64).reshape(-1, 3)
@@ -268,33 +184,33 @@ def _read_shapes(stage, mesh_prim, n, file, diag):
     if len(names) != len(targets):
         raise UsdFaceKeyError(f"skel:blendShapes has {len(names)} names but skel:blendShapeTargets "
                               f"has {len(targets)} targets (they must pair up one to one)",
-                              file, mesh_path, code="blendshape-lists")
+                              file, mesh_path, code="blendshape.names_targets_length")
     dupes = sorted({x for x in names if names.count(x) > 1})
     if dupes:
-        raise UsdFaceKeyError(f"duplicate names in skel:blendShapes: {_summarise(dupes)}",
-                              file, mesh_path, code="blendshape-lists")
+        raise UsdFaceKeyError(f"duplicate names in skel:blendShapes: {summarise(dupes)}",
+                              file, mesh_path, code="blendshape.names_targets_length")
     shapes = []
     for name, target in zip(names, targets):
         prim = stage.GetPrimAtPath(target)
         if not prim or not prim.IsValid():
             raise UsdFaceKeyError(f"blend shape '{name}' targets a missing prim", file, target,
-                                  code="blendshape-target")
+                                  code="blendshape.missing_prim")
         if not prim.IsA(UsdSkel.BlendShape):
             raise UsdFaceKeyError(f"blend shape '{name}' targets a {prim.GetTypeName() or 'typeless'} "
-                                  f"prim, not a BlendShape", file, target, code="blendshape-target")
+                                  f"prim, not a BlendShape", file, target, code="blendshape.not_a_blendshape")
         bs = UsdSkel.BlendShape(prim)
-        pi = _get(bs.GetPointIndicesAttr())
+        pi = attribute_value(bs.GetPointIndicesAttr())
         if pi is not None:
             pi = np.asarray(pi, dtype=np.int64)
             bad = np.flatnonzero((pi < 0) | (pi >= n))
             if bad.size:
                 raise UsdFaceKeyError(f"pointIndices out of range [0, {n}): "
-                                      f"{_summarise(pi[bad].tolist())}", file, target,
-                                      code="point-indices")
+                                      f"{summarise(pi[bad].tolist())}", file, target,
+                                      code="offsets.point_indices_range")
         offsets = _read_offsets(bs.GetOffsetsAttr(), pi, n, file, target, "offsets")
         if bs.GetNormalOffsetsAttr().HasAuthoredValue():
             diag.warn("normalOffsets are ignored (normals are recomputed from the points)",
-                      file, target, code="normal-offsets")
+                      file, target, code="blendshape.normal_offsets_ignored")
         inbetweens = []
         for ib in bs.GetInbetweens():
             w = ib.GetWeight()
@@ -305,7 +221,7 @@ def _read_shapes(stage, mesh_prim, n, file, diag):
             off = _read_offsets(attr, pi, n, file, target, f"inbetween {attr.GetName()}")
             if ib.GetNormalOffsetsAttr() and ib.GetNormalOffsetsAttr().HasAuthoredValue():
                 diag.warn(f"normalOffsets of inbetween {attr.GetName()} are ignored", file, target,
-                          code="normal-offsets")
+                          code="blendshape.normal_offsets_ignored")
             ib_name = attr.GetName().split(":", 1)[1]
             inbetweens.append(Inbetween(ib_name, float(w), off))
         inbetweens.sort(key=lambda x: (x.weight, x.name))
@@ -315,7 +231,7 @@ def _read_shapes(stage, mesh_prim, n, file, diag):
 
 def _faces_error(file, path, what, faces, code="regions"):
     faces = np.asarray(faces).tolist()
-    return UsdFaceKeyError(f"{len(faces)} face(s) {what}: {_summarise(faces)}", file, path,
+    return UsdFaceKeyError(f"{len(faces)} face(s) {what}: {summarise(faces)}", file, path,
                            code=code, details={"faces": faces[:1000]})
 
 
@@ -386,7 +302,7 @@ def _read_regions(mesh_prim, face_count, file, primvar_name, diag):
             bad = idx[(idx < 0) | (idx >= face_count)]
             if bad.size:
                 raise UsdFaceKeyError(f"GeomSubset indices out of range [0, {face_count}): "
-                                      f"{_summarise(bad.tolist())}", file,
+                                      f"{summarise(bad.tolist())}", file,
                                       str(subset.GetPath()), code="regions")
             twice.update(idx[owner[idx] >= 0].tolist())
             owner[idx] = k
@@ -400,7 +316,7 @@ def _read_regions(mesh_prim, face_count, file, primvar_name, diag):
         return names, owner, f"GeomSubset family {primvar_name}"
 
     diag.warn(f"no region data (primvar or GeomSubset family '{primvar_name}'); the whole face "
-              f"is one region", file, path, code="no-regions")
+              f"is one region", file, path, code="regions.none")
     return [WHOLE_FACE_REGION], np.zeros(face_count, dtype=np.int64), "none"
 
 
@@ -433,48 +349,8 @@ def _find_animation(mesh_prim):
     return None
 
 
-@dataclass
-class MarkerPairs:
-    """Landmark pairs authored in USD (``facekey:marker*`` of FaceKeySettingsAPI)."""
-
-    source_indices: np.ndarray     # (p,) int64, into the source mesh
-    target_indices: np.ndarray     # (p,) int64, into this mesh
-    names: tuple                   # p names (generated if not authored)
-    file: str | None = None
-    prim_path: str | None = None
-
-
-MARKER_ATTRS = ("facekey:markerSourceIndices", "facekey:markerTargetIndices", "facekey:markerNames")
-
-
-def _read_markers(prim, file, path):
-    """The mesh's authored marker pairs, or None when neither index array is authored."""
-    values = []
-    for name in MARKER_ATTRS:
-        attr = prim.GetAttribute(name)
-        values.append(_get(attr) if attr and attr.HasAuthoredValue() else None)
-    src, dst, names = values
-    if src is None and dst is None:
-        return None
-    if src is None or dst is None:
-        missing = MARKER_ATTRS[0] if src is None else MARKER_ATTRS[1]
-        raise UsdFaceKeyError(f"markers: {missing} is not authored (both index arrays are needed)",
-                              file, path, code="markers")
-    src = np.asarray(src, dtype=np.int64).ravel()
-    dst = np.asarray(dst, dtype=np.int64).ravel()
-    if src.size != dst.size:
-        raise UsdFaceKeyError(f"markers: {MARKER_ATTRS[0]} has {src.size} entries but "
-                              f"{MARKER_ATTRS[1]} has {dst.size}", file, path, code="markers")
-    names = tuple(str(n) for n in names) if names is not None and len(names) else \
-        tuple(f"marker{i}" for i in range(src.size))
-    if len(names) != src.size:
-        raise UsdFaceKeyError(f"markers: {MARKER_ATTRS[2]} has {len(names)} entries for "
-                              f"{src.size} markers", file, path, code="markers")
-    return MarkerPairs(src, dst, names, file, path)
-
-
 def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnostics=None,
-                   role="input", read_regions=True) -> Character:
+                   role="input", read_regions=True, load_payloads=True) -> Character:
     """Read the face character of a USD file or stage.
 
     Parameters
@@ -491,14 +367,17 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
         "source" or "target", used in messages.
     read_regions : bool
         False: skip the region data (one region, no warning), e.g. for a source.
+    load_payloads : bool
+        False opens a path with ``Usd.Stage.LoadNone`` (a stage is used as given).
 
     Raises
     ------
     UsdFaceKeyError
     """
     diag = diagnostics if diagnostics is not None else Diagnostics()
-    stage, file = open_stage(path_or_stage, role)
-    prim = _choose_mesh(stage, file, mesh_path)
+    opened = open_stage(path_or_stage, role, load_payloads)
+    stage, file = opened.stage, opened.file
+    prim = choose_mesh(stage, file, mesh_path)
     path = str(prim.GetPath())
     mesh = UsdGeom.Mesh(prim)
 
@@ -512,16 +391,16 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
         diag.warn(f"stage has no metersPerUnit; assuming the UsdGeom default "
                   f"{DEFAULT_METERS_PER_UNIT} (centimetres)", file, code="units")
 
-    pts = _get(mesh.GetPointsAttr())
+    pts = attribute_value(mesh.GetPointsAttr())
     if pts is None or len(pts) == 0:
         raise UsdFaceKeyError("mesh has no points", file, path, code="mesh")
     points = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
     if not np.all(np.isfinite(points)):
         bad = np.flatnonzero(~np.all(np.isfinite(points), axis=1))
-        raise UsdFaceKeyError(f"points contain NaN or infinite values at {_summarise(bad.tolist())}",
+        raise UsdFaceKeyError(f"points contain NaN or infinite values at {summarise(bad.tolist())}",
                               file, path, code="mesh")
-    counts = np.asarray(_get(mesh.GetFaceVertexCountsAttr()) or [], dtype=np.int64)
-    indices = np.asarray(_get(mesh.GetFaceVertexIndicesAttr()) or [], dtype=np.int64)
+    counts = np.asarray(attribute_value(mesh.GetFaceVertexCountsAttr()) or [], dtype=np.int64)
+    indices = np.asarray(attribute_value(mesh.GetFaceVertexIndicesAttr()) or [], dtype=np.int64)
     if counts.size == 0:
         raise UsdFaceKeyError("mesh has no faces (faceVertexCounts is empty)", file, path, code="mesh")
     orientation = mesh.GetOrientationAttr().Get()
@@ -549,4 +428,4 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
                      face_regions=np.asarray(regions, dtype=np.int64), region_source=source,
                      animation_path=_find_animation(prim),
                      content_hash=file_sha256(file) if file and os.path.isfile(file) else None,
-                     markers=_read_markers(prim, file, path))
+                     markers=read_marker_attributes(prim, file, path))

@@ -23,7 +23,10 @@ from __future__ import annotations
 
 import os
 
+from pxr import Sdf, Tf
+
 from ..errors import UsdFaceKeyError
+from .stage import captured_stderr_fd
 from .write import PROVENANCE_KEY, check_output_path
 
 #: Value of ``customLayerData["usdfacekey"]["tool"]`` in layers the tool wrote.
@@ -35,8 +38,6 @@ def written_by_usdfacekey(path) -> bool:
 
     Only the layer's metadata is read (no composition, nothing loaded).
     """
-    from pxr import Sdf, Tf
-    from .validate import captured_stderr_fd
     try:
         with captured_stderr_fd():
             layer = Sdf.Layer.OpenAsAnonymous(os.fspath(path), True)

@@ -24,22 +24,22 @@ from __future__ import annotations
 
 import json
 import os
-import re
-import sys
-import tempfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
+from pxr import Sdf, UsdGeom, UsdSkel
+
+from ..engine.correspondence import MIN_MARKERS
+from ..engine.mesh import bounding_box_diagonal, degenerate_triangles, triangulate
+from ..errors import UsdFaceKeyError
+from .markers import has_marker_attributes, parse_markers_json
+from .read import DEFAULT_METERS_PER_UNIT
+from .stage import attribute_value, choose_mesh, open_stage
 
 #: Offsets longer than this many mesh bounding-box diagonals are absurd (an error).
 ABSURD_OFFSET_DIAGONALS = 10.0
-#: UsdGeom's fallback for a stage without metersPerUnit (centimetres).
-DEFAULT_METERS_PER_UNIT = 0.01
 #: How many offending items a finding lists (the count is always complete).
 LOCATION_MAX = 20
-#: A similarity fit needs at least this many markers.
-MIN_MARKERS = 3
 
 SEVERITIES = ("error", "warning", "info")
 
@@ -170,100 +170,16 @@ class Report(list):
 # --------------------------------------------------------------------------- opening
 
 
-@contextmanager
-def captured_stderr_fd():
-    """Capture what C++ prints on file descriptor 2 (USD diagnostics) into a list of lines."""
-    lines = []
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):
-        yield lines
-        return
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield lines
-        finally:
-            try:
-                sys.stderr.flush()
-            except Exception:  # pragma: no cover
-                pass
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            text = tmp.read().decode("utf-8", "replace")
-            lines.extend(ln.strip() for ln in text.splitlines() if ln.strip())
-
-
-def _usd_detail(text):
-    """The useful sentences of a USD error (drop "Error in 'pxr...' at line N in file ..." noise).
-
-    USD raises one line per error, ``... : 'message'``; the first is the cause
-    (e.g. "Sdf crate file corrupt"), the last is usually "Failed to open layer".
-    """
-    messages = []
-    for ln in str(text).splitlines():
-        ln = ln.strip()
-        if not ln:
-            continue
-        if " : " in ln and ln.startswith(("Error in", "Warning in", "Coding Error in", "Runtime Error in",
-                                          "Warning: in", "Error: in")):
-            ln = ln.split(" : ", 1)[1]
-        if " -- " in ln and ln.startswith(("Warning", "Error", "Coding Error", "Runtime Error")):
-            ln = ln.split(" -- ", 1)[1]
-        ln = re.sub(r"\s*\(instantiating stage on stage @[^)]*\)\s*$", "", ln)
-        ln = ln.strip().strip("'").strip()
-        if ln and ln not in messages:
-            messages.append(ln)
-    causes = [m for m in messages if not m.startswith("Failed to open layer")] or messages
-    return "; ".join(causes[:2]) if causes else "unreadable"
-
-
 def open_stage_checked(path_or_stage, report, load_payloads=True, role="input"):
     """Open a stage (never saved) or report why not. Returns ``(stage, file)`` or ``(None, file)``."""
-    from pxr import Tf, Usd
-    if isinstance(path_or_stage, Usd.Stage):
-        real = path_or_stage.GetRootLayer().realPath or None
-        return path_or_stage, real
-    path = os.fspath(path_or_stage)
-    if not os.path.exists(path):
-        report.error("file.missing", f"{role} file does not exist", path)
-        return None, path
-    if os.path.isdir(path):
-        report.error("file.directory", f"{role} is a directory, not a USD file", path)
-        return None, path
-    if not os.access(path, os.R_OK):
-        report.error("file.permission", f"{role} file is not readable (permission denied)", path)
-        return None, path
-    if os.path.getsize(path) == 0:
-        report.error("file.empty", f"{role} file is empty (0 bytes)", path)
-        return None, path
-    load = Usd.Stage.LoadAll if load_payloads else Usd.Stage.LoadNone
-    stage, problem = None, None
-    with captured_stderr_fd() as printed:
-        try:
-            stage = Usd.Stage.Open(path, load)
-        except Tf.ErrorException as e:
-            problem = _usd_detail(e)
-        except Exception as e:  # pragma: no cover - defensive: any binding error
-            problem = f"{type(e).__name__}: {e}"
-    if stage is None:
-        detail = problem or (printed and _usd_detail(printed[-1])) or "unreadable"
-        for p in sorted({os.path.abspath(path), os.path.realpath(path), path}, key=len, reverse=True):
-            detail = detail.replace(p + ":", "line ").replace(f"@{p}@", "the file")
-        report.error("file.unreadable", f"cannot open as a USD stage ({detail})", path)
-        return None, path
     try:
-        for err in stage.GetCompositionErrors():
-            report.warning("stage.composition", f"composition problem: {err.GetErrorMessage()}",
-                           path)
-    except Exception:  # pragma: no cover - older usd-core
-        pass
-    for ln in printed:
-        if ln.startswith(("Warning", "Error", "Coding Error", "Runtime Error")) or "--" in ln:
-            report.warning("stage.usd_diagnostic", f"USD reported: {_usd_detail(ln)}", path)
-    return stage, path
+        opened = open_stage(path_or_stage, role, load_payloads)
+    except UsdFaceKeyError as e:
+        report.error(e.code, e.message, e.file)
+        return None, e.file
+    for code, message in opened.notes:
+        report.warning(code, message, opened.file)
+    return opened.stage, opened.file
 
 
 # --------------------------------------------------------------------------- one asset
@@ -285,45 +201,17 @@ class AssetFacts:
     usable: bool = False
 
 
-def _value(attr):
-    from .read import _get
-    return _get(attr)
-
-
 def _choose_mesh(stage, file, mesh_path, report):
-    from pxr import UsdGeom, UsdSkel
-    if mesh_path:
-        prim = stage.GetPrimAtPath(mesh_path)
-        if not prim or not prim.IsValid():
-            report.error("mesh.missing", "no prim at the given mesh path", file, mesh_path)
-            return None
-        if not prim.IsA(UsdGeom.Mesh):
-            report.error("mesh.not_a_mesh", f"prim is a {prim.GetTypeName() or 'typeless prim'}, "
-                         f"not a Mesh", file, mesh_path)
-            return None
-        return prim
-    with_shapes, bound, plain = [], [], []
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.Mesh):
-            continue
-        if not prim.HasAPI(UsdSkel.BindingAPI):
-            plain.append(str(prim.GetPath()))
-            continue
-        b = UsdSkel.BindingAPI(prim)
-        has = bool(b.GetBlendShapesAttr() and b.GetBlendShapesAttr().Get()) or \
-            bool(b.GetBlendShapeTargetsRel() and b.GetBlendShapeTargetsRel().GetTargets())
-        (with_shapes if has else bound).append(str(prim.GetPath()))
-    candidates = with_shapes or bound
-    if not candidates:
-        hint = f" (plain meshes: {', '.join(plain[:5])})" if plain else ""
-        report.error("mesh.none", "no Mesh with SkelBindingAPI found; the face mesh must be bound "
-                     "with UsdSkel.BindingAPI" + hint, file)
+    try:
+        return choose_mesh(stage, file, mesh_path)
+    except UsdFaceKeyError as e:
+        candidates = (e.details or {}).get("candidates")
+        if candidates:   # the complete list goes to the location, not the headline
+            report.error(e.code, "several face meshes; choose one with --mesh PRIMPATH", file,
+                         location=locate("meshes", candidates))
+        else:
+            report.error(e.code, e.message, e.file, e.prim_path)
         return None
-    if len(candidates) > 1:
-        report.error("mesh.several", "several face meshes; choose one with --mesh PRIMPATH",
-                     file, location=locate("meshes", candidates))
-        return None
-    return stage.GetPrimAtPath(candidates[0])
 
 
 def polygon_edges(counts, indices):
@@ -338,11 +226,9 @@ def polygon_edges(counts, indices):
 
 
 def _check_mesh(prim, file, report, facts):
-    from pxr import UsdGeom
-    from ..engine.mesh import degenerate_triangles, triangulate
     path = str(prim.GetPath())
     mesh = UsdGeom.Mesh(prim)
-    pts = _value(mesh.GetPointsAttr())
+    pts = attribute_value(mesh.GetPointsAttr())
     if pts is None or len(pts) == 0:
         report.error("mesh.no_points", "mesh has no points", file, path)
         return None
@@ -353,8 +239,8 @@ def _check_mesh(prim, file, report, facts):
     if bad.size:
         report.error("mesh.points_not_finite", f"{bad.size} point(s) are NaN or infinite", file,
                      path, locate("points", bad))
-    counts_v = _value(mesh.GetFaceVertexCountsAttr())
-    indices_v = _value(mesh.GetFaceVertexIndicesAttr())
+    counts_v = attribute_value(mesh.GetFaceVertexCountsAttr())
+    indices_v = attribute_value(mesh.GetFaceVertexIndicesAttr())
     if not counts_v:
         report.error("mesh.no_faces", "mesh has no faces (faceVertexCounts is empty)", file, path)
         return None
@@ -434,8 +320,6 @@ def _check_mesh(prim, file, report, facts):
 
 
 def _check_shapes(stage, prim, points, file, report, facts):
-    from pxr import UsdSkel
-    from ..engine.mesh import bounding_box_diagonal
     path = str(prim.GetPath())
     n = len(points)
     binding = UsdSkel.BindingAPI(prim)
@@ -476,7 +360,7 @@ def _check_shapes(stage, prim, points, file, report, facts):
                          f"{bprim.GetTypeName() or 'typeless'} prim, not a BlendShape", file, target)
             continue
         bs = UsdSkel.BlendShape(bprim)
-        pi_v = _value(bs.GetPointIndicesAttr())
+        pi_v = attribute_value(bs.GetPointIndicesAttr())
         pi = None
         if pi_v is not None and bs.GetPointIndicesAttr().HasAuthoredValue():
             pi = np.asarray(pi_v, dtype=np.int64)
@@ -488,7 +372,7 @@ def _check_shapes(stage, prim, points, file, report, facts):
                 report.warning("offsets.duplicate_point_indices", f"'{name}': pointIndices repeat "
                                f"{pi.size - np.unique(pi).size} point(s); their offsets are summed",
                                file, target)
-        _check_offsets(_value(bs.GetOffsetsAttr()), pi, n, limit, diagonal, file, target,
+        _check_offsets(attribute_value(bs.GetOffsetsAttr()), pi, n, limit, diagonal, file, target,
                        f"'{name}' offsets", report, required=True)
         if bs.GetNormalOffsetsAttr().HasAuthoredValue():
             report.info("blendshape.normal_offsets_ignored", f"'{name}': normalOffsets are ignored "
@@ -508,7 +392,7 @@ def _check_shapes(stage, prim, points, file, report, facts):
                     report.error("inbetween.duplicate_weight", f"{what} repeats weight {w}",
                                  file, target)
                 weights.append(w)
-            _check_offsets(_value(attr), pi, n, limit, diagonal, file, target, what, report,
+            _check_offsets(attribute_value(attr), pi, n, limit, diagonal, file, target, what, report,
                            required=True)
 
 
@@ -539,7 +423,6 @@ def _check_offsets(value, pi, n, limit, diagonal, file, target, what, report, re
 
 
 def _check_regions(prim, face_count, file, region_primvar, report):
-    from pxr import Sdf, UsdGeom
     path = str(prim.GetPath())
     pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(region_primvar)
     subsets = UsdGeom.Subset.GetGeomSubsets(UsdGeom.Imageable(prim), UsdGeom.Tokens.face,
@@ -640,7 +523,6 @@ def _check_regions(prim, face_count, file, region_primvar, report):
 
 def _check_asset(path_or_stage, region_primvar="faceRegion", mesh_path=None, load_payloads=True,
                  role="input", regions=True):
-    from pxr import UsdGeom
     report = Report()
     facts = AssetFacts()
     stage, file = open_stage_checked(path_or_stage, report, load_payloads, role)
@@ -707,36 +589,16 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
     ``mesh_paths``: the source and target mesh prims, named in range errors.
     """
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        report.error("file.missing", "markers file does not exist", path)
-        return None
     try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except (OSError, UnicodeDecodeError) as e:
-        report.error("file.unreadable", f"cannot read markers file ({e})", path)
+        parsed = parse_markers_json(path)
+    except UsdFaceKeyError as e:
+        report.error(e.code, e.message, path)
         return None
-    except json.JSONDecodeError as e:
-        report.error("markers.json", f"markers file is not valid JSON (line {e.lineno}: {e.msg})",
-                     path)
-        return None
-    if not isinstance(data, dict) or not isinstance(data.get("markers"), list):
-        report.error("markers.format", 'markers must be {"markers": [{"name", "source", "target"}, '
-                     '...]}', path)
-        return None
-    pairs, names, bad = [], [], []
-    for k, m in enumerate(data["markers"]):
-        ok = isinstance(m, dict) and all(isinstance(m.get(s), int) and not isinstance(m.get(s), bool)
-                                         for s in ("source", "target"))
-        if not ok:
-            bad.append(k)
-            continue
-        pairs.append((m["source"], m["target"]))
-        names.append(str(m.get("name", f"#{k}")))
-    if bad:
-        report.error("markers.format", f"{len(bad)} marker(s) lack integer 'source' and 'target' "
-                     f"point indices", path, location=locate("markers", bad))
-    arr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if parsed.bad_entries:
+        report.error("markers.format", f"{len(parsed.bad_entries)} marker(s) lack integer 'source' and "
+                     f"'target' point indices", path, location=locate("markers", parsed.bad_entries))
+    names = parsed.names
+    arr = parsed.pairs
     between = f" (markers from <{mesh_paths[0]}> to <{mesh_paths[1]}>)" if all(mesh_paths) else ""
     if len(arr) < MIN_MARKERS:
         report.error("markers.too_few", f"{len(arr)} marker(s); at least {MIN_MARKERS} are "
@@ -782,10 +644,7 @@ def _repeated(items) -> list:
 
 def _has_authored_markers(asset) -> bool:
     """The target mesh carries marker pairs through the schema (``facekey:marker*``)."""
-    from .read import MARKER_ATTRS
-    prim = asset.stage.GetPrimAtPath(asset.mesh_path) if asset.stage and asset.mesh_path else None
-    attr = prim.GetAttribute(MARKER_ATTRS[0]) if prim else None
-    return bool(attr and attr.HasAuthoredValue())
+    return bool(asset.stage and asset.mesh_path and has_marker_attributes(asset.stage.GetPrimAtPath(asset.mesh_path)))
 
 
 def check_pair(source, target, markers=None, region_primvar="faceRegion", source_mesh=None,
@@ -868,4 +727,39 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
         report.info("units.scaled", f"units differ (source metersPerUnit {src.meters_per_unit:g}, "
                     f"target {tgt.meters_per_unit:g}); the source is scaled by "
                     f"{src.meters_per_unit / tgt.meters_per_unit:g}", tgt.file)
+    return report
+
+
+def preflight(source, target, markers=None, region_primvar=None, source_mesh=None,
+              target_mesh=None, load_payloads=True, method="mapped", shapes=None, warn=None):
+    """Validate a generate job before any work.
+
+    Returns
+    -------
+    report : Report
+        ``report.stages`` holds the opened (source, target) stages.
+
+    Raises
+    ------
+    UsdFaceKeyError
+        The first error, located (file, prim, problem), with the count of the others.
+    """
+    report = check_pair(source, target, markers=markers, region_primvar=region_primvar or "faceRegion",
+                        source_mesh=source_mesh, target_mesh=target_mesh,
+                        load_payloads=load_payloads, method=method, shapes=shapes)
+    errors = report.errors
+    if errors:
+        first = errors[0]
+        more = (f" (and {len(errors) - 1} more problem(s); run 'usdfacekey check SOURCE TARGET' "
+                f"for the full report)") if len(errors) > 1 else ""
+        loc = first.location
+        where = ""
+        if loc and loc.get("items"):
+            items = ", ".join(str(i) for i in loc["items"][:5])
+            where = f" [{loc['kind']}: {items}{', ...' if loc['count'] > 5 else ''}]"
+        raise UsdFaceKeyError(first.message + where + more, file=first.file, prim_path=first.prim,
+                              code=first.code, details={"report": report.to_json()})
+    if warn is not None:
+        for w in report.warnings:
+            warn(f"warning: {w.headline()}")
     return report

@@ -109,13 +109,13 @@ def _vec3f_array(a):
     return Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(a, dtype=np.float32).reshape(-1, 3))
 
 
-def _over_chain(layer, path):
+def over_chain(layer, path):
     """Create ``over`` specs down to ``path`` (the namespace of the sublayered asset)."""
     spec = layer.GetPrimAtPath(path)
     if spec:
         return spec
     parent = path.GetParentPath()
-    parent_spec = layer.pseudoRoot if parent == Sdf.Path.absoluteRootPath else _over_chain(layer, parent)
+    parent_spec = layer.pseudoRoot if parent == Sdf.Path.absoluteRootPath else over_chain(layer, parent)
     return Sdf.PrimSpec(parent_spec, path.name, Sdf.SpecifierOver)
 
 
@@ -169,7 +169,7 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
 
     mesh_path = Sdf.Path(target.mesh_path)
     mesh_prim = stage.GetPrimAtPath(mesh_path)
-    mesh_spec = _over_chain(layer, mesh_path)
+    mesh_spec = over_chain(layer, mesh_path)
     diagonal = bounding_box_diagonal(target.points)
     threshold = SPARSE_OFFSET_THRESHOLD * diagonal
 
@@ -220,7 +220,7 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
                           [s.name for s in shapes])
 
     data = dict(layer.customLayerData)
-    data[PROVENANCE_KEY] = _vt_dict(provenance or {})
+    data[PROVENANCE_KEY] = vt_dict(provenance or {})
     layer.customLayerData = data
     return layer
 
@@ -233,10 +233,10 @@ def _finite_weights(weights):
         return False
 
 
-def _vt_dict(value):
+def vt_dict(value):
     """JSON-like data -> values USD dictionaries can hold (lists of str -> VtStringArray)."""
     if isinstance(value, dict):
-        return {str(k): _vt_dict(v) for k, v in value.items()}
+        return {str(k): vt_dict(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         if all(isinstance(v, str) for v in value):
             return Vt.StringArray(list(value))
@@ -255,7 +255,7 @@ def _author_animation(stage, layer, anim_path, new_names):
     add = [n for n in new_names if n not in old]
     if not add:
         return
-    spec = _over_chain(layer, anim_path)
+    spec = over_chain(layer, anim_path)
     _attr(spec, "blendShapes", Sdf.ValueTypeNames.TokenArray, Vt.TokenArray(old + add))
     w_spec = _attr(spec, "blendShapeWeights", Sdf.ValueTypeNames.FloatArray, None,
                    variability=Sdf.VariabilityVarying)
@@ -275,6 +275,29 @@ def _author_animation(stage, layer, anim_path, new_names):
             layer.SetTimeSample(w_spec.path, t, padded(weights_attr.Get(t)))
     else:
         w_spec.default = padded(None)
+
+
+def author_regions_layer(target, face_regions, region_names, output_path, primvar="faceRegion", provenance=None):
+    """A new layer over ``target`` (Character) with ``face_regions (f,)`` int into ``region_names``
+    as an indexed uniform token primvar (``usdfacekey regions``)."""
+    fmt = "usdc" if os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") else "usda"
+    layer = Sdf.Layer.CreateAnonymous("regions." + fmt)
+    UsdUtils.CopyLayerMetadata(target.stage.GetRootLayer(), layer, True, False)
+    sub = relative_asset_path(target.file, os.path.dirname(os.path.abspath(output_path)))
+    layer.subLayerPaths.append(sub)
+    layer.documentation = f"Automatic face regions (usdfacekey regions) over {sub}."
+    mesh_spec = over_chain(layer, Sdf.Path(target.mesh_path))
+    values = Sdf.AttributeSpec(mesh_spec, f"primvars:{primvar}", Sdf.ValueTypeNames.TokenArray,
+                               Sdf.VariabilityUniform)
+    values.default = Vt.TokenArray(list(region_names))
+    values.SetInfo("interpolation", "uniform")
+    indices = Sdf.AttributeSpec(mesh_spec, f"primvars:{primvar}:indices", Sdf.ValueTypeNames.IntArray,
+                                Sdf.VariabilityUniform)
+    indices.default = Vt.IntArray.FromNumpy(np.asarray(face_regions, dtype=np.int32))
+    data = dict(layer.customLayerData)
+    data[PROVENANCE_KEY] = vt_dict(provenance or {})
+    layer.customLayerData = data
+    return layer
 
 
 def check_output_path(path):

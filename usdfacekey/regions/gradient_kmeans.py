@@ -1,4 +1,4 @@
-"""Automatic regions: segment the target's faces by how they move (no pxr).
+"""The ``segment`` segmenter: k-means of per-triangle log-gradient features (no pxr).
 
 Every target triangle gets a feature vector: the log-space features
 (rotation vector and log stretch, ``weights.log_gradient_features``) of its
@@ -17,69 +17,19 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
-from ..engine.mesh import triangle_adjacency, triangle_areas, triangle_centroids
+from ..engine.gradients import deformation_gradients, inverse_frames
+from ..engine.mesh import degenerate_triangles, triangle_adjacency, triangle_areas, triangle_centroids
 from ..engine.weights import log_gradient_features
+from .kmeans import kmeans
+from .patches import split_and_merge_small
+from .segmentation import Segmentation, name_regions
 
 
 def motion_features(gradients: np.ndarray, areas: np.ndarray) -> np.ndarray:
     """``(m, 6E)`` per-triangle features from ``(E, m, 3, 3)`` gradients."""
     f = log_gradient_features(gradients)                 # (E, m, 6)
     return f.transpose(1, 0, 2).reshape(f.shape[1], -1)
-
-
-def kmeans(x: np.ndarray, count: int, iterations: int = 30, seed_index: int | None = None):
-    """Deterministic k-means: farthest-point init, Lloyd iterations. Returns labels ``(N,)``."""
-    n = len(x)
-    count = max(1, min(count, n))
-    first = int(np.argmax(np.linalg.norm(x, axis=1))) if seed_index is None else seed_index
-    centers = [x[first]]
-    dist = np.sum((x - centers[0]) ** 2, axis=1)
-    for _ in range(1, count):
-        nxt = int(np.argmax(dist))
-        centers.append(x[nxt])
-        dist = np.minimum(dist, np.sum((x - x[nxt]) ** 2, axis=1))
-    centers = np.array(centers)
-    labels = np.zeros(n, dtype=np.int64)
-    for _ in range(iterations):
-        d = (np.sum(x ** 2, axis=1)[:, None] - 2 * x @ centers.T + np.sum(centers ** 2, axis=1)[None])
-        labels = np.argmin(d, axis=1)
-        for c in range(count):
-            members = labels == c
-            if members.any():
-                centers[c] = x[members].mean(axis=0)
-    return labels
-
-
-def _patches(labels: np.ndarray, pairs: np.ndarray, m: int) -> np.ndarray:
-    """Split every label into edge-connected patches; returns new labels."""
-    same = labels[pairs[:, 0]] == labels[pairs[:, 1]]
-    p = pairs[same]
-    graph = sp.coo_matrix((np.ones(len(p)), (p[:, 0], p[:, 1])), shape=(m, m))
-    _, comp = connected_components(graph, directed=False)
-    return comp.astype(np.int64)
-
-
-def _merge_small(labels: np.ndarray, pairs: np.ndarray, weights: np.ndarray, min_size: float) -> np.ndarray:
-    """Merge patches whose (face-count) size is below ``min_size`` into their most-shared neighbour."""
-    labels = labels.copy()
-    for _ in range(50):
-        _, labels = np.unique(labels, return_inverse=True)
-        size = np.bincount(labels, weights=weights)
-        small = np.flatnonzero(size < min_size)
-        if not small.size:
-            break
-        target = small[np.argmin(size[small])]
-        a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
-        border = np.concatenate([b[a == target], a[b == target]])
-        border = border[border != target]
-        if not border.size:
-            labels[labels == target] = labels[labels != target][0] if (labels != target).any() else target
-            continue
-        labels[labels == target] = np.bincount(border).argmax()
-    _, labels = np.unique(labels, return_inverse=True)
-    return labels
 
 
 def segment_regions(points: np.ndarray, triangles: np.ndarray, triangle_face: np.ndarray, face_count: int,
@@ -124,12 +74,11 @@ def segment_regions(points: np.ndarray, triangles: np.ndarray, triangle_face: np
         new[labels == 0] = 0
         labels = new
     pairs = triangle_adjacency(triangles)
-    patches = _patches(labels, pairs, m)
     if min_faces is None:
         min_faces = max(1, int(0.01 * face_count))
     tri_per_face = np.bincount(triangle_face, minlength=face_count).astype(np.float64)
     face_weight = 1.0 / np.maximum(tri_per_face[triangle_face], 1)
-    merged = _merge_small(patches, pairs, face_weight, float(min_faces))
+    merged = split_and_merge_small(labels, pairs, face_weight, float(min_faces))
     # Name each final patch by its majority original label.
     final_names = []
     for r in range(int(merged.max()) + 1):
@@ -149,3 +98,15 @@ def segment_regions(points: np.ndarray, triangles: np.ndarray, triangle_face: np
     votes = sp.csr_matrix((np.ones(m), (triangle_face, merged)), shape=(face_count, len(unique)))
     face_regions = np.asarray(votes.argmax(axis=1)).ravel().astype(np.int64)
     return face_regions, unique
+
+
+def segment_by_gradients(points, triangles, triangle_face, face_count, offsets, shape_names,
+                         count: int = 6) -> Segmentation:
+    """The registry's form of :func:`segment_regions`: gradients of ``offsets (k, n, 3)``, named regions."""
+    points = np.asarray(points, dtype=np.float64)
+    triangles = np.asarray(triangles, dtype=np.int64)
+    grads = deformation_gradients(inverse_frames(points, triangles, degenerate_triangles(points, triangles)),
+                                  points[None] + np.asarray(offsets), triangles)
+    face_regions, names = segment_regions(points, triangles, triangle_face, face_count, grads, count=count)
+    names = name_regions(points, triangles, triangle_face, face_count, face_regions, names, offsets, shape_names)
+    return Segmentation(np.asarray(face_regions, dtype=np.int64), names, {"count": int(count)})

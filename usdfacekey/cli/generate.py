@@ -1,0 +1,85 @@
+"""``usdfacekey generate SOURCE TARGET -o OUT``: the main job."""
+
+from __future__ import annotations
+
+import json
+import time
+
+from ..engine.options import GENERATE_METHODS
+from ..errors import EXIT_OK
+from ..names import parse_names
+from .common import progress
+
+
+def add_parser(subparsers):
+    g = subparsers.add_parser("generate", help="generate the target's missing key shapes into a new layer")
+    g.add_argument("source", help="source character (.usd/.usda/.usdc) with the full shape set")
+    g.add_argument("target", help="target character, with a few artist-made training shapes")
+    g.add_argument("-o", "--output", required=True, help="new layer to write (.usda or .usdc)")
+    g.add_argument("--method", choices=GENERATE_METHODS, default="mapped",
+                   help="mapped (default): learned per-region mappings; transfer: plain "
+                        "deformation transfer")
+    g.add_argument("--weights", default="auto", metavar="auto|WEIGHTS.json",
+                   help="region weights: automatic, or {shape: {region: {training: weight}}}")
+    g.add_argument("--markers", metavar="MARKERS.json",
+                   help="landmark pairs (different topology; default: facekey:marker* on the "
+                        "target mesh)")
+    g.add_argument("--no-cache", action="store_true",
+                   help="compute the correspondence afresh and write no OUT.facekey-corr.npz")
+    g.add_argument("--region-primvar", metavar="NAME",
+                   help="target's region primvar / GeomSubset family (default faceRegion)")
+    g.add_argument("--mesh", metavar="PRIMPATH", help="target face mesh, if it has several")
+    g.add_argument("--source-mesh", metavar="PRIMPATH", help="source face mesh, if it has several")
+    g.add_argument("--shapes", metavar="NAME,...", help="generate only these source shapes")
+    g.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    g.add_argument("--force", action="store_true",
+                   help="replace an existing output that usdfacekey did not write, or write "
+                        "through a symbolic link at the output path")
+    g.add_argument("--no-payloads", action="store_true",
+                   help="open the inputs without loading their payloads (Usd.Stage.LoadNone)")
+    g.add_argument("--debug", action="store_true", help="show tracebacks")
+    return g
+
+
+def run(args) -> int:
+    # Deferred: the job loads pxr, numpy and scipy; the parser must not (start-up time).
+    from ..errors import Diagnostics
+    from ..jobs.generate import run as run_job
+    from ..usdio.safety import guard_output
+    from ..usdio.validate import preflight
+    from ..usdio.write import save_layer
+    diag = Diagnostics(echo=progress)
+    shapes = parse_names(args.shapes) if args.shapes else None
+    inputs = [args.source, args.target, args.markers, None if args.weights == "auto" else args.weights]
+    # Before any work: the output path, then the same validation as `usdfacekey check`.
+    guard_output(args.output, inputs, force=args.force, existing=False)
+    t_check = time.perf_counter()
+    report = preflight(args.source, args.target, markers=args.markers, region_primvar=args.region_primvar,
+                       source_mesh=args.source_mesh, target_mesh=args.mesh,
+                       load_payloads=not args.no_payloads, method=args.method, shapes=shapes, warn=progress)
+    source_stage, target_stage = report.stages
+    check_seconds = time.perf_counter() - t_check
+    write_path = guard_output(args.output, inputs, report.stages, force=args.force)
+    t = time.perf_counter()
+    result = run_job(source_stage, target_stage, write_path, method=args.method, weights=args.weights,
+                     markers=args.markers, region_primvar=args.region_primvar, target_mesh=args.mesh,
+                     source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag, progress=progress,
+                     cache=not args.no_cache)
+    # Again just before writing: the output may have appeared meanwhile.
+    write_path = guard_output(args.output, inputs, report.stages, force=args.force)
+    save_layer(result.layer, write_path)
+    s = result.summary
+    s["output"] = args.output
+    s["timings"]["write"] = round(time.perf_counter() - t - sum(s["timings"].values()), 3)
+    s["timings"]["check"] = round(check_seconds, 3)
+    s["check"] = {"errors": 0, "warnings": len(report.warnings),
+                  "warning_messages": [w.headline() for w in report.warnings],
+                  "warning_codes": sorted({w.code for w in report.warnings})}
+    progress(f"wrote {args.output}")
+    if args.json:
+        print(json.dumps(s, indent=2, sort_keys=True))
+    else:
+        print(f"{args.output}: {len(s['generated'])} shapes generated ({s['method']}) from "
+              f"{len(s['training'])} training shapes ({', '.join(s['training']) or 'none'}), "
+              f"{len(s['regions'])} regions, {s['warnings']} warnings")
+    return EXIT_OK

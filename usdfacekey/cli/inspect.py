@@ -1,0 +1,111 @@
+"""``usdfacekey inspect FILE [--source SOURCE]``: describe a character and what generate would do."""
+
+from __future__ import annotations
+
+import json
+
+from ..errors import EXIT_OK
+
+
+def add_parser(subparsers):
+    i = subparsers.add_parser("inspect", help="describe a character and what generate would do")
+    i.add_argument("file", help="a character (.usd, .usda, .usdc), or a layer usdfacekey wrote")
+    i.add_argument("--source", help="a source character: list training and generated shapes")
+    i.add_argument("--mesh", metavar="PRIMPATH", help="face mesh, if the file has several")
+    i.add_argument("--region-primvar", metavar="NAME",
+                   help="region primvar / GeomSubset family (default faceRegion)")
+    i.add_argument("--json", action="store_true", help="print the description as JSON on stdout")
+    i.add_argument("--debug", action="store_true", help="show tracebacks")
+    return i
+
+
+def describe(path, source=None, mesh=None, region_primvar=None) -> dict:
+    """What ``inspect`` prints, as a JSON-able dict."""
+    # Deferred: reading loads pxr and numpy; the parser must not (start-up time).
+    from ..errors import Diagnostics
+    from ..jobs.prepare import same_topology
+    from ..usdio.read import read_character
+    from ..usdio.stage import find_face_meshes
+    from ..usdio.write import PROVENANCE_KEY
+    diag = Diagnostics()
+    char = read_character(path, mesh_path=mesh, region_primvar=region_primvar, diagnostics=diag)
+    found = find_face_meshes(char.stage)
+    info = {
+        "file": path, "mesh": char.mesh_path, "face_meshes": found.with_shapes or found.bound,
+        "points": char.point_count, "faces": char.face_count,
+        "triangles": char.mesh.triangle_count,
+        "orientation": "leftHanded" if char.left_handed else "rightHanded",
+        "meters_per_unit": char.meters_per_unit,
+        "up_axis": str(char.stage.GetMetadata("upAxis")),
+        "shapes": [{"name": s.name, "prim": s.prim_path,
+                    "moving_points": int((abs(s.offsets).sum(axis=1) > 0).sum()),
+                    "inbetweens": [{"name": ib.name, "weight": ib.weight} for ib in s.inbetweens]}
+                   for s in char.shapes],
+        "regions": char.region_face_counts(), "region_source": char.region_source,
+        "animation": char.animation_path,
+        "markers": None if char.markers is None else len(char.markers.source_indices),
+        "generated_by_usdfacekey": PROVENANCE_KEY in dict(char.stage.GetRootLayer().customLayerData),
+        "warnings": [str(w) for w in diag.warnings],
+    }
+    if source:
+        src = read_character(source, diagnostics=diag, role="source", read_regions=False)
+        names = set(char.shape_names)
+        info["plan"] = {
+            "source": source,
+            "training": [n for n in src.shape_names if n in names],
+            "would_generate": [n for n in src.shape_names if n not in names],
+            "target_only": [n for n in char.shape_names if n not in set(src.shape_names)],
+            "same_topology": same_topology(src, char),
+            "unit_scale": src.meters_per_unit / char.meters_per_unit,
+        }
+    return info
+
+
+def run(args) -> int:
+    info = describe(args.file, args.source, args.mesh, args.region_primvar)
+    if args.json:
+        print(json.dumps(info, indent=2, sort_keys=True))
+        return EXIT_OK
+    mm = info["meters_per_unit"] * 1000
+    print(f"{info['file']}")
+    print(f"  mesh      {info['mesh']}  ({info['points']} points, {info['faces']} faces, "
+          f"{info['triangles']} triangles, {info['orientation']})")
+    if len(info["face_meshes"]) > 1:
+        print(f"  other face meshes: {', '.join(m for m in info['face_meshes'] if m != info['mesh'])}")
+    print(f"  units     metersPerUnit {info['meters_per_unit']:g} (1 unit = {mm:g} mm), "
+          f"upAxis {info['up_axis']}")
+    print(f"  shapes    {len(info['shapes'])}")
+    for s in info["shapes"]:
+        ib = (", inbetweens " + ", ".join(f"{x['name']}@{x['weight']:g}" for x in s["inbetweens"])
+              if s["inbetweens"] else "")
+        print(f"    {s['name']:<22} {s['moving_points']:>6} moving points{ib}")
+    print(f"  regions   {len(info['regions'])} ({info['region_source']})")
+    for name, count in info["regions"].items():
+        print(f"    {name:<22} {count:>6} faces")
+    print(f"  animation {info['animation'] or '(none)'}")
+    if info["generated_by_usdfacekey"]:
+        print("  this layer was written by usdfacekey (see customLayerData)")
+    for w in info["warnings"]:
+        print(f"  warning: {w}")
+    plan = info.get("plan")
+    if plan:
+        print(f"  generate {plan['source']} -> this file would:")
+        print(f"    train on {len(plan['training'])}: {', '.join(plan['training']) or '(none)'}")
+        print(f"    generate {len(plan['would_generate'])}: "
+              f"{', '.join(plan['would_generate']) or '(none)'}")
+        if plan["target_only"]:
+            print(f"    leave alone {len(plan['target_only'])}: {', '.join(plan['target_only'])}")
+        if not plan["same_topology"]:
+            print("    topologies differ: markers are needed (--markers, or facekey:marker* "
+                  "authored on the target mesh: " + (f"{info['markers']} present)"
+                                                     if info["markers"] is not None
+                                                     else "absent)"))
+        if not plan["same_topology"]:
+            print("    the similarity fitted to the markers brings the source into this file's "
+                  "frame and units")
+        elif plan["unit_scale"] != 1:
+            print(f"    scale the source by {plan['unit_scale']:g} into the target's units")
+    else:
+        print("  as a target, its shapes would be training samples for the source shapes of the "
+              "same names; pass --source SOURCE to see the plan")
+    return EXIT_OK

@@ -1,0 +1,355 @@
+"""The ``generate`` job: read, correspond, generate in memory-bounded batches, author.
+
+``run(source, target, output_path)`` returns the unsaved layer and a JSON-able
+summary; ``generate_file`` also saves it under the output rules of
+``usdio.safety``. Inbetweens are passed to the engine as extra expressions
+named ``"<shape>@<inbetween>"`` (e.g. ``"jawOpen@half"``); an artist inbetween
+of the same name on a target training shape is a training sample too.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import __version__
+from ..engine.method import generate_shapes
+from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
+from ..engine.transfer import TransferSolver
+from ..errors import Diagnostics, UsdFaceKeyError
+from ..usdio.read import Character, file_sha256
+from ..usdio.safety import guard_output
+from ..usdio.weights import load_weights
+from ..usdio.write import GeneratedShape, author_layer, check_output_path, relative_asset_path, save_layer
+from .cache import correspondence_cache_path
+from .prepare import PreparedPair, read_pair, relate_pair
+
+#: Joins a shape name and an inbetween name into the engine's expression name.
+INBETWEEN_SEPARATOR = "@"
+
+#: Working memory the engine may use per batch of expressions (bytes). The
+#: engine streams its gradients a few expressions at a time, but offsets, fold
+#: counts and the flip repair still grow with the expressions, so a 150k-point
+#: target (295k triangles) with every shape at once comes near 4 GB; batches
+#: keep the peak bounded. Results do not depend on the batching (every
+#: expression is solved on its own; the training samples are in every batch, in
+#: the same order).
+BATCH_MEMORY_BYTES = 5 << 29
+#: Bytes a run needs per expression and target triangle, with margin: on the
+#: 148k-point face (295k triangles) the generate process peaked at 2.87 GiB with
+#: batches of 4 shapes and 3.87 GiB with batches of 29 (~150 bytes each).
+BYTES_PER_EXPRESSION_TRIANGLE = 440
+#: Guards that count generated shapes (or their triangles): summed over batches.
+#: The others describe the target or the training samples, the same in every batch.
+SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard",
+                 "flips_before_repair", "flip_repaired_triangles", "flips_remaining")
+
+
+@dataclass
+class GenerateResult:
+    """What :func:`run` returns: the unsaved ``layer``, a JSON-able ``summary`` and the warnings."""
+
+    layer: object
+    summary: dict
+    warnings: list = field(default_factory=list)
+    source: Character | None = None
+    target: Character | None = None
+
+
+@dataclass
+class Expressions:
+    """The engine's input: every expression (shapes and inbetweens, training first),
+    their source offsets ``(k, n_s, 3)`` in the target's frame and units, and the
+    artist's offsets of the training ones."""
+
+    names: list
+    offsets: np.ndarray
+    training: dict
+
+    def position(self) -> dict:
+        return {e: i for i, e in enumerate(self.names)}
+
+
+def expressions_of(src: Character, name: str) -> list:
+    """A shape's expression names: itself, then its inbetweens."""
+    return [name] + [f"{name}{INBETWEEN_SEPARATOR}{ib.name}" for ib in src.shape(name).inbetweens]
+
+
+def expression_batches(wanted, src, training_count, triangle_count, budget=None) -> list:
+    """Split the shapes to generate into batches that fit ``BATCH_MEMORY_BYTES``."""
+    budget = BATCH_MEMORY_BYTES if budget is None else budget
+    per = max(1, triangle_count) * BYTES_PER_EXPRESSION_TRIANGLE
+    capacity = max(1, int(budget // per) - training_count)
+    batches, current, size = [], [], 0
+    for name in wanted:
+        n = len(expressions_of(src, name))
+        if current and size + n > capacity:
+            batches.append(current)
+            current, size = [], 0
+        current.append(name)
+        size += n
+    if current:
+        batches.append(current)
+    return batches
+
+
+def merge_guards(total, guards) -> dict:
+    """Combine the guards of one batch into the running totals (see SUMMED_GUARDS)."""
+    out = dict(total)
+    for k, v in dict(guards).items():
+        out[k] = out.get(k, 0) + v if k in SUMMED_GUARDS else out.get(k, v)
+    return out
+
+
+def input_record(char_or_path, output_path, sha=None) -> dict:
+    """Provenance of one input: its path relative to the output and its sha256."""
+    path = char_or_path.file if isinstance(char_or_path, Character) else char_or_path
+    rec = {}
+    if path:
+        rec["file"] = (relative_asset_path(path, os.path.dirname(os.path.abspath(output_path)))
+                       if output_path else os.path.basename(path))
+        rec["sha256"] = sha or file_sha256(path)
+    return rec
+
+
+def _refuse_output_over_inputs(output_path, inputs):
+    if output_path:
+        check_output_path(output_path)
+    for p in inputs:
+        if output_path and isinstance(p, (str, os.PathLike)) and os.path.exists(p) \
+                and os.path.exists(output_path) and os.path.samefile(p, output_path):
+            raise UsdFaceKeyError("output path is an input file; choose another output",
+                                  file=output_path, code="output")
+
+
+def plan_shapes(src: Character, tgt: Character, shapes, method: str, diag: Diagnostics):
+    """``(training, wanted)``: target shapes named like source shapes, and the source shapes to generate."""
+    source_names, target_names = src.shape_names, set(tgt.shape_names)
+    training = [n for n in source_names if n in target_names]
+    if shapes is not None:
+        unknown = [s for s in shapes if s not in source_names]
+        if unknown:
+            raise UsdFaceKeyError(f"--shapes names shapes the source does not have: {', '.join(unknown)}",
+                                  file=src.file, prim_path=src.mesh_path, code="usage")
+        wanted = [n for n in source_names if n in set(shapes) and n not in target_names]
+    else:
+        wanted = [n for n in source_names if n not in target_names]
+    if method == "mapped" and not training:
+        raise UsdFaceKeyError("no training shapes: no target BlendShape is named like a source shape (use "
+                              "--method transfer for plain deformation transfer)",
+                              file=tgt.file, prim_path=tgt.mesh_path, code="pair.no_common_shapes")
+    if not wanted:
+        diag.warn("nothing to generate: the target already has every requested source shape",
+                  tgt.file, tgt.mesh_path, code="pair.nothing_to_generate")
+    return training, wanted
+
+
+def collect_expressions(pair: PreparedPair, training, wanted) -> Expressions:
+    """Source offsets of the training and wanted shapes with their inbetweens, in the target's frame."""
+    src, tgt = pair.source, pair.target
+    target_names = set(tgt.shape_names)
+    names, offsets, train = [], [], {}
+    for name in list(dict.fromkeys(training + wanted)):
+        s = src.shape(name)
+        names.append(name)
+        offsets.append(pair.to_target(s.offsets))
+        artist = {ib.name: ib for ib in tgt.shape(name).inbetweens} if name in target_names else {}
+        if name in target_names:
+            train[name] = tgt.shape(name).offsets
+        for ib in s.inbetweens:
+            # Inbetweens of shapes to generate are generated; those of a training shape are
+            # training samples only when the artist made the same inbetween.
+            if name in target_names and ib.name not in artist:
+                continue
+            key = f"{name}{INBETWEEN_SEPARATOR}{ib.name}"
+            names.append(key)
+            offsets.append(pair.to_target(ib.offsets))
+            if ib.name in artist:
+                train[key] = artist[ib.name].offsets
+    stacked = np.stack(offsets) if offsets else np.zeros((0, src.point_count, 3))
+    return Expressions(names, stacked, train)
+
+
+def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, method, engine, say,
+                     fade_uncovered=True):
+    """Run the engine batch by batch; returns ``(generated shapes, merged guards)``."""
+    src, tgt = pair.source, pair.target
+    training_exprs = [e for e in exprs.names if e in exprs.training]
+    batches = expression_batches(wanted, src, len(training_exprs), tgt.mesh.triangle_count)
+    extra = {}
+    if engine is None and (len(batches) > 1 or pair.corr is not None):
+        extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)   # one factorization, every batch
+    engine = engine or generate_shapes
+    position = exprs.position()
+    generated, guards = [], {}
+    for b, batch in enumerate(batches):
+        if len(batches) > 1:
+            say(f"  batch {b + 1}/{len(batches)}: {', '.join(batch)}")
+        batch_exprs = training_exprs + [e for name in batch for e in expressions_of(src, name)
+                                        if e not in exprs.training]
+        result = engine(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
+                        exprs.offsets[[position[e] for e in batch_exprs]], batch_exprs, exprs.training,
+                        tgt.triangle_regions, list(tgt.region_names),
+                        weights=weights if isinstance(weights, dict) else "auto",
+                        options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
+        index = {n: i for i, n in enumerate(result.names)}
+        offsets = np.asarray(result.offsets, dtype=np.float64)
+        if not np.all(np.isfinite(offsets)):
+            raise UsdFaceKeyError("the engine produced NaN or infinite offsets", file=tgt.file,
+                                  prim_path=tgt.mesh_path, code="numerics")
+        if pair.corr is not None and fade_uncovered:
+            offsets = pair.fade_generated(offsets, result.names, exprs.training)
+        guards = merge_guards(guards, getattr(result, "guards", {}) or {})
+        used_weights = dict(getattr(result, "weights", {}) or {})
+        for name in batch:
+            inbetweens = [(ib.name, ib.weight, offsets[index[f"{name}{INBETWEEN_SEPARATOR}{ib.name}"]].copy())
+                          for ib in src.shape(name).inbetweens]
+            generated.append(GeneratedShape(name, offsets[index[name]].copy(), inbetweens, method,
+                                            used_weights.get(name, {}) if method == "mapped" else {}))
+        del result, offsets
+    return generated, guards
+
+
+def provenance_of(pair: PreparedPair, generated, training, method, weights, weights_file, output_path,
+                  fade_uncovered) -> dict:
+    """The layer's ``customLayerData["usdfacekey"]``: tool, method, inputs and their hashes."""
+    src, tgt = pair.source, pair.target
+    inputs = {"source": input_record(src, output_path, src.content_hash),
+              "target": input_record(tgt, output_path, tgt.content_hash)}
+    if weights_file:
+        inputs["weights"] = input_record(weights_file, output_path)
+    if pair.marker_origin == "file":
+        inputs["markers"] = input_record(pair.markers.file, output_path)
+    provenance = {
+        "tool": "usdfacekey", "version": __version__, "method": method,
+        "weights": "file" if weights_file else ("authored" if isinstance(weights, dict) else "auto"),
+        "inputs": inputs,
+        "sourceMesh": src.mesh_path, "targetMesh": tgt.mesh_path,
+        "regionSource": tgt.region_source,
+        "unitScale": float(pair.scale),
+        "generated": [g.name for g in generated],
+        "training": list(training),
+    }
+    if pair.corr is not None:
+        provenance["correspondence"] = {"key": pair.corr.key, "markers": pair.marker_origin,
+                                        "markerCount": len(pair.markers.source_indices),
+                                        "fadeUncovered": bool(fade_uncovered)}
+    return provenance
+
+
+def summary_of(pair: PreparedPair, generated, training, method, guards, timings, diag, output_path) -> dict:
+    """The JSON summary of a run (``generate --json``)."""
+    src, tgt = pair.source, pair.target
+    return {
+        "output": os.fspath(output_path) if output_path else None,
+        "method": method,
+        "generated": [g.name for g in generated],
+        "training": list(training),
+        "target_only": [n for n in tgt.shape_names if n not in set(src.shape_names)],
+        "regions": tgt.region_face_counts(),
+        "region_source": tgt.region_source,
+        "units": {"source_meters_per_unit": src.meters_per_unit,
+                  "target_meters_per_unit": tgt.meters_per_unit, "scale": pair.scale},
+        "guards": guards,
+        "correspondence": pair.correspondence_summary(),
+        "timings": {k: round(v, 3) for k, v in timings.items()},
+        "warnings": len(diag.warnings),
+        "warning_messages": [str(w) for w in diag.warnings],
+    }
+
+
+def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
+        region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
+        diagnostics=None, progress=None, engine=None, cache=True,
+        fade_uncovered=True) -> GenerateResult:
+    """Read, generate, author; return the unsaved layer and a summary.
+
+    Parameters
+    ----------
+    source, target : str, os.PathLike or Usd.Stage
+    output_path : str, optional
+        Where the layer will be saved (anchors the relative sublayer path).
+    method : "mapped" or "transfer"
+    weights : "auto", a path to WEIGHTS.json, or a dict {shape: {region: {training: w}}}
+    markers : path to MARKERS.json or ``MarkerPairs``, optional (different topology)
+        Default: the pairs authored on the target mesh (``facekey:marker*``), if any.
+    region_primvar : str, optional
+        Region primvar / GeomSubset family name on the target (default faceRegion).
+    source_mesh, target_mesh : str, optional
+        Mesh prim paths when a stage has several face meshes.
+    shapes : list of str, optional
+        Generate only these source shapes (default: every source shape the target lacks).
+    diagnostics : Diagnostics, optional
+    progress : callable(str), optional
+    engine : callable, optional
+        Replaces ``usdfacekey.engine.method.generate_shapes`` (same signature).
+    cache : bool or path
+        Different topology: reuse / refresh the correspondence in a sidecar
+        file (True: ``OUT.facekey-corr.npz`` beside ``output_path``; a path:
+        that file; False: always compute, write nothing).
+    fade_uncovered : bool
+        Different topology: scale generated offsets by the correspondence's
+        ``vertex_fade`` so target parts the source lacks stay at rest.
+    """
+    say = progress or (lambda msg: None)
+    diag = diagnostics if diagnostics is not None else Diagnostics()
+    if method not in GENERATE_METHODS:
+        raise UsdFaceKeyError(f"unknown method '{method}' (use {' or '.join(GENERATE_METHODS)})", code="usage")
+    timings = {}
+    t0 = time.perf_counter()
+    _refuse_output_over_inputs(output_path, (source, target))
+    src, tgt = read_pair(source, target, source_mesh=source_mesh, target_mesh=target_mesh,
+                         region_primvar=region_primvar, diagnostics=diag, progress=say)
+    timings["read"] = time.perf_counter() - t0
+    training, wanted = plan_shapes(src, tgt, shapes, method, diag)
+    weights_file = None
+    if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
+        weights_file = os.fspath(weights)
+        weights = load_weights(weights_file, wanted, tgt.region_names, training)
+    cache_path = (correspondence_cache_path(output_path) if output_path else None) if cache is True \
+        else (os.fspath(cache) if cache else None)
+    pair = relate_pair(src, tgt, markers, cache_path, diag, say)
+    timings["correspond"] = pair.timings["correspond"]
+
+    t2 = time.perf_counter()
+    say(f"generating {len(wanted)} shapes ({method}) from {len(training)} training shapes")
+    generated, guards = [], {}
+    if wanted:
+        exprs = collect_expressions(pair, training, wanted)
+        generated, guards = generate_batches(pair, exprs, wanted, weights, method, engine, say, fade_uncovered)
+    timings["generate"] = time.perf_counter() - t2
+
+    t3 = time.perf_counter()
+    provenance = provenance_of(pair, generated, training, method, weights, weights_file, output_path,
+                               fade_uncovered)
+    fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") else "usda"
+    layer = author_layer(tgt, generated, output_path, provenance, fmt)
+    timings["author"] = time.perf_counter() - t3
+    summary = summary_of(pair, generated, training, method, guards, timings, diag, output_path)
+    return GenerateResult(layer, summary, list(diag.warnings), src, tgt)
+
+
+def generate_file(source, target, output_path, force=False, **kwargs) -> GenerateResult:
+    """Run the job and save the layer atomically at ``output_path``; returns the result.
+
+    An existing ``output_path`` is replaced only when usdfacekey wrote it (its
+    customLayerData provenance says so) or with ``force``; an output that is
+    an input (or a layer the inputs use) is refused; a symbolic link at
+    ``output_path`` is followed only with ``force`` (see ``usdio.safety``).
+    """
+    t = time.perf_counter()
+    paths = [p for p in (source, target, kwargs.get("markers")) if isinstance(p, (str, os.PathLike))]
+    weights = kwargs.get("weights")
+    if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
+        paths.append(weights)
+    stages = [p for p in (source, target) if not isinstance(p, (str, os.PathLike))]
+    write_path = guard_output(output_path, paths, stages, force=force)
+    result = run(source, target, write_path, **kwargs)
+    write_path = guard_output(output_path, paths, [c.stage for c in (result.source, result.target) if c is not None],
+                              force=force)
+    save_layer(result.layer, write_path)
+    result.summary["timings"]["write"] = round(time.perf_counter() - t - sum(result.summary["timings"].values()), 3)
+    return result
