@@ -19,6 +19,6 @@ def test_math_modules_import_without_pxr():
             "sys.meta_path.insert(0, Block())\n"
             + "".join(f"import usdfacekey.{m}\n" for m in MATH_MODULES)
             + "assert not any(k == 'pxr' or k.startswith('pxr.') for k in sys.modules)\n")
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     done = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import make_corpus  # noqa: E402
 
 from usdfacekey.usdio.validate import Report, check_asset, check_pair, locate, polygon_edges  # noqa: E402

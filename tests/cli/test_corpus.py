@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import make_corpus  # noqa: E402
 
 from usdfacekey.cli import main as cli  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 _ROOT = tempfile.mkdtemp(prefix="usdfacekey-corpus-")
 atexit.register(shutil.rmtree, _ROOT, True)
 CASES = {c.name: c for c in make_corpus.build_corpus(_ROOT)}

@@ -19,7 +19,7 @@ from usdfacekey.engine.correspondence import (Correspondence, CorrespondenceErro
 from usdfacekey.engine.gradients import gradients_between
 from usdfacekey.engine.transfer import TransferSolver
 
-DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 
 def require_data():
@@ -348,7 +348,7 @@ def test_markers_json(tmp_path):
 @pytest.fixture(scope="module")
 def face_data():
     require_data()
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
     from bench_correspondence import setup
     return setup()
 
