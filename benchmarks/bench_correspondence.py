@@ -31,10 +31,9 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "tests"))
 
 import numpy as np  # noqa: E402
-
 from shared_data import DATA, TRAINING, load_face  # noqa: E402
-from usdfacekey.engine.correspondence import (CorrespondenceParams, compute_correspondence,  # noqa: E402
-                                       load_markers_json)
+
+from usdfacekey.engine.correspondence import CorrespondenceParams, compute_correspondence, load_markers_json  # noqa: E402
 from usdfacekey.engine.gradients import gradients_between  # noqa: E402
 from usdfacekey.engine.mesh import TriangleMesh, degenerate_triangles, triangle_cross  # noqa: E402
 from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
@@ -109,6 +108,7 @@ def transfer_shapes(corr, src, smesh, tmesh, names, solver=None, anchor="static"
 
 def _triangle_adjacency_matrix(triangles):
     import scipy.sparse as sp
+
     from usdfacekey.engine.mesh import triangle_adjacency
     adj = triangle_adjacency(triangles)
     m = len(triangles)

@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from shared_data import load_face  # noqa: E402
+
 from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
 from usdfacekey.engine.method import generate_shapes, plain_transfer  # noqa: E402
 from usdfacekey.engine.options import MethodOptions  # noqa: E402

@@ -43,9 +43,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 from shared_data import load_face  # noqa: E402
 
 from usdfacekey.engine import metrics as ev  # noqa: E402
+from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
 from usdfacekey.engine.method import generate_shapes  # noqa: E402
 from usdfacekey.engine.options import MethodOptions  # noqa: E402
-from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
 from usdfacekey.engine.style import vertex_laplacian  # noqa: E402
 from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
 
@@ -160,7 +160,8 @@ def run_pair(pair: str, variants: list[str], wanted: list[str] | None = None):
     for name in ["transfer"] + [v for v in variants if v != "transfer"]:
         t0 = time.perf_counter()
         res = generate_shapes(tgt.points, tm.triangles, src.points, tm.triangles, src.offsets, src.names,
-                              training, regions, tgt.region_names, solver=solver, options=MethodOptions(**VARIANTS[name]))
+                              training, regions, tgt.region_names, solver=solver,
+                              options=MethodOptions(**VARIANTS[name]))
         timing[name] = time.perf_counter() - t0
         exact = max(float(np.abs(res.offsets[src.names.index(n)] - training[n]).max()) for n in training)
         extra[name] = {"training_exact": exact == 0.0, "alpha": res.learned.get("alpha_global")}

@@ -25,9 +25,9 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from bench_correspondence import setup, transfer_shapes  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 
-from bench_correspondence import setup, transfer_shapes  # noqa: E402
 from usdfacekey.engine.correspondence import compute_correspondence  # noqa: E402
 from usdfacekey.engine.mesh import triangle_normals  # noqa: E402
 

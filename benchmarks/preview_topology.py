@@ -24,8 +24,8 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-
 from preview_correspondence import draw  # noqa: E402
+
 from usdfacekey import pipeline  # noqa: E402
 from usdfacekey.usdio.read import read_character  # noqa: E402
 

@@ -24,7 +24,6 @@ import os
 import shutil
 import sys
 from dataclasses import asdict, dataclass, field
-
 from pathlib import Path
 
 import numpy as np

@@ -8,9 +8,9 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+from pxr import Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 import usdfacekey  # noqa: F401  (registers the schema before any stage is opened)
-from pxr import Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "sample_assets"

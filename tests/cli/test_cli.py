@@ -8,8 +8,8 @@ import subprocess
 import sys
 
 import pytest
-
 from usd_helpers import ROOT, copy_samples, sha
+
 from usdfacekey.cli.main import main
 
 

@@ -367,6 +367,7 @@ def test_payloads_followed_unless_no_payloads(tmp_path, capfd):
     before = _snapshot(tmp_path)
     # The payload's layer is protected even when it is not loaded.
     from pxr import Usd
+
     from usdfacekey.errors import UsdFaceKeyError
     from usdfacekey.usdio.safety import guard_output
     unloaded = Usd.Stage.Open(str(tmp_path / "shell.usda"), Usd.Stage.LoadNone)

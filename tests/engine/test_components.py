@@ -7,21 +7,29 @@ function here is checked against the plain ``(m, 3, 3)`` numpy formulation.
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from synthetic import bump_offsets, grid_patch, smooth_warp
 
 from usdfacekey.engine import parallel
 from usdfacekey.engine.gradients import deformation_gradients, gradient_components, inverse_frames, triangle_frames
-from usdfacekey.engine.mappings import (PolarMappings, SYMMETRIC_PAIRS, adjugate_components, compose_components,
-                                 determinant_components, mappings_from_components, mappings_from_gradients,
-                                 symmetric_eigen_components, symmetric_exp, symmetric_exp_components,
-                                 symmetric_to_components)
+from usdfacekey.engine.mappings import (
+    SYMMETRIC_PAIRS,
+    PolarMappings,
+    adjugate_components,
+    compose_components,
+    determinant_components,
+    mappings_from_components,
+    mappings_from_gradients,
+    symmetric_eigen_components,
+    symmetric_exp,
+    symmetric_exp_components,
+    symmetric_to_components,
+)
+from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.method import generate_shapes
 from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver, components_on_target, gradients_on_target
-
-from usdfacekey.engine.mesh import TriangleMesh
-
-from synthetic import bump_offsets, grid_patch, smooth_warp
 
 
 def as_components(matrices):

@@ -13,9 +13,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from usdfacekey.engine.alignment import Similarity, fit_similarity, random_rotation
-from usdfacekey.engine.correspondence import (Correspondence, CorrespondenceError, CorrespondenceParams, Markers,
-                                       SurfaceQuery, boundary_loops, closest_points_on_triangles,
-                                       compute_correspondence, content_key, load_markers_json, vertex_fade)
+from usdfacekey.engine.correspondence import (
+    Correspondence,
+    CorrespondenceError,
+    CorrespondenceParams,
+    Markers,
+    SurfaceQuery,
+    boundary_loops,
+    closest_points_on_triangles,
+    compute_correspondence,
+    content_key,
+    load_markers_json,
+    vertex_fade,
+)
 from usdfacekey.engine.gradients import gradients_between
 from usdfacekey.engine.transfer import TransferSolver
 

@@ -3,22 +3,37 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from synthetic import bump_offsets, grid_patch, smooth_warp
 
 from usdfacekey.engine.gradients import gradients_between, triangle_frames
-from usdfacekey.engine.mappings import (PolarMappings, mappings_from_gradients, polar_decomposition,
-                                 quaternion_from_rotation, quaternion_from_rotation_vector,
-                                 rotation_from_quaternion, rotation_vector_from_quaternion,
-                                 slerp_from_identity, symmetric_exp, symmetric_log)
-from usdfacekey.engine.mesh import (MeshError, TriangleMesh, degenerate_triangles, triangle_adjacency,
-                             triangle_areas, triangle_normals, triangulate)
+from usdfacekey.engine.mappings import (
+    PolarMappings,
+    mappings_from_gradients,
+    polar_decomposition,
+    quaternion_from_rotation,
+    quaternion_from_rotation_vector,
+    rotation_from_quaternion,
+    rotation_vector_from_quaternion,
+    slerp_from_identity,
+    symmetric_exp,
+    symmetric_log,
+)
+from usdfacekey.engine.mesh import (
+    MeshError,
+    TriangleMesh,
+    degenerate_triangles,
+    triangle_adjacency,
+    triangle_areas,
+    triangle_normals,
+    triangulate,
+)
 from usdfacekey.engine.method import generate_shapes
 from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver, gradients_on_target
 from usdfacekey.engine.weights import authored_region_weights, nonnegative_region_weights, region_vertex_membership
-
-from synthetic import bump_offsets, grid_patch, smooth_warp
 
 
 def random_rotation(rng, size=()):

@@ -1,14 +1,13 @@
 """The engine's properties on the real meshes of ../shared/data."""
 
 import numpy as np
+from shared_data import load_face
 
 from usdfacekey.engine.gradients import gradients_between
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.method import generate_shapes
 from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver
-
-from shared_data import load_face
 
 
 def test_self_transfer_of_all_ict_shapes():

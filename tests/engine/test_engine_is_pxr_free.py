@@ -4,8 +4,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-MATH_MODULES = ["engine.mesh", "engine.gradients", "engine.transfer", "engine.mappings", "engine.weights", "engine.method", "engine.style", "engine.guards",
-                "engine.flips", "engine.alignment", "engine.correspondence", "engine.metrics", "engine.options", "engine.tolerances", "regions",
+MATH_MODULES = ["engine.mesh", "engine.gradients", "engine.transfer", "engine.mappings", "engine.weights",
+                "engine.method", "engine.style", "engine.guards", "engine.flips", "engine.alignment",
+                "engine.correspondence", "engine.metrics", "engine.options", "engine.tolerances", "regions",
                 "regions.kmeans", "regions.patches", "regions.segmentation", "regions.motion_patterns",
                 "regions.gradient_kmeans", "names"]
 

@@ -1,13 +1,13 @@
 """Flip repair of transferred shapes (usdfacekey.engine.flips, method.plain_transfer)."""
 
 import numpy as np
-
 from synthetic import bump_offsets, grid_patch
-from usdfacekey.engine.metrics import flipped_triangles
-from usdfacekey.engine.flips import project_orientation, tangent_frames, in_plane_determinant
-from usdfacekey.engine.method import generate_shapes, plain_transfer
-from usdfacekey.engine.options import MethodOptions
+
+from usdfacekey.engine.flips import in_plane_determinant, project_orientation, tangent_frames
 from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.method import generate_shapes, plain_transfer
+from usdfacekey.engine.metrics import flipped_triangles
+from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.transfer import TransferSolver
 
 

@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
+from test_style import expressions, grid
 
-from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.guards import change_gate, flip_guard
 from usdfacekey.engine.method import generate_shapes
+from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.options import MethodOptions
-
-from test_style import expressions, grid
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])

@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from synthetic import grid_patch
 
 from usdfacekey.engine import spd
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.style import vertex_laplacian
-
-from synthetic import grid_patch
 
 
 def style_like_system(seed=0):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from usdfacekey.engine import style as st
+from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.method import generate_shapes
 from usdfacekey.engine.options import MethodOptions
-from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.weights import soft_region_weights
 
 

@@ -12,8 +12,8 @@ import json
 
 import numpy as np
 import pytest
-
 from usd_helpers import copy_samples
+
 from usdfacekey.cli.main import main
 from usdfacekey.usdio.read import read_character
 
@@ -121,9 +121,10 @@ def test_regions_layer_partition_and_generate_reads_it(samples, capsys):
 
 @pytest.mark.parametrize("algorithm", ["patterns", "segment"])
 def test_regions_deterministic_and_connected(samples, algorithm):
-    from usdfacekey.regions.segmentation import face_adjacency
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
+
+    from usdfacekey.regions.segmentation import face_adjacency
     tmp, src, tgt, _ = samples
     a, b = tmp / f"ra_{algorithm}.usda", tmp / f"rb_{algorithm}.usda"
     assert main(["regions", str(src), str(tgt), "-o", str(a), "--algorithm", algorithm]) == 0
@@ -167,6 +168,7 @@ def test_evaluate_with_automatic_regions(samples, capsys):
 def test_evaluate_mapped_is_what_generate_writes_across_topologies(tmp_path):
     """ICT -> MakeHuman: evaluate's mapped prediction equals generate's output (float32 storage)."""
     from shared_data import data_path
+
     from usdfacekey.jobs.evaluate import load_pair, run_variant
     src, train_file, truth = (str(data_path(n)) for n in
                               ("ict_source.usdc", "makehuman_head_train.usdc", "makehuman_head.usdc"))

@@ -8,9 +8,17 @@ import os
 import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdSkel
+from usd_helpers import (
+    BASELINE,
+    SOURCE,
+    TARGET,
+    check_written_layer,
+    copy_samples,
+    no_absolute_paths,
+    sha,
+    validation_messages,
+)
 
-from usd_helpers import (BASELINE, SOURCE, TARGET, check_written_layer, copy_samples,
-                         no_absolute_paths, sha, validation_messages)
 from usdfacekey import pipeline
 from usdfacekey.errors import UsdFaceKeyError
 from usdfacekey.usdio.diff import diff_layers, open_layer

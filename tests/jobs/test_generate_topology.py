@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
-
 from shared_data import data_path
 from usd_helpers import ROOT, copy_samples, validation_messages
+
 from usdfacekey import pipeline
 from usdfacekey.engine.mesh import degenerate_triangles, triangle_cross
 from usdfacekey.usdio.read import read_character

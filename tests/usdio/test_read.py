@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
-
 from usd_helpers import SOURCE, TARGET, copy_samples
+
 from usdfacekey.errors import Diagnostics, UsdFaceKeyError
 from usdfacekey.usdio.read import read_character
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from shared_data import data_path
 from usd_helpers import check_written_layer, sha
+
 from usdfacekey import pipeline
 from usdfacekey.usdio.read import read_character
 

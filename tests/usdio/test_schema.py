@@ -7,15 +7,15 @@ import subprocess
 import sys
 
 import pytest
-
 from usd_helpers import ROOT
 
 SCHEMA_DIR = ROOT / "usdfacekey" / "schema"
 
 
 def test_registered_on_import():
-    import usdfacekey  # noqa: F401
     from pxr import Usd
+
+    import usdfacekey  # noqa: F401
     definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition("FaceKeyGeneratedAPI")
     assert definition is not None
     assert set(definition.GetPropertyNames()) == {"facekey:sourceShape", "facekey:method",

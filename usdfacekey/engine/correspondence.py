@@ -56,8 +56,14 @@ from scipy.spatial import cKDTree
 
 from .alignment import Similarity, fit_similarity
 from .gradients import triangle_frames
-from .mesh import (degenerate_triangles, mean_edge_length, triangle_adjacency, triangle_centroids,
-                   triangle_cross, triangle_normals)
+from .mesh import (
+    degenerate_triangles,
+    mean_edge_length,
+    triangle_adjacency,
+    triangle_centroids,
+    triangle_cross,
+    triangle_normals,
+)
 from .spd import factor_spd
 from .transfer import gradients_on_target
 

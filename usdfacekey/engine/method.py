@@ -16,19 +16,33 @@ from typing import Mapping, Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from .flips import folded_triangles
+from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
-from .flips import folded_triangles, repair_flips as repair_flips_of
 from .guards import DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
 from .mappings import PolarMappings, mappings_from_components
-from .parallel import map_threads, pipelined
 from .mesh import degenerate_triangles
-from .transfer import TransferSolver, components_on_target
 from .options import MethodOptions
-from .style import (DEFAULT_CONFIDENCE, fit_shrunk_style, shrinkage_from_evidence, smooth_vertex_field,
-                    vertex_laplacian, vertex_regions)
-from .weights import (authored_region_weights, log_region_weights,
-                      offset_region_weights, per_triangle, per_triangle_soft, region_vertex_membership,
-                      soft_region_weights, weights_as_mapping)
+from .parallel import map_threads, pipelined
+from .style import (
+    DEFAULT_CONFIDENCE,
+    fit_shrunk_style,
+    shrinkage_from_evidence,
+    smooth_vertex_field,
+    vertex_laplacian,
+    vertex_regions,
+)
+from .transfer import TransferSolver, components_on_target
+from .weights import (
+    authored_region_weights,
+    log_region_weights,
+    offset_region_weights,
+    per_triangle,
+    per_triangle_soft,
+    region_vertex_membership,
+    soft_region_weights,
+    weights_as_mapping,
+)
 
 #: Across topologies, covered target vertices whose carried source offset is at
 #: most this fraction of the shape's largest also pin its translation
@@ -442,7 +456,9 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
 
 def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.ndarray) -> np.ndarray:
     """``(..., R, K)`` region weights per triangle, ``(..., m, K)``: through the soft memberships, or hard regions."""
-    return per_triangle_soft(region_weights, soft) if soft is not None else per_triangle(region_weights, triangle_regions)
+    if soft is not None:
+        return per_triangle_soft(region_weights, soft)
+    return per_triangle(region_weights, triangle_regions)
 
 
 def _batches(count: int) -> list:

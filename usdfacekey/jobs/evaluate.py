@@ -31,13 +31,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..engine import metrics as ev
-from ..errors import Diagnostics, UsdFaceKeyError
 from ..engine.method import generate_shapes
 from ..engine.options import DEFAULT_VARIANTS, VARIANTS
 from ..engine.transfer import TransferSolver
-from ..usdio.read import Character
+from ..errors import Diagnostics, UsdFaceKeyError
 from ..names import parse_names
 from ..regions import DEFAULT_SEGMENTER
+from ..usdio.read import Character
 from .prepare import PreparedPair, fade_generated, read_pair, relate_pair
 from .regions import segment_pair
 

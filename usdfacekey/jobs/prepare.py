@@ -14,8 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..engine.correspondence import (Correspondence, CorrespondenceError, CorrespondenceParams, Markers,
-                                     compute_correspondence, content_key)
+from ..engine.correspondence import (
+    Correspondence,
+    CorrespondenceError,
+    CorrespondenceParams,
+    Markers,
+    compute_correspondence,
+    content_key,
+)
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..usdio.markers import MarkerPairs, read_markers_json
 from ..usdio.read import Character, read_character

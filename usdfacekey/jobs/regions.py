@@ -14,13 +14,13 @@ import numpy as np
 
 from .. import __version__
 from ..engine.method import plain_transfer
+from ..engine.transfer import TransferSolver
 from ..errors import UsdFaceKeyError
 from ..regions import DEFAULT_COUNT, DEFAULT_SEGMENTER, segmenter
 from ..regions.segmentation import Segmentation
 from ..usdio.write import author_regions_layer, check_output_path, save_layer
-from ..engine.transfer import TransferSolver
-from .prepare import PreparedPair, prepare_pair
 from .generate import input_record
+from .prepare import PreparedPair, prepare_pair
 
 
 def segment_pair(pair: PreparedPair, solver: TransferSolver | None = None, count=None,

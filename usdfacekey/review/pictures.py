@@ -18,8 +18,8 @@ import os
 
 import numpy as np
 
-from ..errors import UsdFaceKeyError
 from ..engine.mesh import triangle_cross
+from ..errors import UsdFaceKeyError
 
 LIGHT = np.array([-0.35, 0.45, 1.0]) / np.linalg.norm([-0.35, 0.45, 1.0])
 

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
-from ..errors import Diagnostics, UsdFaceKeyError
 from ..engine.mesh import MeshError, TriangleMesh
+from ..errors import Diagnostics, UsdFaceKeyError
 from .markers import MarkerPairs, read_marker_attributes
 from .stage import attribute_value, choose_mesh, open_stage, summarise
 

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdUtils, Vt
 
-from ..errors import UsdFaceKeyError
 from ..engine.mesh import bounding_box_diagonal
+from ..errors import UsdFaceKeyError
 
 #: A point is kept in a generated BlendShape's sparse ``pointIndices`` when
 #: the length of its offset (or of any of its inbetweens' offsets) exceeds
