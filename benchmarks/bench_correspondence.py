@@ -33,10 +33,11 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 import numpy as np  # noqa: E402
 from shared_data import DATA, TRAINING, load_face  # noqa: E402
 
-from usdfacekey.engine.correspondence import CorrespondenceParams, compute_correspondence, load_markers_json  # noqa: E402
+from usdfacekey.engine.correspondence import CorrespondenceParams, compute_correspondence  # noqa: E402
 from usdfacekey.engine.gradients import gradients_between  # noqa: E402
 from usdfacekey.engine.mesh import TriangleMesh, degenerate_triangles, triangle_cross  # noqa: E402
 from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
+from usdfacekey.usdio.markers import read_markers_json  # noqa: E402
 
 MOVING_MM = 0.1
 LAST_REPAIR: dict = {}
@@ -47,7 +48,7 @@ def setup():
     tgt = load_face("makehuman_head.usdc")
     smesh = TriangleMesh.from_polygons(src.points, src.counts, src.indices)
     tmesh = TriangleMesh.from_polygons(tgt.points, tgt.counts, tgt.indices)
-    markers = load_markers_json(DATA / "markers_ict_makehuman.json")
+    markers = read_markers_json(DATA / "markers_ict_makehuman.json").as_markers()
     return src, tgt, smesh, tmesh, markers
 
 

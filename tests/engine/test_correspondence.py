@@ -23,7 +23,6 @@ from usdfacekey.engine.correspondence import (
     closest_points_on_triangles,
     compute_correspondence,
     content_key,
-    load_markers_json,
     vertex_fade,
 )
 from usdfacekey.engine.gradients import gradients_between
@@ -341,16 +340,6 @@ def test_markers_coplanar():
     idx = np.arange(6)
     with pytest.raises(CorrespondenceError, match="coplanar"):
         Markers(idx, idx).validate(flat, flat)
-
-
-def test_markers_json(tmp_path):
-    path = tmp_path / "m.json"
-    path.write_text('{"markers": [{"name": "a", "source": 1, "target": 2}, {"name": "b", "source": 3, "target": 4}]}')
-    m = load_markers_json(path)
-    assert m.names == ("a", "b") and list(m.source_indices) == [1, 3] and list(m.target_indices) == [2, 4]
-    (tmp_path / "bad.json").write_text('{"marker": []}')
-    with pytest.raises(CorrespondenceError, match="cannot read markers"):
-        load_markers_json(tmp_path / "bad.json")
 
 
 # --------------------------------------------------------------------------- shared data

@@ -6,7 +6,7 @@ import json
 import time
 
 from ..engine.options import GENERATE_METHODS
-from ..errors import EXIT_OK
+from ..errors import EXIT_OK, Diagnostics
 from ..names import parse_names
 from .common import progress
 
@@ -43,7 +43,6 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     # Deferred: the job loads pxr, numpy and scipy; the parser must not (start-up time).
-    from ..errors import Diagnostics
     from ..jobs.generate import run as run_job
     from ..usdio.safety import guard_output
     from ..usdio.validate import preflight

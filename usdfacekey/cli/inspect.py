@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from ..errors import EXIT_OK
+from ..errors import EXIT_OK, Diagnostics
 
 
 def add_parser(subparsers):
@@ -22,7 +22,6 @@ def add_parser(subparsers):
 def describe(path, source=None, mesh=None, region_primvar=None) -> dict:
     """What ``inspect`` prints, as a JSON-able dict."""
     # Deferred: reading loads pxr and numpy; the parser must not (start-up time).
-    from ..errors import Diagnostics
     from ..jobs.prepare import same_topology
     from ..usdio.read import read_character
     from ..usdio.stage import find_face_meshes

@@ -28,7 +28,7 @@ deformation gradients as ``R S R^T`` (``Correspondence.source_to_target_*``).
 Typical use::
 
     corr = compute_correspondence(src_points, src_tris, tgt_points, tgt_tris,
-                                  load_markers_json(path))
+                                  Markers(source_indices, target_indices, names))
     grads = corr.source_to_target_gradients(source_gradients)    # (k, m_t, 3, 3)
     carried = corr.source_to_target_offsets(source_offsets)      # (k, n_t, 3)
     solver = TransferSolver(tgt_points, tgt_tris)
@@ -47,7 +47,6 @@ import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -151,18 +150,6 @@ class Markers:
             raise CorrespondenceError("the markers' best similarity fit is a reflection (det < 0): the "
                                       "marker sets look mirrored, e.g. left and right swapped on one side")
         return sim
-
-
-def load_markers_json(path) -> Markers:
-    """Read ``{"markers": [{"name", "source", "target"}, ...]}`` (see data/README.md)."""
-    try:
-        data = json.loads(Path(path).read_text())
-        entries = data["markers"]
-        return Markers(np.array([int(e["source"]) for e in entries], dtype=np.int64),
-                       np.array([int(e["target"]) for e in entries], dtype=np.int64),
-                       tuple(str(e.get("name", f"marker{i}")) for i, e in enumerate(entries)))
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CorrespondenceError(f"cannot read markers from {path}: {exc}") from exc
 
 
 # --------------------------------------------------------------------------- closest points

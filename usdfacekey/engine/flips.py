@@ -48,6 +48,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .gradients import deformation_gradients, inverse_frames
 from .mesh import triangle_cross_components
 
 #: (margin, pull toward the rest) per repair level; level 0 = untouched.
@@ -237,7 +238,6 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         ``flips_before`` (k,), ``flips_after`` (k,), ``repaired_triangles`` (k,)
         triangles whose target gradient was changed in the kept round, ``rounds``.
     """
-    from .gradients import deformation_gradients, inverse_frames
 
     rest_points = np.asarray(rest_points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.int64)

@@ -23,6 +23,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import nnls
 
+from .mappings import polar_decomposition, quaternion_from_rotation, rotation_vector_from_quaternion, symmetric_log
+from .mesh import triangle_adjacency
+from .options import WEIGHT_BOUNDS
+
 #: Upper bound of automatic weights.
 DEFAULT_MAX_WEIGHT = 1.0
 
@@ -129,8 +133,8 @@ def bound_weights(weights: np.ndarray, bound: str = "clip", max_weight: float = 
     if bound == "simplex":
         total = w.sum(axis=-1, keepdims=True)
         w = np.where(total > 1.0, w / np.maximum(total, 1e-300), w)
-    elif bound != "clip":
-        raise ValueError(f"bound must be 'clip' or 'simplex', got {bound!r}")
+    elif bound not in WEIGHT_BOUNDS:
+        raise ValueError(f"bound must be one of {WEIGHT_BOUNDS}, got {bound!r}")
     return w
 
 
@@ -158,7 +162,6 @@ def log_gradient_features(gradients: np.ndarray) -> np.ndarray:
     stretch (diagonal and sqrt(2) off-diagonals), from the polar
     decomposition; an inverted gradient gives zero features.
     """
-    from .mappings import polar_decomposition, quaternion_from_rotation, rotation_vector_from_quaternion, symmetric_log
     g = np.asarray(gradients, dtype=np.float64)
     det = np.linalg.det(g)
     ok = np.isfinite(det) & (det > 1e-8)
@@ -235,7 +238,6 @@ def soft_region_weights(triangles: np.ndarray, triangle_regions: np.ndarray, reg
     that weights change gradually over about ``rings`` triangles on either
     side of a border. ``rings = 0`` gives the hard partition.
     """
-    from .mesh import triangle_adjacency
     regions = np.asarray(triangle_regions, dtype=np.int64)
     m = len(regions)
     w = np.zeros((m, region_count))

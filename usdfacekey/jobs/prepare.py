@@ -18,7 +18,6 @@ from ..engine.correspondence import (
     Correspondence,
     CorrespondenceError,
     CorrespondenceParams,
-    Markers,
     compute_correspondence,
     content_key,
 )
@@ -142,7 +141,7 @@ def correspond(source: Character, target: Character, markers: MarkerPairs | None
             file=target.file, prim_path=target.mesh_path, code="pair.topology_mismatch_no_markers")
     where = {"file": markers.file or target.file, "prim_path": markers.prim_path or target.mesh_path}
     try:
-        m = Markers(markers.source_indices, markers.target_indices, markers.names)
+        m = markers.as_markers()
         params = CorrespondenceParams()
         src_pts, src_tris = source.points, source.mesh.triangles
         tgt_pts, tgt_tris = target.points, target.mesh.triangles

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..engine.correspondence import Markers
 from ..errors import UsdFaceKeyError
 from .jsonfile import load_json
 from .stage import attribute_value
@@ -33,6 +34,10 @@ class MarkerPairs:
     names: tuple                   # p names (generated if not given)
     file: str | None = None
     prim_path: str | None = None
+
+    def as_markers(self) -> Markers:
+        """The engine's ``Markers`` (checked there: lengths, names)."""
+        return Markers(self.source_indices, self.target_indices, self.names)
 
 
 @dataclass
