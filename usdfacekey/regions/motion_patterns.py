@@ -17,11 +17,10 @@ import scipy.sparse as sp
 
 from ..engine.gradients import deformation_gradients, inverse_frames
 from ..engine.weights import log_gradient_features
+from . import DEFAULT_COUNT
 from .kmeans import kmeans
 from .patches import one_patch_per_label
 from .segmentation import Segmentation, face_adjacency, group_of
-
-DEFAULT_COUNT = 6
 
 #: constants of :func:`segment_motion_patterns`
 REST_LEVEL = 0.08
