@@ -1,1 +1,1 @@
-
+"""The jobs the command line and the Python API run: prepare, generate, evaluate, regions."""

@@ -1,1 +1,1 @@
-
+"""Looking at what was generated: offscreen pictures (matplotlib, optional)."""
