@@ -8,6 +8,7 @@ import time
 from ..engine.options import GENERATE_METHODS
 from ..errors import EXIT_OK, Diagnostics
 from ..names import parse_names
+from . import view as review
 from .common import progress
 
 
@@ -38,6 +39,7 @@ def add_parser(subparsers):
     g.add_argument("--no-payloads", action="store_true",
                    help="open the inputs without loading their payloads (Usd.Stage.LoadNone)")
     g.add_argument("--debug", action="store_true", help="show tracebacks")
+    review.add_generate_option(g)
     return g
 
 
@@ -52,6 +54,7 @@ def run(args) -> int:
     inputs = [args.source, args.target, args.markers, None if args.weights == "auto" else args.weights]
     # Before any work: the output path, then the same validation as `usdfacekey check`.
     guard_output(args.output, inputs, force=args.force, existing=False)
+    review.check_review_animation_path(args.review_animation, [args.output, *inputs])
     t_check = time.perf_counter()
     report = preflight(args.source, args.target, markers=args.markers, region_primvar=args.region_primvar,
                        source_mesh=args.source_mesh, target_mesh=args.mesh,
@@ -75,6 +78,9 @@ def run(args) -> int:
                   "warning_messages": [w.headline() for w in report.warnings],
                   "warning_codes": sorted({w.code for w in report.warnings})}
     progress(f"wrote {args.output}")
+    if args.review_animation:
+        s["review_animation"] = review.write_review_animation(args.output, args.review_animation,
+                                                              mesh=args.mesh, inputs=inputs)
     if args.json:
         print(json.dumps(s, indent=2, sort_keys=True))
     else:

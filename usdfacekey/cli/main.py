@@ -10,6 +10,8 @@
     usdfacekey diff A B [--flatten] [--tolerance T]
     usdfacekey evaluate SOURCE TRUTH --train NAME,... [...]
     usdfacekey regions SOURCE TARGET -o OUT [...]
+    usdfacekey view LAYER [--compare L2 ...] [--truth T] [--source S] [-o review.html] [--usd R.usda]
+    usdfacekey preview LAYER -o DIR [--shapes A,B,...] [--compare L2 ...] [--truth T]
 
 Exit codes (``usdfacekey.errors``): 0 success; 1 ``diff`` found differences,
 ``check`` found problems; 2 bad input or usage (one line on stderr naming
@@ -38,7 +40,8 @@ __all__ = ["main", "EXIT_OK", "EXIT_DIFFERENT", "EXIT_BAD_INPUT", "EXIT_INTERNAL
 
 #: Subcommand name -> module of this package (help order).
 SUBCOMMANDS = {"generate": "generate", "check": "check", "inspect": "inspect", "cat": "cat",
-               "diff": "diff", "evaluate": "evaluate", "regions": "regions"}
+               "diff": "diff", "evaluate": "evaluate", "regions": "regions", "view": "view",
+               "preview": "preview"}
 
 
 class _Parser(argparse.ArgumentParser):

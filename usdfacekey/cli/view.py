@@ -1,0 +1,131 @@
+"""``usdfacekey view``: one self-contained HTML review page.
+
+    usdfacekey view LAYER.usda [--compare OTHER.usda ...] [--truth TRUTH.usd]
+                    [--source SOURCE.usd] [-o review.html] [--shapes A,B,...] [--mesh PRIMPATH]
+                    [--usd REVIEW.usda [--frames-per-shape F]] [--debug]
+
+Also here: ``generate --review-animation PATH`` (:func:`write_review_animation`).
+Bad input: one ``usdfacekey: error:`` line and exit 2, like every subcommand.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+from .common import progress as _progress
+
+
+def _names(text):
+    return [s.strip() for s in text.split(",") if s.strip()] if text else None
+
+
+def add_parser(subparsers):
+    v = subparsers.add_parser("view", help="write a self-contained HTML page to look at the shapes "
+                              "(WebGL2, opens from disk)")
+    v.add_argument("layer", help="the generated layer (or any character file) to review")
+    v.add_argument("--compare", action="append", default=[], metavar="OTHER.usda",
+                   help="another layer over the same target, shown beside it (repeatable)")
+    v.add_argument("--truth", metavar="TRUTH.usd", help="the artist's full shape set")
+    v.add_argument("--source", metavar="SOURCE.usd",
+                   help="the source character (default: the one the layer's provenance records)")
+    v.add_argument("-o", "--output", default="review.html", help="page to write (default review.html)")
+    v.add_argument("--shapes", metavar="NAME,...", help="only these shapes")
+    v.add_argument("--mesh", metavar="PRIMPATH", help="face mesh, if the layer has several")
+    v.add_argument("--usd", metavar="REVIEW.usda",
+                   help="also write a review animation layer (every generated shape in turn) here")
+    v.add_argument("--frames-per-shape", type=int, default=None, metavar="F",
+                   help="frames per shape of the review animation (even, default 6)")
+    v.add_argument("--debug", action="store_true")
+    return v
+
+
+def add_generate_option(generate_parser):
+    """``generate --review-animation PATH`` (cli/generate.py calls this on its parser)."""
+    generate_parser.add_argument("--review-animation", metavar="PATH",
+                                 help="also write a separate small layer with a SkelAnimation that "
+                                      "steps through every generated shape (for usdview)")
+
+
+def check_review_animation_path(path, inputs):
+    """Before any work: the review animation's path is writable and is not an input."""
+    from ..usdio.safety import guard_output
+    if path:
+        guard_output(path, inputs, existing=False)
+
+
+def write_review_animation(layer_path, path, frames_per_shape=None, mesh=None, inputs=()):
+    """Author the review animation layer over ``layer_path`` at ``path``; returns its table."""
+    from ..errors import UsdFaceKeyError
+    from ..usdio.animation import FRAMES_PER_SHAPE, review_animation_layer
+    from ..usdio.safety import guard_output
+    from ..usdio.write import save_layer
+    from pxr import Usd
+    if os.path.realpath(os.path.abspath(path)) == os.path.realpath(os.path.abspath(layer_path)):
+        raise UsdFaceKeyError("the review animation must go to its own file, not the layer it "
+                              "animates", file=path, code="output")
+    stage = Usd.Stage.Open(os.fspath(layer_path))
+    write_path = guard_output(path, [*inputs, layer_path], [stage])
+    layer, table = review_animation_layer(layer_path, write_path,
+                                          frames_per_shape or FRAMES_PER_SHAPE, mesh=mesh)
+    save_layer(layer, write_path)
+    first, last = table["frameRange"]
+    _progress(f"wrote {path}: review animation {table['animation']}, {len(table['order'])} shapes, "
+              f"frames {first:g}-{last:g} ({table['framesPerShape']} per shape)")
+    return table
+
+
+def _write_text(path, text):
+    from ..errors import UsdFaceKeyError
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise UsdFaceKeyError("output is a directory", file=path, code="output")
+    if not os.path.isdir(folder):
+        raise UsdFaceKeyError("output folder does not exist", file=path, code="output")
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".html", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise UsdFaceKeyError(f"could not write the page ({e.strerror})", file=path,
+                              code="output") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def run(args) -> int:
+    from ..errors import Diagnostics, UsdFaceKeyError
+    from ..review.viewer import build_html
+    from ..usdio.review import review_data
+    out = args.output
+    if not out.lower().endswith((".html", ".htm")):
+        raise UsdFaceKeyError("output must end in .html", file=out, code="output")
+    inputs = [args.layer, *args.compare, args.truth, args.source]
+    if any(p and os.path.realpath(os.path.abspath(p)) == os.path.realpath(os.path.abspath(out))
+           for p in inputs):
+        raise UsdFaceKeyError("output path is one of the inputs", file=out, code="output")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
+        raise UsdFaceKeyError("output folder does not exist", file=out, code="output")
+    if args.frames_per_shape is not None and not args.usd:
+        raise UsdFaceKeyError("--frames-per-shape needs --usd", code="usage")
+    if args.usd:
+        check_review_animation_path(args.usd, [p for p in inputs if p])
+    diag = Diagnostics(echo=_progress)
+    data = review_data(args.layer, args.compare, truth=args.truth, source=args.source,
+                       mesh=args.mesh, anchor=os.path.dirname(os.path.abspath(out)),
+                       diagnostics=diag, progress=_progress, shapes=_names(args.shapes))
+    html = build_html(data)
+    _write_text(out, html)
+    shapes = len({s.name for p in data.panes for s in p.shapes})
+    print(f"{out}: {shapes} shapes, {len(data.panes)} panes "
+          f"({', '.join(p.key for p in data.panes)}), {len(html.encode()) / 1e6:.1f} MB; "
+          f"open it in a browser")
+    if args.usd:
+        write_review_animation(args.layer, args.usd, args.frames_per_shape, mesh=args.mesh,
+                               inputs=[p for p in inputs if p])
+    return 0
