@@ -287,6 +287,7 @@ def overview_sheet(path, title, rest, triangles, shapes, cols=8, view="front", d
     """Every shape of ``shapes`` (list of (name, offsets mm)) at weight 1 in one grid."""
     require_matplotlib()
     rest = np.asarray(rest, dtype=np.float64)
+    cols = max(1, min(cols, len(shapes)))
     rows = max(1, math.ceil(len(shapes) / cols))
     fig, axes = _figure(rows, cols, cell=(1.5, 1.7), dpi=dpi)
     box = box or view_box(rest, view)

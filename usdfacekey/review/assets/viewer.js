@@ -581,9 +581,10 @@
         t.appendChild(tr);
       });
       box.appendChild(t);
-      Object.keys(info.facts).forEach(function (key) {
-        var f = info.facts[key], p = paneByKey[key];
-        box.appendChild(el('h2', '', (p ? p.label : key)));
+      panes.forEach(function (p) {
+        var f = info.facts[p.key];
+        if (!f) return;
+        box.appendChild(el('h2', '', p.label + ' (' + p.kind + ')'));
         var rest = {};
         Object.keys(f).forEach(function (k) { if (k !== 'regionWeights') rest[k] = f[k]; });
         box.appendChild(factTable(rest));
@@ -667,7 +668,8 @@
   window.review = api;
 
   // #shape=jawOpen&w=1 | #weights=jawOpen:1,eyeBlinkLeft:0.5 & view= & heat=1 & ref= & max= &
-  // panes=a,b & layout=toggle & pane=k & select= & yaw= & pitch= & zoom= & probe=i,j,...
+  // panes=a,b & layout=toggle & pane=k & select= & yaw= & pitch= & zoom= & canvas=WxH &
+  // probe=i,j,... (screen positions of these points in data-review-layout)
   function applyHash() {
     var h = location.hash.replace(/^#/, '');
     if (!h) return;
@@ -687,7 +689,7 @@
       });
     }
     if (weights) api.setWeights(weights);
-    if (q.select || q.shape) api.select(q.select || q.shape);
+    if (q.select || q.shape || weights) api.select(q.select || q.shape || Object.keys(weights)[0]);
     if (q.view) api.setView(q.view);
     if (q.yaw !== undefined) state.yaw = parseFloat(q.yaw) * Math.PI / 180;
     if (q.pitch !== undefined) state.pitch = parseFloat(q.pitch) * Math.PI / 180;
@@ -696,6 +698,14 @@
     if (q.layout || q.pane) api.setLayout(q.layout || 'toggle', q.pane);
     if (q.max !== undefined) api.setHeatMax(parseFloat(q.max));
     if (q.heat !== undefined || q.ref !== undefined) api.showHeatmap(q.heat === undefined ? state.heat : q.heat !== '0', q.ref);
+    if (q.canvas) {
+      // a fixed canvas size in CSS px (e.g. 640x540): the same layout whatever the window
+      var m = /^(\d+)x(\d+)$/.exec(q.canvas);
+      if (!m) throw new Error('canvas must be WIDTHxHEIGHT');
+      canvas.style.right = canvas.style.bottom = 'auto';
+      canvas.style.width = m[1] + 'px';
+      canvas.style.height = m[2] + 'px';
+    }
     if (q.probe) state.probe = q.probe.split(',').map(function (s) { return parseInt(s, 10); });
   }
 
