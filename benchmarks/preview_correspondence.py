@@ -95,16 +95,16 @@ def main(argv=None):
 
     # Close-up of the mouth / eye in both meshes.
     fig, axes = plt.subplots(1, 2, figsize=(14, 7))
-    closeups = [("upperLipInner", 0.35, "mouth close-up: target (grey) + deformed source (orange)"),
-                ("upperLidLeft", 0.3, "left eye close-up")]
+    closeups = [("upperLipInner", 0.35, "mouth close-up\ntarget (grey), deformed source (orange)"),
+                ("upperLidLeft", 0.3, "left eye close-up\ntarget (grey), deformed source (orange)")]
     for ax, (marker, half, title) in zip(axes, closeups):
         centre = tgt.points[markers.target_indices[list(markers.names).index(marker)]]
         box = (centre[:2] - half, centre[:2] + half)
         draw(ax, tgt.points, tmesh.triangles, "front", edges=True, box=box)
         draw(ax, corr.deformed_source, smesh.triangles, "front", color=(1.0, 0.6, 0.2), alpha=0.5,
              edges=True, box=box)
-        ax.set_title(title)
-    fig.tight_layout()
+        ax.set_title(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0, 1, 0.97))      # room for the two-line titles (they were cut)
     fig.savefig(out / "closeups.png", dpi=90)
     plt.close(fig)
 

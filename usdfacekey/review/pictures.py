@@ -153,6 +153,7 @@ def error_per_shape_plot(path, report, dpi=90):
     ax.set_yticks(y)
     ax.set_yticklabels(order, fontsize=6)
     ax.set_xscale("log")
+    _plain_log_ticks(ax.xaxis)
     ax.set_xlabel("RMS error over all points, mm (log scale)", fontsize=7)
     ax.tick_params(axis="x", labelsize=7)
     ax.legend(fontsize=6, loc="lower right")
@@ -163,18 +164,29 @@ def error_per_shape_plot(path, report, dpi=90):
     return path
 
 
+def _plain_log_ticks(axis):
+    """Log axis ticks at 1, 2, 5 x 10^k written as plain numbers, no minor labels (no overlaps)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def curve_plot(path, curve, dpi=90):
     """Mean held-out RMS against the number of training shapes."""
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=dpi)
-    ax.plot(curve["counts"], curve["rms"], "o-", color="#1f77b4", label=curve.get("variant", "mapped"))
-    ax.axhline(curve["transfer_rms"], color="#d62728", ls="--", lw=1, label="plain transfer")
+    ax.plot(curve["counts"], curve["rms"], "o-", color="#1f77b4", label=curve.get("variant", "mapped"),
+            zorder=2)
+    # drawn over the curve (on the real pair the two coincide) and named with its value
+    ax.axhline(curve["transfer_rms"], color="#d62728", ls=(0, (4, 3)), lw=1.6, zorder=3,
+               label=f"plain transfer ({curve['transfer_rms']:.3f})")
     ax.set_xticks(curve["counts"])
     ax.set_xlabel("training shapes (first K of the fixed order)", fontsize=7)
     ax.set_ylabel("mean RMS error, mm", fontsize=7)
     ax.tick_params(labelsize=7)
-    ax.set_ylim(bottom=0)
-    ax.legend(fontsize=7)
+    ax.set_ylim(bottom=0, top=1.25 * max(max(curve["rms"]), curve["transfer_rms"]))
+    ax.legend(fontsize=7, loc="lower left")
     ax.set_title(f"learning curve on {len(curve['held_out'])} shapes outside the first "
                  f"{max(curve['counts'])}", fontsize=8)
     fig.tight_layout()
@@ -205,6 +217,8 @@ def write_report_previews(folder, report, pair, predictions, max_sheets=None, pr
     points, triangles = tru.points, tru.mesh.triangles
     held = report["held_out"]
     box = face_box(points, [tru.shape(n).offsets for n in pair.names])
+    from . import shaded
+    boxes = shaded.focus_boxes(points * mm, {n: tru.shape(n).offsets * mm for n in pair.names})
     written = []
     sheets = list(held if sheets is None else sheets)
     sheets = sheets if max_sheets is None else sheets[:max_sheets]
@@ -216,16 +230,12 @@ def write_report_previews(folder, report, pair, predictions, max_sheets=None, pr
         mp = predictions["mapped"][i]
         m_tr = report["methods"]["transfer"]["shapes"][name]
         m_mp = report["methods"]["mapped"]["shapes"][name]
-        panels = [
-            ("neutral", None, None, "neutral"),
-            (f"transfer (RMS {m_tr['rms']:.2f} mm)", tr, np.linalg.norm(tr, axis=1) * mm, "shape"),
-            (f"mapped (RMS {m_mp['rms']:.2f} mm)", mp, np.linalg.norm(mp, axis=1) * mm, "shape"),
-            ("truth", truth, np.linalg.norm(truth, axis=1) * mm, "shape"),
-            (f"|transfer - truth| (cos {m_tr['cosine']:.2f})", None, np.linalg.norm(tr - truth, axis=1) * mm, "error"),
-            (f"|mapped - truth| (cos {m_mp['cosine']:.2f})", None, np.linalg.norm(mp - truth, axis=1) * mm, "error"),
-        ]
         file = os.path.join(folder, f"sheet_{name}.png")
-        contact_sheet(file, points, triangles, panels, box=box, suptitle=name)
+        # the shaded renderer of `usdfacekey preview`: deformed versions and truth, error maps
+        shaded.evaluation_sheet(file, name, points * mm, triangles,
+                                  [(f"transfer (RMS {m_tr['rms']:.2f} mm)", tr * mm),
+                                   (f"mapped (RMS {m_mp['rms']:.2f} mm)", mp * mm)],
+                                  truth * mm, boxes)
         written.append(os.path.basename(file))
     written.append(os.path.basename(error_per_shape_plot(os.path.join(folder, "error_per_shape.png"), report)))
     if "curve" in report:

@@ -28,7 +28,7 @@ import os
 import numpy as np
 
 from ..errors import UsdFaceKeyError
-from .viewer import HEAT_COLORS, shape_group
+from .viewer import HEAT_COLORS
 
 #: Yaw (degrees) of each view about the up axis; -90 looks at the character's left (+x) side.
 VIEWS = {"front": 0.0, "side": -90.0, "threequarter": -35.0}
@@ -108,32 +108,35 @@ def view_box(points, view="front", mask=None, margin=0.06, aspect=None):
     return (lo[0], hi[0], lo[1], hi[1])
 
 
-def focus_boxes(points, shapes, aspect=0.75, share=0.3):
+def focus_boxes(points, shapes, aspect=0.75, share=0.5):
     """Front-view close-up boxes ``{"mouth": box, "eye": box}`` from the shapes that move them.
 
     ``shapes``: ``{name: (n, 3) offsets}``. The mouth box surrounds the points
-    that ``mouth*`` and ``jaw*`` shapes move by more than ``share`` of their
-    peak; the eye box those of the ``eye*`` shapes on the character's left
-    (+x) side. A missing group falls back to the lower / upper half of the face.
+    that the ``mouth*`` shapes (else the ``jaw*`` ones) move by more than
+    ``share`` of their peak; the eye box those that ``eyeBlink*`` (else any
+    ``eye*``) shapes move on the character's left (+x) side. A missing group
+    falls back to the lower / upper half of the face.
     """
     points = np.asarray(points)
     boxes = {}
-    for key, groups in (("mouth", ("mouth", "jaw")), ("eye", ("eye",))):
+    for key, choices in (("mouth", ("mouth", "jaw")), ("eye", ("eyeblink", "eye"))):
         moving = np.zeros(len(points), dtype=bool)
-        for name, off in shapes.items():
-            if shape_group(name) not in groups:
-                continue
-            length = np.linalg.norm(off, axis=1)
-            if length.max() > 0:
-                moving |= length > share * length.max()
-        if key == "eye":
-            mid = np.median(points[:, 0])
-            moving &= points[:, 0] > mid
+        for prefix in choices:
+            for name, off in shapes.items():
+                if not name.lower().startswith(prefix):
+                    continue
+                length = np.linalg.norm(off, axis=1)
+                if length.max() > 0:
+                    moving |= length > share * length.max()
+            if key == "eye":
+                moving &= points[:, 0] > np.median(points[:, 0])
+            if moving.sum() >= 3:
+                break
         if moving.sum() < 3:
             y = points[:, 1]
             mid = np.median(y)
             moving = y < mid if key == "mouth" else y > mid
-        boxes[key] = view_box(points, "front", moving, margin=0.25, aspect=aspect)
+        boxes[key] = view_box(points, "front", moving, margin=0.35, aspect=aspect)
     return boxes
 
 
@@ -275,8 +278,9 @@ def shape_sheet(path, shape, rest, triangles, versions, boxes, truth=None, other
                 ax.set_axis_off()
                 continue
             label, e, view = panels[c]
+            short = _fit(label.split(" (")[0], 24)
             m = render(ax, rest + truth[1], triangles, view, values=e, vmax=vmax,
-                       title=_fit(f"|{label} - truth| {view}, RMS {np.sqrt(np.mean(e ** 2)):.2f} mm"))
+                       title=f"|{short} - truth|, {view}\nRMS {np.sqrt(np.mean(e ** 2)):.2f} mm")
             if c == len(panels) - 1:
                 _legend(fig, m, ax, "error mm")
     fig.suptitle(shape, fontsize=10, color="#dde1e6")
