@@ -294,7 +294,13 @@ def overview_sheet(path, title, rest, triangles, shapes, cols=8, view="front", d
     cols = max(1, min(cols, len(shapes)))
     rows = max(1, math.ceil(len(shapes) / cols))
     fig, axes = _figure(rows, cols, cell=(1.5, 1.7), dpi=dpi)
-    box = box or view_box(rest, view)
+    if box is None:        # around what moves (> 10% of a shape's peak), not the whole head
+        moving = np.zeros(len(rest), dtype=bool)
+        for _, off in shapes:
+            length = np.linalg.norm(off, axis=1)
+            if length.max() > 0:
+                moving |= length > 0.1 * length.max()
+        box = view_box(rest, view, moving, margin=0.08, aspect=1.15)
     for ax, (name, off) in zip(axes.ravel(), shapes):
         render(ax, rest + off, triangles, view, box=box, title=_fit(name, 24))
     for ax in axes.ravel()[len(shapes):]:

@@ -668,7 +668,7 @@
   window.review = api;
 
   // #shape=jawOpen&w=1 | #weights=jawOpen:1,eyeBlinkLeft:0.5 & view= & heat=1 & ref= & max= &
-  // panes=a,b & layout=toggle & pane=k & select= & yaw= & pitch= & zoom= & canvas=WxH &
+  // panes=a,b & layout=toggle & pane=k & select= & yaw= & pitch= & zoom= & panx= & pany= (radii) & canvas=WxH &
   // probe=i,j,... (screen positions of these points in data-review-layout)
   function applyHash() {
     var h = location.hash.replace(/^#/, '');
@@ -694,6 +694,8 @@
     if (q.yaw !== undefined) state.yaw = parseFloat(q.yaw) * Math.PI / 180;
     if (q.pitch !== undefined) state.pitch = parseFloat(q.pitch) * Math.PI / 180;
     if (q.zoom !== undefined) state.zoom = parseFloat(q.zoom) || 1;
+    if (q.panx !== undefined) state.panX = parseFloat(q.panx) || 0;
+    if (q.pany !== undefined) state.panY = parseFloat(q.pany) || 0;
     if (q.panes) api.setPanes(q.panes.split(','));
     if (q.layout || q.pane) api.setLayout(q.layout || 'toggle', q.pane);
     if (q.max !== undefined) api.setHeatMax(parseFloat(q.max));
