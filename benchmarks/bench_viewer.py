@@ -6,10 +6,13 @@
 
     usdfacekey generate ict_source.usdc ict_stylized_train.usdc -o ict_keys.usda
     usdfacekey generate ict_source.usdc ict_stylized_train.usdc -o ict_plain.usda --method transfer
-    usdfacekey view ict_keys.usda --compare ict_plain.usda --compare ict_stylized.usdc \\
+    usdfacekey generate ict_source.usdc ict_stylized_train.usdc -o ict_one.usda --region-primvar none
+    usdfacekey view ict_keys.usda --compare ict_plain.usda --compare ict_one.usda \\
         [--truth ict_stylized.usdc] -o review.html
 
-(9409 points, 53 shapes, two compare layers, the source from the provenance), then opens
+(9409 points, 53 shapes, two compare layers: plain transfer and the mapped method with
+the whole face as one region, so that no generated shape is shared between the layers;
+the source from the provenance), then opens
 the page N times in headless Chromium (SwiftShader WebGL2) and reads the page's own
 ``data-review-ready-ms`` (milliseconds from navigation start to the first frame drawn
 and the page interactive). Prints a table, then ONE JSON line.
@@ -48,9 +51,9 @@ def ready_ms(page, fragment, runs):
 
 def run(folder, runs):
     folder = Path(folder)
-    keys, plain = folder / "ict_keys.usda", folder / "ict_plain.usda"
+    keys, plain, one = folder / "ict_keys.usda", folder / "ict_plain.usda", folder / "ict_one.usda"
     src, train, truth = DATA / "ict_source.usdc", DATA / "ict_stylized_train.usdc", DATA / "ict_stylized.usdc"
-    for out, extra in ((keys, []), (plain, ["--method", "transfer"])):
+    for out, extra in ((keys, []), (plain, ["--method", "transfer"]), (one, ["--region-primvar", "none"])):
         if not out.exists():
             assert cli(["generate", str(src), str(train), "-o", str(out), *extra]) == 0
     rows = []
@@ -58,7 +61,7 @@ def run(folder, runs):
                         ("2 compare layers + truth + source", ["--truth", str(truth)])):
         page = folder / f"review{len(rows)}.html"
         t = time.perf_counter()
-        assert cli(["view", str(keys), "--compare", str(plain), "--compare", str(truth),
+        assert cli(["view", str(keys), "--compare", str(plain), "--compare", str(one),
                     "-o", str(page), *extra]) == 0
         build = time.perf_counter() - t
         times = ready_ms(page, "shape=jawOpen&w=1", runs)
