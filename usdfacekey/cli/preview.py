@@ -44,9 +44,14 @@ def run(args) -> int:
     from ..usdio.review import review_data
     shapes = [s.strip() for s in args.shapes.split(",") if s.strip()] if args.shapes else None
     diag = Diagnostics(echo=_progress)
+    # every shape is read: the close-ups are framed by what the mouth and eye shapes move
     data = review_data(args.layer, args.compare, truth=args.truth, source=args.source,
-                       mesh=args.mesh, anchor=folder, diagnostics=diag, progress=_progress,
-                       shapes=shapes)
+                       mesh=args.mesh, anchor=folder, diagnostics=diag, progress=_progress)
+    known = {s.name for s in data.panes[0].shapes}
+    missing = [n for n in shapes or () if n not in known]
+    if missing:
+        raise UsdFaceKeyError(f"no such shapes in the layer: {', '.join(missing)}", args.layer,
+                              code="usage")
     os.makedirs(folder, exist_ok=True)
     written = shaded.write_review_pictures(folder, data, shapes, progress=_progress,
                                              overview=not args.no_overview)

@@ -111,32 +111,41 @@ def view_box(points, view="front", mask=None, margin=0.06, aspect=None):
 def focus_boxes(points, shapes, aspect=0.75, share=0.5):
     """Front-view close-up boxes ``{"mouth": box, "eye": box}`` from the shapes that move them.
 
-    ``shapes``: ``{name: (n, 3) offsets}``. The mouth box surrounds the points
-    that the ``mouth*`` shapes (else the ``jaw*`` ones) move by more than
-    ``share`` of their peak; the eye box those that ``eyeBlink*`` (else any
-    ``eye*``) shapes move on the character's left (+x) side. A missing group
-    falls back to the lower / upper half of the face.
+    ``shapes``: ``{name: (n, 3) offsets}``. For the mouth, each ``mouth*`` shape
+    (else each ``jaw*`` one) gives the box of the points it moves by more than
+    ``share`` of its peak; the close-up is the median of those boxes (robust to
+    a shape that moves half the face), padded. For the eye the same with the
+    ``eyeBlink*`` (else ``eye*``) shapes, on the character's left (+x) side. A
+    missing group falls back to the lower / upper half of the face.
     """
     points = np.asarray(points)
+    rot = rotation("front")
+    flat = (points @ rot.T)[:, :2]
+    left = points[:, 0] > np.median(points[:, 0])
     boxes = {}
     for key, choices in (("mouth", ("mouth", "jaw")), ("eye", ("eyeblink", "eye"))):
-        moving = np.zeros(len(points), dtype=bool)
+        found = []
         for prefix in choices:
             for name, off in shapes.items():
                 if not name.lower().startswith(prefix):
                     continue
                 length = np.linalg.norm(off, axis=1)
-                if length.max() > 0:
-                    moving |= length > share * length.max()
-            if key == "eye":
-                moving &= points[:, 0] > np.median(points[:, 0])
-            if moving.sum() >= 3:
+                moving = length > share * length.max() if length.max() > 0 else length > 0
+                if key == "eye":
+                    moving &= left
+                if moving.sum() >= 3:
+                    p = flat[moving]
+                    found.append([*p.min(axis=0), *p.max(axis=0)])
+            if found:
                 break
-        if moving.sum() < 3:
-            y = points[:, 1]
-            mid = np.median(y)
-            moving = y < mid if key == "mouth" else y > mid
-        boxes[key] = view_box(points, "front", moving, margin=0.35, aspect=aspect)
+        if found:
+            lo_x, lo_y, hi_x, hi_y = np.median(np.array(found), axis=0)
+            mask = ((flat[:, 0] >= lo_x) & (flat[:, 0] <= hi_x) & (flat[:, 1] >= lo_y)
+                    & (flat[:, 1] <= hi_y))
+        else:
+            mid = np.median(points[:, 1])
+            mask = points[:, 1] < mid if key == "mouth" else points[:, 1] > mid
+        boxes[key] = view_box(points, "front", mask, margin=0.3, aspect=aspect)
     return boxes
 
 
