@@ -39,7 +39,7 @@ DATA = (HERE.parent / ".." / "shared" / "data").resolve()
 
 
 def ready_ms(page, fragment, runs):
-    from chromium import html_attributes, dump_dom
+    from chromium import dump_dom, html_attributes
     times = []
     for _ in range(runs):
         attrs = html_attributes(dump_dom(page, fragment))

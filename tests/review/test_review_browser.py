@@ -13,9 +13,9 @@ import re
 
 import numpy as np
 import pytest
-
-from chromium import (crop, dump_dom, html_attributes, legend_match, page_state, screenshot)
+from chromium import crop, dump_dom, html_attributes, legend_match, page_state, screenshot
 from usd_helpers import copy_samples
+
 from usdfacekey.cli import main
 from usdfacekey.review.viewer import HEAT_COLORS
 from usdfacekey.usdio.read import read_character

@@ -8,8 +8,8 @@ import re
 
 import numpy as np
 import pytest
-
 from usd_helpers import copy_samples, sha
+
 from usdfacekey.cli import main
 from usdfacekey.review.viewer import GROUPS, build_manifest, quantise, shape_group
 from usdfacekey.usdio.read import read_character

@@ -56,11 +56,12 @@ def check_review_animation_path(path, inputs):
 
 def write_review_animation(layer_path, path, frames_per_shape=None, mesh=None, inputs=()):
     """Author the review animation layer over ``layer_path`` at ``path``; returns its table."""
+    from pxr import Usd
+
     from ..errors import UsdFaceKeyError
     from ..usdio.animation import FRAMES_PER_SHAPE, review_animation_layer
     from ..usdio.safety import guard_output
     from ..usdio.write import save_layer
-    from pxr import Usd
     if os.path.realpath(os.path.abspath(path)) == os.path.realpath(os.path.abspath(layer_path)):
         raise UsdFaceKeyError("the review animation must go to its own file, not the layer it "
                               "animates", file=path, code="output")

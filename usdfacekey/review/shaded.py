@@ -364,7 +364,7 @@ def write_review_pictures(folder, data, shapes=None, progress=None, overview=Tru
     say(f"drawing {len(names)} shape sheets")
     truth = next((p for p in data.panes if p.kind == "truth" and p.mesh == layer.mesh), None)
     for name in names:
-        versions = [(p.label if p.kind != "layer" else f"{p.label}", 
+        versions = [(p.label,
                      by_pane[p.key][name].offsets if name in by_pane[p.key] else None)
                     for p in data.panes if p.kind in ("layer", "compare") and p.mesh == layer.mesh]
         t = None
