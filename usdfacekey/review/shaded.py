@@ -130,9 +130,11 @@ def focus_boxes(points, shapes, aspect=0.75, share=0.5):
                 if not name.lower().startswith(prefix):
                     continue
                 length = np.linalg.norm(off, axis=1)
+                if key == "eye":       # shapes of the left eye only, e.g. eyeBlinkLeft, not ...Right
+                    if not left.any() or length[left].max() < 0.5 * length.max():
+                        continue
+                    length = np.where(left, length, 0.0)
                 moving = length > share * length.max() if length.max() > 0 else length > 0
-                if key == "eye":
-                    moving &= left
                 if moving.sum() >= 3:
                     p = flat[moving]
                     found.append([*p.min(axis=0), *p.max(axis=0)])
