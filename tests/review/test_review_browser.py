@@ -16,7 +16,7 @@ import pytest
 from chromium import crop, dump_dom, html_attributes, legend_match, page_state, screenshot
 from usd_helpers import copy_samples
 
-from usdfacekey.cli import main
+from usdfacekey.cli.main import main
 from usdfacekey.review.viewer import HEAT_COLORS
 from usdfacekey.usdio.read import read_character
 

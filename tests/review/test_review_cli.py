@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from usd_helpers import copy_samples, sha
 
-from usdfacekey.cli import main
+from usdfacekey.cli.main import main
 from usdfacekey.review.viewer import GROUPS, build_manifest, quantise, shape_group
 from usdfacekey.usdio.read import read_character
 from usdfacekey.usdio.review import review_data
