@@ -413,6 +413,8 @@
     rects.forEach(function (r) {
       var p = r.pane, lab = el('div', 'label');
       lab.style.left = (r.x + 4) + 'px';
+      lab.style.maxWidth = Math.max(40, r.w - 20) + 'px';
+      lab.title = p.label + ' (' + p.kind + ')';
       lab.appendChild(document.createTextNode(p.label + ' '));
       var sub = p.kind;
       var missing = active.filter(function (n) { return !(n in p.shapes); });
