@@ -165,3 +165,12 @@ def test_js_api_drives_the_page(page, tmp_path):
     assert abs(state["yaw"] + np.pi / 2) < 1e-9 and state["selected"] == "jawOpen"
     assert state["errors"] == []
     assert html_attributes(dom)["data-review-errors"] == "0"
+
+
+def test_a_bad_url_hash_is_reported_and_the_page_still_works(page):
+    _, out, _ = page
+    dom = dump_dom(out, "shape=noSuchShape&w=1&view=side")
+    attrs = html_attributes(dom)
+    assert attrs["data-review-ready"] == "1"
+    assert attrs["data-review-errors"] == "1"
+    assert re.search(r'<div id="review-errors">[^<]*no shape noSuchShape', dom)

@@ -777,7 +777,7 @@
     }
     setupGL();
     bindEvents();
-    applyHash();
+    safe(applyHash);         // a bad URL hash (e.g. an unknown shape) is reported; the page still works
     syncRows();
     drawFacts();
     render();
