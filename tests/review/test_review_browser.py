@@ -174,3 +174,32 @@ def test_a_bad_url_hash_is_reported_and_the_page_still_works(page):
     assert attrs["data-review-ready"] == "1"
     assert attrs["data-review-errors"] == "1"
     assert re.search(r'<div id="review-errors">[^<]*no shape noSuchShape', dom)
+
+
+def test_inbetweens_follow_usdskel_in_the_page(page, tmp_path):
+    """mouthPucker has an inbetween 'half' at 0.5: weight 0.5 gives it, 0.75 is midway to the full
+    shape, 0.25 midway from the neutral (points as the page deforms them, vs the layer's USD)."""
+    import json
+    _, out, char = page
+    weights = (0.25, 0.5, 0.75, 1.0)
+    calls = ";".join(f"review.setWeights({{mouthPucker: {w}}}); r.push(review.points('layer'))"
+                     for w in weights)
+    script = (f"<script>var r = []; {calls}; document.body.setAttribute('data-points', "
+              f"JSON.stringify(r));</script></body>")
+    copy = tmp_path / "inbetween.html"
+    copy.write_text(out.read_text(encoding="utf-8").replace("</body>", script), encoding="utf-8")
+    dom = dump_dom(copy)
+    import html as html_mod
+    got = json.loads(html_mod.unescape(re.search(r'data-points="([^"]*)"', dom).group(1)))
+    mm = 1000 * char.meters_per_unit
+    shape = char.shape("mouthPucker")
+    (ib,) = shape.inbetweens
+    assert ib.weight == 0.5
+    rest, half, full = char.points * mm, ib.offsets * mm, shape.offsets * mm
+    expected = {0.25: rest + 0.5 * half, 0.5: rest + half, 0.75: rest + 0.5 * (half + full),
+                1.0: rest + full}
+    tol = 1e-3 * max(np.abs(full).max(), 1.0)
+    for w, pts in zip(weights, got):
+        assert np.abs(np.asarray(pts).reshape(-1, 3) - expected[w]).max() < tol, w
+    # the inbetween is not the straight line: 0.5 differs from half the full shape
+    assert np.abs(half - 0.5 * full).max() > 100 * tol

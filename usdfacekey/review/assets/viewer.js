@@ -656,6 +656,11 @@
       changed();
     },
     project: project,
+    // deformed points of a pane (mm, the page's frame) at the current weights
+    points: function (paneKey) {
+      if (!paneByKey[paneKey]) throw new Error('no pane ' + paneKey);
+      return Array.from(deformed(paneByKey[paneKey]));
+    },
     render: function () { render(); },
     panes: function () { return panes.map(function (p) { return { key: p.key, label: p.label, kind: p.kind }; }); },
     shapes: function () { return manifest.shapes.map(function (s) { return s.name; }); },
