@@ -9,7 +9,9 @@ back-facing triangles (normal z <= 0 after the deformation) are culled and the
 rest are painted far to near (painter's algorithm on the centroid depth), so
 the back of the head and the mouth interior behind the lips do not show.
 Shading is Lambertian from a light at the upper left front; colours are a
-value per vertex (displacement or error, mm) averaged per triangle.
+value per vertex (displacement or error, mm) averaged per triangle. Here it
+draws the regions picture; the per-shape sheets of ``evaluate --preview`` are
+:func:`usdfacekey.review.shaded.evaluation_sheet` (deformed, shaded, several views).
 """
 
 from __future__ import annotations
@@ -94,44 +96,6 @@ def draw_mesh(ax, points, triangles, values=None, cmap="viridis", vmin=0.0, vmax
     if title:
         ax.set_title(title, fontsize=8)
     return mappable
-
-
-def contact_sheet(path, rest_points, triangles, panels, box=None, suptitle=None, dpi=80):
-    """A 2 x 3 sheet; ``panels`` = list of (title, offsets or None, values or None, kind).
-
-    ``kind``: "shape" (deformed, coloured by displacement mm), "error" (neutral
-    geometry, coloured by error mm) or "neutral". Shapes share one colour scale,
-    errors another.
-    """
-    import matplotlib.pyplot as plt
-    rest_points = np.asarray(rest_points, dtype=np.float64)
-    aspect = (box[3] - box[2]) / (box[1] - box[0]) if box else 1.2
-    fig, axes = plt.subplots(2, 3, figsize=(8.4, 2 * 2.6 * aspect + 0.5), dpi=dpi)
-    shape_max = max([np.max(v) for _, _, v, k in panels if k == "shape" and v is not None] + [1e-9])
-    error_max = max([np.percentile(v, 99.5) for _, _, v, k in panels if k == "error" and v is not None]
-                    + [1e-9])
-    bars = {}
-    for ax, (title, offsets, values, kind) in zip(axes.ravel(), panels):
-        pts = rest_points if offsets is None or kind == "error" else rest_points + offsets
-        if kind == "neutral":
-            draw_mesh(ax, pts, triangles, box=box, title=title)
-        elif kind == "shape":
-            bars["shape"] = (draw_mesh(ax, pts, triangles, values, "viridis", 0, shape_max, box, title), ax)
-        else:
-            bars["error"] = (draw_mesh(ax, pts, triangles, values, "YlOrRd", 0, error_max, box, title), ax)
-    for ax in axes.ravel()[len(panels):]:
-        ax.set_axis_off()
-    for kind, (mappable, ax) in bars.items():
-        if mappable is not None:
-            cb = fig.colorbar(mappable, ax=ax, fraction=0.046, pad=0.02)
-            cb.ax.tick_params(labelsize=6)
-            cb.set_label("mm" if kind == "shape" else "error mm", fontsize=6)
-    if suptitle:
-        fig.suptitle(suptitle, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
 
 
 def error_per_shape_plot(path, report, dpi=90):
