@@ -40,6 +40,7 @@ from ..regions import DEFAULT_SEGMENTER
 from ..usdio.read import Character
 from .prepare import PreparedPair, fade_generated, read_pair, relate_pair
 from .regions import segment_pair
+from .secondary import evaluate_secondary, format_secondary
 
 CURVE_COUNTS = (0, 2, 4, 8, 16)
 
@@ -268,7 +269,24 @@ def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS
     report["timings"]["evaluate"] = round(time.perf_counter() - t0, 3)
     if auto_regions:
         report["regions"]["used_by_methods"] = "automatic"
+    if pair.truth.secondary:   # >>> whole character (issue 14): teeth, tongue, eyes scored too
+        report["secondary"] = score_secondary(pair, report, predictions)
     return report, pair, predictions
+
+
+def score_secondary(pair: Pair, report, predictions) -> dict:
+    """``jobs.secondary.evaluate_secondary`` on the default method's face, plus the guard's effect on the face."""
+    held = report["held_out"]
+    offsets = np.asarray(predictions["mapped"])
+    face = {n: offsets[pair.names.index(n)] for n in held}
+    block = evaluate_secondary(pair.prepared, report["training"], held, face)
+    guarded = block.pop("guarded_face")
+    true = pair.truth_offsets(held)
+    mpu = pair.truth.meters_per_unit
+    unguarded = ev.evaluate(np.stack([face[n] for n in held]), true, held, mpu).mean["rms"]
+    after = ev.evaluate(np.stack([guarded[n] for n in held]), true, held, mpu).mean["rms"]
+    block["face_rms_mm"] = {"mapped": unguarded, "mapped_with_collision_guard": after}
+    return block
 
 
 def format_table(report) -> str:
@@ -303,4 +321,9 @@ def format_table(report) -> str:
                 return float(np.mean(vals)) if vals else float("nan")
             lines.append(f"{r:22s} {mean(report['zero']['regions']):7.3f} "
                          + " ".join(f"{mean(methods[v]['regions']):16.3f}" for v in names))
+    if "secondary" in report:
+        lines.append(format_secondary(report["secondary"]))
+        f = report["secondary"]["face_rms_mm"]
+        lines.append(f"  face RMS with the collision guard: {f['mapped_with_collision_guard']:.3f} mm "
+                     f"(without: {f['mapped']:.3f})")
     return "\n".join(lines)

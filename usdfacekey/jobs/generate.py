@@ -26,6 +26,7 @@ from ..usdio.weights import load_weights
 from ..usdio.write import GeneratedShape, author_layer, check_output_path, relative_asset_path, save_layer
 from .cache import correspondence_cache_path
 from .prepare import PreparedPair, read_pair, relate_pair
+from .secondary import generate_secondary
 
 #: Joins a shape name and an inbetween name into the engine's expression name.
 INBETWEEN_SEPARATOR = "@"
@@ -264,7 +265,7 @@ def summary_of(pair: PreparedPair, generated, training, method, guards, timings,
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
         diagnostics=None, progress=None, engine=None, cache=True,
-        fade_uncovered=True) -> GenerateResult:
+        fade_uncovered=True, roles=None) -> GenerateResult:
     """Read, generate, author; return the unsaved layer and a summary.
 
     Parameters
@@ -293,6 +294,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     fade_uncovered : bool
         Different topology: scale generated offsets by the correspondence's
         ``vertex_fade`` so target parts the source lacks stay at rest.
+    roles : dict, optional
+        ``{mesh path or name: role}`` for secondary meshes (``--role``, see usdio.character).
     """
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
@@ -302,7 +305,7 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     t0 = time.perf_counter()
     _refuse_output_over_inputs(output_path, (source, target))
     src, tgt = read_pair(source, target, source_mesh=source_mesh, target_mesh=target_mesh,
-                         region_primvar=region_primvar, diagnostics=diag, progress=say)
+                         region_primvar=region_primvar, diagnostics=diag, progress=say, roles=roles)
     timings["read"] = time.perf_counter() - t0
     training, wanted = plan_shapes(src, tgt, shapes, method, diag)
     weights_file = None
@@ -321,14 +324,26 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         exprs = collect_expressions(pair, training, wanted)
         generated, guards = generate_batches(pair, exprs, wanted, weights, method, engine, say, fade_uncovered)
     timings["generate"] = time.perf_counter() - t2
+    # >>> whole character (issue 14): teeth, tongue, gums, eyes after the face
+    secondary = None
+    if tgt.secondary:
+        t_sec = time.perf_counter()
+        secondary = generate_secondary(pair, generated, shapes, method, say)
+        timings["secondary"] = time.perf_counter() - t_sec
+    # <<< whole character
 
     t3 = time.perf_counter()
     provenance = provenance_of(pair, generated, training, method, weights, weights_file, output_path,
                                fade_uncovered)
     fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") else "usda"
-    layer = author_layer(tgt, generated, output_path, provenance, fmt)
+    if secondary is not None:   # issue 14
+        provenance["secondary"] = {p.mesh.path: [g.name for g in p.shapes] for p in secondary.parts if p.shapes}
+    layer = author_layer(tgt, generated, output_path, provenance, fmt,
+                         secondary=secondary.by_mesh if secondary is not None else ())
     timings["author"] = time.perf_counter() - t3
     summary = summary_of(pair, generated, training, method, guards, timings, diag, output_path)
+    if secondary is not None:   # issue 14
+        summary["secondary"] = secondary.summary()
     return GenerateResult(layer, summary, list(diag.warnings), src, tgt)
 
 

@@ -162,20 +162,22 @@ def correspond(source: Character, target: Character, markers: MarkerPairs | None
 
 def read_pair(source, target, *, source_mesh=None, target_mesh=None, region_primvar=None,
               diagnostics: Diagnostics | None = None, progress=None, target_role="target",
-              read_target_regions=True, load_payloads=True):
+              read_target_regions=True, load_payloads=True, roles=None):
     """``(source, target)`` Characters read from paths or stages (the source's regions are not read).
 
-    ``target_role`` names the target in messages ("target", or "truth" for evaluate).
+    ``target_role`` names the target in messages ("target", or "truth" for evaluate); ``roles``
+    ``{mesh path or name: role}`` classifies secondary meshes of either (``--role``).
     """
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
     say("reading source")
     src = read_character(source, mesh_path=source_mesh, diagnostics=diag, role="source", read_regions=False,
-                         load_payloads=load_payloads)
+                         load_payloads=load_payloads, roles=roles)
     say(f"  {src.mesh_path}: {src.point_count} points, {src.face_count} faces, {len(src.shapes)} shapes")
     say(f"reading {target_role}")
     tgt = read_character(target, mesh_path=target_mesh, region_primvar=region_primvar, diagnostics=diag,
-                         role=target_role, read_regions=read_target_regions, load_payloads=load_payloads)
+                         role=target_role, read_regions=read_target_regions, load_payloads=load_payloads,
+                         roles=roles)
     say(f"  {tgt.mesh_path}: {tgt.point_count} points, {tgt.face_count} faces, "
         f"{len(tgt.shapes)} shapes, {len(tgt.region_names)} regions")
     return src, tgt

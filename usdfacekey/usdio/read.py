@@ -22,6 +22,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from ..engine.mesh import MeshError, TriangleMesh
 from ..errors import Diagnostics, UsdFaceKeyError
+from .character import read_secondary
 from .markers import MarkerPairs, read_marker_attributes
 from .stage import attribute_value, choose_mesh, open_stage, summarise
 
@@ -115,6 +116,8 @@ class Character:
     #: Landmark pairs authored on the mesh (FaceKeySettingsAPI), or None:
     #: ``MarkerPairs(source_indices, target_indices, names)``.
     markers: "MarkerPairs | None" = None
+    #: The character's other bound meshes (teeth, eyes, ...): ``usdio.character.SecondaryMesh``.
+    secondary: list = field(default_factory=list)
 
     @property
     def point_count(self) -> int:
@@ -350,7 +353,7 @@ def _find_animation(mesh_prim):
 
 
 def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnostics=None,
-                   role="input", read_regions=True, load_payloads=True) -> Character:
+                   role="input", read_regions=True, load_payloads=True, roles=None) -> Character:
     """Read the face character of a USD file or stage.
 
     Parameters
@@ -369,6 +372,8 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
         False: skip the region data (one region, no warning), e.g. for a source.
     load_payloads : bool
         False opens a path with ``Usd.Stage.LoadNone`` (a stage is used as given).
+    roles : dict, optional
+        ``{mesh path or name: role}`` for the secondary meshes (``--role``; see usdio.character).
 
     Raises
     ------
@@ -428,4 +433,5 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
                      face_regions=np.asarray(regions, dtype=np.int64), region_source=source,
                      animation_path=_find_animation(prim),
                      content_hash=file_sha256(file) if file and os.path.isfile(file) else None,
-                     markers=read_marker_attributes(prim, file, path))
+                     markers=read_marker_attributes(prim, file, path),
+                     secondary=read_secondary(stage, file, path, roles, diag, _read_shapes))

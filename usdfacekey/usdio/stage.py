@@ -197,6 +197,44 @@ def choose_mesh(stage, file, mesh_path=None):
         raise UsdFaceKeyError("no Mesh with SkelBindingAPI found; the face mesh must be bound with "
                               "UsdSkel.BindingAPI" + hint, file, code="mesh.none")
     if len(candidates) > 1:
-        raise UsdFaceKeyError(f"several face meshes ({summarise(candidates)}); choose one with "
-                              f"--mesh PRIMPATH", file, code="mesh.several", details={"candidates": candidates})
+        chosen = _whole_character_face(stage, candidates)
+        if chosen is None:
+            raise UsdFaceKeyError(f"several face meshes ({summarise(candidates)}); choose one with "
+                                  f"--mesh PRIMPATH", file, code="mesh.several", details={"candidates": candidates})
+        return stage.GetPrimAtPath(chosen)
     return stage.GetPrimAtPath(candidates[0])
+
+
+#: Attributes naming what a mesh is (``face``, ``lowerTeeth``, ``eyeLeft``, ...): the project's
+#: own (FaceKeySettingsAPI) first, then the ``facial:role`` convention of the shared data.
+ROLE_ATTRIBUTES = ("facekey:role", "facial:role")
+
+
+def authored_role(prim):
+    """``(role, attribute name)`` authored on a prim, or ``(None, None)``."""
+    for name in ROLE_ATTRIBUTES:
+        attr = prim.GetAttribute(name)
+        if attr and attr.HasAuthoredValue():
+            value = attr.Get()
+            if value:
+                return str(value), name
+    return None, None
+
+
+def _whole_character_face(stage, candidates):
+    """The face among several bound meshes of a whole character (teeth, eyes, ... beside it): the
+    only one whose role is ``face``, else the one with strictly the most blend shapes among those
+    not given another role; None when that is still ambiguous."""
+    prims = {c: stage.GetPrimAtPath(c) for c in candidates}
+    roles = {c: authored_role(p)[0] for c, p in prims.items()}
+    faces = [c for c in candidates if roles[c] == "face"]
+    if len(faces) == 1:
+        return faces[0]
+    pool = faces or [c for c in candidates if roles[c] is None]
+    if not pool:
+        return None
+    count = {c: len(UsdSkel.BindingAPI(prims[c]).GetBlendShapesAttr().Get() or []) for c in pool}
+    ranked = sorted(pool, key=lambda c: -count[c])
+    if len(ranked) > 1 and count[ranked[0]] == count[ranked[1]]:
+        return None
+    return ranked[0]

@@ -126,7 +126,7 @@ def _attr(prim_spec, name, type_name, value, variability=Sdf.VariabilityUniform,
     return spec
 
 
-def author_layer(target, shapes, output_path=None, provenance=None, file_format="usda"):
+def author_layer(target, shapes, output_path=None, provenance=None, file_format="usda", secondary=()):
     """Build the output layer (in memory, not saved).
 
     Parameters
@@ -142,6 +142,9 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
     provenance : dict, optional
         Extra entries for ``customLayerData["usdfacekey"]`` (JSON-like values).
     file_format : "usda" or "usdc"
+    secondary : list of (usdio.character.SecondaryMesh, list of GeneratedShape)
+        Shapes for the character's other meshes (teeth, eyes, ...), authored the same way
+        under each mesh; the SkelAnimation's list gets the face's new names, then theirs.
 
     Returns
     -------
@@ -167,28 +170,49 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
         raise UsdFaceKeyError(f"refusing to re-author artist shapes already on the target: "
                               f"{', '.join(clash)}", target.file, target.mesh_path, code="output")
 
-    mesh_path = Sdf.Path(target.mesh_path)
+    _author_mesh_shapes(layer, stage, target, target.mesh_path, target.points, target.shapes, shapes)
+    new_names = [s.name for s in shapes]
+    for part, part_shapes in secondary or ():
+        clash = [s.name for s in part_shapes if s.name in set(part.shape_names)]
+        if clash:
+            raise UsdFaceKeyError(f"refusing to re-author artist shapes already on {part.path}: "
+                                  f"{', '.join(clash)}", target.file, part.path, code="output")
+        _author_mesh_shapes(layer, stage, target, part.path, part.points, part.shapes, part_shapes)
+        new_names += [s.name for s in part_shapes if s.name not in new_names]
+
+    if target.animation_path:
+        _author_animation(stage, layer, Sdf.Path(target.animation_path), new_names)
+
+    data = dict(layer.customLayerData)
+    data[PROVENANCE_KEY] = vt_dict(provenance or {})
+    layer.customLayerData = data
+    return layer
+
+
+def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, shapes):
+    """BlendShape children for ``shapes`` under one mesh, and its full name and target lists."""
+    mesh_path = Sdf.Path(mesh_path_str)
     mesh_prim = stage.GetPrimAtPath(mesh_path)
     mesh_spec = over_chain(layer, mesh_path)
-    diagonal = bounding_box_diagonal(target.points)
+    diagonal = bounding_box_diagonal(points)
     threshold = SPARSE_OFFSET_THRESHOLD * diagonal
 
     children = {c.GetName() for c in mesh_prim.GetAllChildren()}
-    names = list(target.shape_names)
-    targets = [Sdf.Path(s.prim_path) for s in target.shapes]
+    names = [s.name for s in existing]
+    targets = [Sdf.Path(s.prim_path) for s in existing]
     for shape in shapes:
         child = _unique_child_name(children, shape.name)
         children.add(child)
         bs = Sdf.PrimSpec(mesh_spec, child, Sdf.SpecifierDef, "BlendShape")
         bs.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[GENERATED_API]))
         offsets = np.asarray(shape.offsets, dtype=np.float64)
-        if offsets.shape != target.points.shape or not np.all(np.isfinite(offsets)):
+        if offsets.shape != points.shape or not np.all(np.isfinite(offsets)):
             raise UsdFaceKeyError(f"generated shape '{shape.name}' has bad offsets "
                                   f"(shape {offsets.shape}, finite={np.all(np.isfinite(offsets))})",
                                   target.file, str(bs.path), code="output")
         inbetweens = [(n, float(w), np.asarray(o, dtype=np.float64)) for n, w, o in shape.inbetweens]
         for ib_name, weight, ib_off in inbetweens:
-            if ib_off.shape != target.points.shape or not np.all(np.isfinite(ib_off)) \
+            if ib_off.shape != points.shape or not np.all(np.isfinite(ib_off)) \
                     or not np.isfinite(weight):
                 raise UsdFaceKeyError(f"generated shape '{shape.name}' has a bad inbetween "
                                       f"'{ib_name}' (non-finite or wrongly sized); refusing to "
@@ -214,15 +238,6 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
     _attr(mesh_spec, "skel:blendShapes", Sdf.ValueTypeNames.TokenArray, Vt.TokenArray(names))
     rel = Sdf.RelationshipSpec(mesh_spec, "skel:blendShapeTargets", False, Sdf.VariabilityUniform)
     rel.targetPathList.explicitItems = targets
-
-    if target.animation_path:
-        _author_animation(stage, layer, Sdf.Path(target.animation_path),
-                          [s.name for s in shapes])
-
-    data = dict(layer.customLayerData)
-    data[PROVENANCE_KEY] = vt_dict(provenance or {})
-    layer.customLayerData = data
-    return layer
 
 
 def _finite_weights(weights):

@@ -1,0 +1,431 @@
+"""Shapes for a whole character's secondary meshes: teeth, gums, tongue, eyeballs, lashes, brows.
+
+Called by the generate job after the face (:func:`generate_secondary`). For
+each secondary mesh of the target (``Character.secondary``) and each shape to
+generate, its motion comes from (first that applies):
+
+1. the source's mesh of the same role, when the source has one:
+   - same topology: its offsets, unchanged (scaled into the target's units);
+   - rigid parts: the source part's rigid motion (Kabsch fit), carried
+     through the source -> target similarity (``S M S^-1``); eyeballs turn
+     about their own fitted sphere's centre by the source eyeball's rotation;
+   - gums and tongue of another topology: each point takes the offset of the
+     nearest source point (similarity-aligned), a smooth motion;
+   - a shape the source part does not have leaves the part still (ICT's
+     ``eyeLook*`` do not turn its eyeballs, so neither do the target's);
+2. no such source mesh: the lower teeth, tongue and gums follow the lower jaw
+   (the source's lower teeth, else the rigid motion of the target face's
+   ``jaw`` region in the generated shape); upper teeth and eyeballs stay;
+3. lashes and brows take the offset of the nearest face point.
+
+Style: where the target has artist shapes on a secondary mesh (its training
+shapes there), they are kept as they are (never re-authored) and the ratio of
+the artist's rotation and slide to the carried ones is learned
+(``engine.rigid.style_gains``) and applied to the generated shapes' rigid
+motion (``engine.rigid.styled``).
+
+Collisions (``collision_counts``): new face vertices inside the teeth's surface
+in jawOpen, mouthClose, mouthPress*, mouthRoll*, and new lid vertices inside
+the eyeball spheres in every shape.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..engine import rigid
+from ..engine.alignment import Similarity
+from ..engine.collisions import (
+    BAND_MM,
+    DEPTH_MM,
+    new_sphere_collisions,
+    new_surface_collisions,
+    push_out_of_sphere,
+    push_out_of_surface,
+)
+from ..engine.mesh import bounding_box_diagonal
+from ..usdio.write import GeneratedShape
+
+#: A generated shape is authored on a secondary mesh when it moves one of its points by more
+#: than this many millimetres (the shared data's convention: smaller is noise).
+MIN_OFFSET_MM = 0.5
+#: Shapes in which the teeth must stay inside the lips (the issue's list; glob patterns).
+TEETH_COLLISION_SHAPES = ("jawOpen", "mouthClose", "mouthPress*", "mouthRoll*")
+#: Roles that follow the lower jaw when the source has no mesh of their role.
+JAW_FOLLOWERS = ("lowerTeeth", "tongue", "gums")
+#: Roles whose volume is checked against the face (their surface / a fitted sphere).
+TEETH_ROLES = ("upperTeeth", "lowerTeeth", "teeth")
+EYE_ROLES = ("eyeLeft", "eyeRight")
+
+
+@dataclass
+class PartResult:
+    """One target secondary mesh: ``mesh`` (SecondaryMesh), what was done (``how``), the generated
+    shapes, the learned style and the source mesh used."""
+
+    mesh: object
+    how: str
+    shapes: list = field(default_factory=list)
+    style: object = rigid.Style()
+    source_path: str | None = None
+
+
+@dataclass
+class SecondaryResult:
+    parts: list
+    collisions: dict
+
+    def summary(self) -> dict:
+        return {"meshes": [{"mesh": p.mesh.path, "role": p.mesh.role, "role_origin": p.mesh.role_origin,
+                            "handling": p.mesh.handling, "how": p.how, "source_mesh": p.source_path,
+                            "generated": [g.name for g in p.shapes],
+                            "training": [n for n in p.mesh.shape_names],
+                            "style_gains": {"rotation": round(float(p.style.rotation_gain), 4),
+                                            "translation": round(float(p.style.translation_gain), 4)}}
+                           for p in self.parts],
+                "collisions": self.collisions}
+
+    @property
+    def by_mesh(self) -> list:
+        """``[(SecondaryMesh, [GeneratedShape])]`` for ``author_layer``."""
+        return [(p.mesh, p.shapes) for p in self.parts if p.shapes]
+
+
+def similarity_of(pair) -> Similarity:
+    """Source -> target similarity: the correspondence's, or the unit scale for the same topology."""
+    return pair.corr.similarity if pair.corr is not None else Similarity(pair.scale, np.eye(3), np.zeros(3))
+
+
+def _by_role(meshes) -> dict:
+    out = {}
+    for m in meshes:
+        if m.role is not None and m.role not in out:
+            out[m.role] = m
+    return out
+
+
+def _same_topology(a, b) -> bool:
+    return a.point_count == b.point_count and np.array_equal(a.mesh.triangles, b.mesh.triangles)
+
+
+def jaw_anchor(char) -> np.ndarray:
+    """Face point indices of the ``jaw`` region (``(k,) int64``; empty when there is none)."""
+    if "jaw" not in char.region_names:
+        return np.zeros(0, dtype=np.int64)
+    faces = np.flatnonzero(char.face_regions == char.region_names.index("jaw"))
+    return np.unique(char.mesh.triangles[np.isin(char.mesh.triangle_face, faces)])
+
+
+class _Driver:
+    """Per-shape motion of one target part: ``offsets(name, face_offsets)`` -> ``(n, 3)`` or None (still),
+    and ``motion(name, face_offsets)`` -> RigidMotion or None (when the motion is not rigid)."""
+
+    def __init__(self, pair, part, source_parts, sim, anchor):
+        self.pair, self.part, self.sim, self.anchor = pair, part, sim, anchor
+        self.centre = part.points.mean(axis=0)
+        self.copy = False
+        self.source = source_parts.get(part.role)
+        self.kind = part.handling
+        if self.source is not None:
+            self.copy = _same_topology(self.source, part)
+            if self.kind == "eyeball":
+                self.src_centre, _ = rigid.fit_sphere(self.source.points)
+                self.centre, _ = rigid.fit_sphere(part.points)
+            elif self.kind == "smooth" and not self.copy:
+                aligned = sim.apply(self.source.points)
+                _, self.nearest = cKDTree(aligned).query(part.points)
+            self.how = ("copied from" if self.copy else {"rigid": "rigid motion of", "eyeball":
+                        "rotation about its centre as", "smooth": "nearest points of"}.get(self.kind, "")) \
+                + f" source {self.source.path}"
+        elif part.role in JAW_FOLLOWERS:
+            self.source = source_parts.get("lowerTeeth") or source_parts.get("teeth")
+            self.kind = "rigid"
+            self.how = (f"follows the lower jaw (source {self.source.path})" if self.source is not None
+                        else "follows the target face's jaw region" if len(anchor) >= 3 else "stays still (no jaw)")
+            if self.source is None and len(anchor) < 3:
+                self.kind = "still"
+        elif self.kind == "attached":
+            _, self.nearest = cKDTree(pair.target.points).query(part.points)
+            self.how = "takes the nearest face point's motion"
+        else:
+            self.kind = "still"
+            self.how = "stays still (the source has no mesh of this role)"
+
+    def source_motion(self, name):
+        """The source part's rigid motion for ``name`` carried into the target frame, or None."""
+        if name not in self.source.shape_names:
+            return None
+        pts = self.source.points
+        m = rigid.fit_rigid(pts, pts + self.source.shape(name).offsets)
+        s = self.sim
+        if self.kind == "eyeball":
+            r = s.rotation @ m.rotation @ s.rotation.T
+            moved = self.centre + s.scale * s.rotation @ (m.apply(self.src_centre) - self.src_centre)
+            return rigid.RigidMotion(r, moved - r @ self.centre)
+        return rigid.conjugate(m, s.scale, s.rotation, s.translation)
+
+    def motion(self, name, face_offsets):
+        """Rigid motion for ``name`` before style (None: still or not rigid)."""
+        if self.kind in ("rigid", "eyeball"):
+            if self.source is not None:
+                return self.source_motion(name)
+            if face_offsets is None:
+                return None
+            pts = self.pair.target.points[self.anchor]
+            return rigid.fit_rigid(pts, pts + face_offsets[self.anchor])
+        return None
+
+    def offsets(self, name, face_offsets, style):
+        pts = self.part.points
+        if self.kind == "attached":
+            return None if face_offsets is None else face_offsets[self.nearest]
+        if self.source is not None and self.copy and self.part.role == self.source.role:
+            if name not in self.source.shape_names:
+                return None
+            off = self.pair.to_target(self.source.shape(name).offsets)
+            if self.kind in ("rigid", "eyeball") and not style.neutral:
+                m = rigid.fit_rigid(pts, pts + off)
+                return rigid.styled(m, self.centre, style).offsets(pts)
+            return off
+        if self.kind == "smooth" and self.source is not None:
+            if name not in self.source.shape_names:
+                return None
+            return self.pair.to_target(self.source.shape(name).offsets)[self.nearest]
+        m = self.motion(name, face_offsets)
+        if m is None:
+            return None
+        return rigid.styled(m, self.centre, style).offsets(pts)
+
+
+def learn_gains(driver, face_training) -> rigid.Style:
+    """The part's style (rotation and slide gains) from its artist shapes named like source shapes."""
+    part = driver.part
+    if driver.kind not in ("rigid", "eyeball") and not (driver.kind == "smooth" and driver.copy):
+        return rigid.Style()
+    pairs = []
+    for shape in part.shapes:
+        carried = None
+        if driver.copy and driver.source is not None and shape.name in driver.source.shape_names:
+            off = driver.pair.to_target(driver.source.shape(shape.name).offsets)
+            carried = rigid.fit_rigid(part.points, part.points + off)
+        elif driver.kind in ("rigid", "eyeball"):
+            carried = driver.motion(shape.name, face_training.get(shape.name))
+        if carried is None:
+            continue
+        artist = rigid.fit_rigid(part.points, part.points + shape.offsets)
+        pairs.append((carried, artist))
+    length = bounding_box_diagonal(part.points)
+    style = rigid.style_gains(pairs, driver.centre, length)
+    # Same motion as the source (e.g. the same character): keep the source's offsets exactly.
+    return replace(style, rotation_gain=1.0 if abs(style.rotation_gain - 1.0) < 1e-6 else style.rotation_gain,
+                   translation_gain=1.0 if abs(style.translation_gain - 1.0) < 1e-6 else style.translation_gain)
+
+
+def secondary_names(pair, face_names, shapes=None) -> list:
+    """Shapes to give the secondary meshes: the face's generated ones, then shapes that only the
+    source's secondary meshes have and that no target mesh has (e.g. ``tongueOut``)."""
+    src, tgt = pair.source, pair.target
+    taken = set(tgt.shape_names) | {n for m in tgt.secondary for n in m.shape_names}
+    extra = []
+    for m in src.secondary:
+        for n in m.shape_names:
+            if n not in taken and n not in src.shape_names and n not in extra \
+                    and (shapes is None or n in shapes):
+                extra.append(n)
+    return list(face_names) + extra
+
+
+def generate_secondary(pair, generated, shapes=None, method="mapped", say=None, guard=True) -> SecondaryResult:
+    """Shapes for every classified secondary mesh of ``pair.target`` (see the module docstring).
+
+    ``generated``: the face's GeneratedShape list (their offsets drive jaw followers and lashes).
+    ``guard``: push generated face vertices that newly enter the teeth or eyeballs back out
+    (:func:`guard_collisions`; changes ``generated``' offsets)."""
+    say = say or (lambda msg: None)
+    tgt = pair.target
+    sim = similarity_of(pair)
+    source_parts = _by_role(pair.source.secondary)
+    face = {g.name: np.asarray(g.offsets) for g in generated}
+    face_training = {s.name: s.offsets for s in tgt.shapes}
+    names = secondary_names(pair, [g.name for g in generated], shapes)
+    anchor = jaw_anchor(tgt)
+    threshold = MIN_OFFSET_MM / (1000.0 * tgt.meters_per_unit)
+    parts = []
+    for part in tgt.secondary:
+        if part.role is None:
+            parts.append(PartResult(part, "left untouched (no role)"))
+            continue
+        driver = _Driver(pair, part, source_parts, sim, anchor)
+        style = learn_gains(driver, face_training)
+        result = PartResult(part, driver.how, style=style,
+                            source_path=driver.source.path if driver.source is not None else None)
+        have = set(part.shape_names)
+        for name in names:
+            if name in have:
+                continue
+            off = driver.offsets(name, face.get(name, face_training.get(name)), style) \
+                if driver.kind != "still" else None
+            if off is None or not np.all(np.isfinite(off)) or np.linalg.norm(off, axis=1).max() <= threshold:
+                continue
+            result.shapes.append(GeneratedShape(name, np.asarray(off, dtype=np.float64), [], method, {}))
+        say(f"  {part.path} ({part.role}): {driver.how}; {len(result.shapes)} shapes")
+        parts.append(result)
+    part_offsets = {p.mesh.path: {g.name: g.offsets for g in p.shapes} for p in parts}
+    checked = [g.name for g in generated] + [n for n in names if n not in face]
+    collisions = collision_counts(tgt, {**face_training, **face}, part_offsets, checked)
+    if guard:
+        pushed = guard_collisions(tgt, generated, part_offsets)
+        before = collisions
+        collisions = collision_counts(tgt, {**face_training, **{g.name: g.offsets for g in generated}},
+                                      part_offsets, checked)
+        collisions["before_guard"] = {"teeth_total": before["teeth_total"], "eyes_total": before["eyes_total"]}
+        collisions["guard_pushed_vertices"] = pushed
+    return SecondaryResult(parts, collisions)
+
+
+def guard_collisions(target, generated, part_offsets) -> dict:
+    """Push the generated face shapes' vertices that newly go into the teeth or an eyeball back out
+    (every generated shape; the artist's shapes are never touched). Changes ``generated`` in place;
+    returns ``{shape: pushed vertex count}`` for the shapes it changed."""
+    unit = 1.0 / (1000.0 * target.meters_per_unit)
+    parts = [m for m in target.secondary if m.role in TEETH_ROLES + EYE_ROLES]
+    spheres = {m.path: rigid.fit_sphere(m.points) for m in parts if m.role in EYE_ROLES}
+    changed = {}
+    for g in generated:
+        moved = target.points + g.offsets
+        pushed = np.zeros(len(moved), dtype=bool)
+        for m in parts:
+            off = part_offsets.get(m.path, {}).get(g.name)
+            if off is None:
+                off = m.shape(g.name).offsets if g.name in m.shape_names else np.zeros_like(m.points)
+            if m.role in TEETH_ROLES:
+                moved, p = push_out_of_surface(target.points, moved, m.points, m.points + off, m.mesh.triangles,
+                                               DEPTH_MM * unit, BAND_MM * unit)
+            else:
+                centre, radius = spheres[m.path]
+                motion = rigid.fit_rigid(m.points, m.points + off)
+                moved, p = push_out_of_sphere(target.points, moved, centre, motion.apply(centre), radius,
+                                              DEPTH_MM * unit)
+            pushed |= p
+        if pushed.any():
+            g.offsets = moved - target.points
+            changed[g.name] = int(pushed.sum())
+    return changed
+
+
+def collision_counts(target, face_offsets: dict, part_offsets: dict, names) -> dict:
+    """New collisions per shape in ``names`` (the target's neutral is the reference).
+
+    ``face_offsets`` ``{name: (n_face, 3)}``, ``part_offsets`` ``{mesh path: {name: (n, 3)}}``; a
+    shape missing there is the artist's (the target's own shape on that mesh) or the rest.
+    Returns ``{"teeth": {shape: count}, "eyes": {shape: count}, "teeth_total", "eyes_total"}``."""
+    face_rest = target.points
+    teeth = {m.path: m for m in target.secondary if m.role in TEETH_ROLES}
+    eyes = {m.path: m for m in target.secondary if m.role in EYE_ROLES}
+    zero = np.zeros_like(face_rest)
+
+    def part_off(m, name):
+        got = part_offsets.get(m.path, {}).get(name)
+        if got is not None:
+            return got
+        return m.shape(name).offsets if name in m.shape_names else np.zeros_like(m.points)
+
+    out = {"teeth": {}, "eyes": {}}
+    unit = 1.0 / (1000.0 * target.meters_per_unit)     # one mm in the target's units
+    spheres = {p: rigid.fit_sphere(m.points) for p, m in eyes.items()}
+    for name in names:
+        moved = face_rest + face_offsets.get(name, zero)
+        if teeth and any(fnmatch.fnmatchcase(name, pat) for pat in TEETH_COLLISION_SHAPES):
+            out["teeth"][name] = sum(new_surface_collisions(face_rest, moved, m.points, m.points + part_off(m, name),
+                                                            m.mesh.triangles, DEPTH_MM * unit, BAND_MM * unit)
+                                     for m in teeth.values())
+        if eyes:
+            count = 0
+            for p, m in eyes.items():
+                centre, radius = spheres[p]
+                motion = rigid.fit_rigid(m.points, m.points + part_off(m, name))
+                count += new_sphere_collisions(face_rest, moved, centre, motion.apply(centre), radius, DEPTH_MM * unit)
+            out["eyes"][name] = count
+    out["teeth_total"] = int(sum(out["teeth"].values()))
+    out["eyes_total"] = int(sum(out["eyes"].values()))
+    return out
+
+
+def training_view(truth, train):
+    """``truth`` as a target with only the ``train`` shapes, on the face and on every secondary mesh."""
+    keep = set(train)
+    parts = [replace(m, shapes=[s for s in m.shapes if s.name in keep]) for m in truth.secondary]
+    return replace(truth, shapes=[s for s in truth.shapes if s.name in keep], secondary=parts)
+
+
+def evaluate_secondary(prepared, train, held, face_predictions: dict, method="mapped") -> dict:
+    """Score the secondary meshes of a leave-out run against the artist's full set.
+
+    ``prepared``: the PreparedPair of (source, truth); ``face_predictions`` ``{held shape: (n, 3)}``
+    the method's face offsets. Returns per mesh and shape RMS (mm) and, for rigid parts, the rotation
+    (deg) and translation (mm) error of the fitted motions and their amplitude ratio (largest point
+    displacement, generated / artist), and the new-collision counts of the generated set (after and
+    before the guard) and of the artist's own set."""
+    truth = prepared.target
+    view = training_view(truth, train)
+    pair = SimpleNamespace(source=prepared.source, target=view, corr=prepared.corr, scale=prepared.scale,
+                           to_target=prepared.to_target)
+    generated = [GeneratedShape(n, np.array(face_predictions[n], dtype=np.float64), [], method, {}) for n in held]
+    result = generate_secondary(pair, generated, None, method)
+    mm = 1000.0 * truth.meters_per_unit
+    by_path = {p.mesh.path: p for p in result.parts}
+    meshes = {}
+    for m in truth.secondary:
+        part = by_path.get(m.path)
+        made = {g.name: g.offsets for g in part.shapes} if part is not None else {}
+        names = [n for n in dict.fromkeys(list(made) + [s.name for s in m.shapes]) if n not in set(train)]
+        shapes = {}
+        for n in names:
+            true = m.shape(n).offsets if n in m.shape_names else np.zeros_like(m.points)
+            pred = made.get(n, np.zeros_like(m.points))
+            rec = {"rms_mm": float(np.sqrt(((pred - true) ** 2).sum(axis=1).mean())) * mm,
+                   "truth_max_mm": float(np.linalg.norm(true, axis=1).max()) * mm,
+                   "generated_max_mm": float(np.linalg.norm(pred, axis=1).max()) * mm,
+                   "generated": n in made, "in_truth": n in m.shape_names}
+            if m.handling in ("rigid", "eyeball"):
+                est = rigid.fit_rigid(m.points, m.points + pred)
+                tru = rigid.fit_rigid(m.points, m.points + true)
+                err = rigid.motion_errors(est, tru, m.points)
+                rec.update({"rotation_error_deg": err["rotation_deg"], "translation_error_mm": err["translation"] * mm,
+                            "amplitude_ratio": (rec["generated_max_mm"] / rec["truth_max_mm"]
+                                                if rec["truth_max_mm"] > 0 else None),
+                            "truth_rotation_deg": tru.angle_deg, "generated_rotation_deg": est.angle_deg})
+            shapes[n] = rec
+        meshes[m.path] = {"role": m.role, "handling": m.handling, "how": part.how if part else "untouched",
+                          "shapes": shapes}
+    artist = collision_counts(truth, {s.name: s.offsets for s in truth.shapes}, {}, held)
+    return {"meshes": meshes, "collisions": result.collisions,
+            "artist_collisions": {"teeth_total": artist["teeth_total"], "eyes_total": artist["eyes_total"]},
+            "guarded_face": {g.name: g.offsets for g in generated}}
+
+
+def format_secondary(block) -> str:
+    """Readable lines of :func:`evaluate_secondary`'s report (without the guarded face offsets)."""
+    lines = ["", "secondary meshes: RMS mm; rigid parts: rotation error deg, translation error mm, "
+             "amplitude generated/artist"]
+    for path, mesh in block["meshes"].items():
+        lines.append(f"  {path} ({mesh['role']}, {mesh['handling']}): {mesh['how']}")
+        for n, r in mesh["shapes"].items():
+            extra = ""
+            if "rotation_error_deg" in r:
+                amp = r["amplitude_ratio"]
+                extra = (f"  rot {r['rotation_error_deg']:5.2f} deg  trans {r['translation_error_mm']:6.2f} mm  "
+                         f"amp {'-' if amp is None else f'{amp:.2f}'}")
+            lines.append(f"    {n:22s} {r['rms_mm']:7.3f}{extra}")
+    c = block["collisions"]
+    before = c.get("before_guard", c)
+    lines.append(f"  new collisions (generated): teeth {c['teeth_total']}, eyes {c['eyes_total']} "
+                 f"(before the guard: teeth {before['teeth_total']}, eyes {before['eyes_total']}); "
+                 f"artist's own set: teeth {block['artist_collisions']['teeth_total']}, "
+                 f"eyes {block['artist_collisions']['eyes_total']}")
+    return "\n".join(lines)
