@@ -1,6 +1,7 @@
 """Build the two demo characters of sample_assets/ (deterministic, no random numbers).
 
     python sample_assets/make_samples.py        # writes sample_source.usda, sample_target.usda
+                                                # and their whole-character twins *_full.usda
 
 Both faces are the same quad grid (same topology, point order and polygons),
 bent into a face-like shell with a nose, eye sockets, lips and a chin:
@@ -13,6 +14,11 @@ bent into a face-like shell with a nose, eye sockets, lips and a chin:
   shapes in one consistent character style: motion around the mouth is
   amplified, more on the character's left, and spreads outwards (a wide,
   left-dominant smile and jaw).
+
+``sample_source_full.usda`` / ``sample_target_full.usda`` are the same faces as whole
+characters: procedural upper and lower teeth and eyeballs (``facial:role`` on every mesh);
+the source's lower teeth turn in ``jawOpen`` and slide in ``jaw*``, its eyeballs turn in
+``eyeLook*``; the target's artist ``jawOpen`` opens its lower teeth 20% further.
 
 ``usdfacekey generate sample_source.usda sample_target.usda -o out.usda`` then
 generates the other 24 shapes; the mapped method carries the style (compare
@@ -159,12 +165,64 @@ def face_regions(uv, faces):
     return region
 
 
+def rotation(axis, degrees):
+    """Rotation matrix ``(3, 3)`` about a coordinate axis (0 x, 1 y, 2 z)."""
+    c, s_ = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s_, s_, c
+    return r
+
+
+def rigid_offsets(points, rot, pivot, shift=(0.0, 0.0, 0.0)):
+    """Offsets ``(n, 3)`` of turning ``points`` by ``rot`` about ``pivot`` and shifting them."""
+    return (points - pivot) @ rot.T + pivot + np.asarray(shift) - points
+
+
+def eyeball(centre, radius, rings=8, segments=12):
+    """A UV sphere: points ``(n, 3)`` and faces (quads, triangles at the poles), outward winding."""
+    pts = [centre + [0.0, radius, 0.0]]
+    for k in range(1, rings):
+        th = np.pi * k / rings
+        for m in range(segments):
+            ph = 2 * np.pi * m / segments
+            pts.append(centre + radius * np.array([np.sin(th) * np.sin(ph), np.cos(th), np.sin(th) * np.cos(ph)]))
+    pts.append(centre - [0.0, radius, 0.0])
+    ring = lambda k, m: 1 + (k - 1) * segments + m % segments
+    faces = [[0, ring(1, m), ring(1, m + 1)] for m in range(segments)]
+    for k in range(1, rings - 1):
+        faces += [[ring(k, m), ring(k + 1, m), ring(k + 1, m + 1), ring(k, m + 1)] for m in range(segments)]
+    last = len(pts) - 1
+    faces += [[ring(rings - 1, m), last, ring(rings - 1, m + 1)] for m in range(segments)]
+    return np.array(pts), faces
+
+
+def teeth_row(front, height, thickness):
+    """A closed curved slab behind ``front (k, 3)`` (points along the lips' arc): the top (or bottom)
+    edge ``height`` above (negative: below) and ``thickness`` deep. Points and quads, outward."""
+    k = len(front)
+    lo, hi = (0.0, height) if height > 0 else (height, 0.0)
+    corners = [(lo, 0.0), (hi, 0.0), (hi, -thickness), (lo, -thickness)]   # (dy, dz): front-bottom ... back
+    pts = np.array([p + [0.0, dy, dz] for p in front for dy, dz in corners])
+    faces = []
+    for i in range(k - 1):
+        a, b = 4 * i, 4 * (i + 1)
+        faces += [[a + c, b + c, b + (c + 1) % 4, a + (c + 1) % 4] for c in range(4)]
+    faces += [[0, 1, 2, 3], [4 * (k - 1) + 3, 4 * (k - 1) + 2, 4 * (k - 1) + 1, 4 * (k - 1)]]
+    # The faces are wound consistently; make them face outward (positive enclosed volume).
+    volume = sum(np.dot(pts[f[0]], np.cross(pts[f[i]], pts[f[i + 1]])) for f in faces for i in (1, 2))
+    return pts, (faces if volume > 0 else [f[::-1] for f in faces])
+
+
 def write_character(path, root_name, meters_per_unit, points, faces, shapes, inbetweens=None,
-                    regions=None, doc="", anim_samples=None, region_names=REGIONS):
+                    regions=None, doc="", anim_samples=None, region_names=REGIONS, parts=()):
     """Author a character with the shared data's layout (SkelRoot/Geom/Face, Skel, Skel/Anim).
 
     ``faces`` are quads ``(f, 4)``; ``shapes`` maps names to dense offsets
     ``(n, 3)``; ``regions`` is one index into ``region_names`` per face.
+    ``parts``: secondary meshes ``(name, role, points, faces, shapes)`` beside the face, bound the
+    same way, with ``facial:role`` and their own BlendShapes (the animation lists the face's shapes
+    then theirs).
     """
     inbetweens = inbetweens or {}
     layer = Sdf.Layer.CreateAnonymous(".usda")
@@ -198,6 +256,8 @@ def write_character(path, root_name, meters_per_unit, points, faces, shapes, inb
     anim.CreateRotationsAttr(Vt.QuatfArray([Gf.Quatf(1)]))
     anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1)]))
     names = list(shapes)
+    for part in parts:
+        names += [n for n in part[4] if n not in names]
     anim.CreateBlendShapesAttr(Vt.TokenArray(names))
     weights = anim.CreateBlendShapeWeightsAttr(Vt.FloatArray([0.0] * len(names)))
     for t, w in (anim_samples or {}).items():
@@ -208,6 +268,28 @@ def write_character(path, root_name, meters_per_unit, points, faces, shapes, inb
     root_binding = UsdSkel.BindingAPI.Apply(root.GetPrim())
     root_binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
     root_binding.CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    _bind(mesh, skel, list(shapes), shapes, inbetweens, points)
+    if parts:
+        UsdGeom.Mesh(mesh).GetPrim().CreateAttribute("facial:role", Sdf.ValueTypeNames.Token, True,
+                                                    Sdf.VariabilityUniform).Set("face")
+    for name, role, part_points, part_faces, part_shapes in parts:
+        part = UsdGeom.Mesh.Define(stage, f"/{root_name}/Geom/{name}")
+        part.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(part_points, dtype=np.float32)))
+        part.CreateFaceVertexCountsAttr(Vt.IntArray([len(f) for f in part_faces]))
+        part.CreateFaceVertexIndicesAttr(Vt.IntArray([int(i) for f in part_faces for i in f]))
+        part.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        plo, phi = part_points.min(axis=0), part_points.max(axis=0)
+        part.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, plo)), Gf.Vec3f(*map(float, phi))]))
+        part.GetPrim().CreateAttribute("facial:role", Sdf.ValueTypeNames.Token, True,
+                                       Sdf.VariabilityUniform).Set(role)
+        _bind(part, skel, list(part_shapes), part_shapes, {}, part_points)
+    layer.Export(path)
+
+
+def _bind(mesh, skel, names, shapes, inbetweens, points):
+    """SkelBindingAPI (rigid to the root joint) and sparse BlendShape children of one mesh."""
+    stage = mesh.GetPrim().GetStage()
+    lo, hi = points.min(axis=0), points.max(axis=0)
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
     binding.CreateJointIndicesPrimvar(True, 1).Set(Vt.IntArray([0]))
@@ -231,7 +313,46 @@ def write_character(path, root_name, meters_per_unit, points, faces, shapes, inb
             shape.SetOffsets(Vt.Vec3fArray.FromNumpy(ib[idx].astype(np.float32)))
         targets.append(bs.GetPath())
     binding.CreateBlendShapeTargetsRel().SetTargets(targets)
-    layer.Export(path)
+
+
+def character_parts(uv_face, width, height, depth, nose, chin, jaw_degrees, with_shapes, jaw_only=False):
+    """Procedural teeth and eyeballs for a face made by ``face_shape`` with these proportions.
+
+    Upper and lower teeth are curved slabs a little behind the lips; the lower teeth turn about a
+    hinge behind the mouth by ``jaw_degrees`` in ``jawOpen`` (and slide in jawLeft / jawRight /
+    jawForward as the chin does); eyeballs are spheres behind the eye sockets that turn 12 degrees
+    in ``eyeLook*`` (on the eyeballs only: the face keeps its shapes). ``with_shapes`` False: no
+    shapes; ``jaw_only``: only the lower teeth's ``jawOpen`` (the target's artist shape)."""
+    arc = np.linspace(-0.24, 0.24, 9)
+    surface = lambda u, v: face_shape(np.stack([u, np.full_like(u, v)], axis=1), width, height, depth, nose, chin)
+    gap, thick = 0.07 * depth, 0.12 * depth
+    upper_front = surface(arc, MOUTH_V + 0.04) - [0.0, 0.0, gap]
+    lower_front = surface(arc, MOUTH_V - 0.04) - [0.0, 0.0, gap]
+    upper, upper_faces = teeth_row(upper_front, 0.07 * height, thick)
+    lower, lower_faces = teeth_row(lower_front, -0.07 * height, thick)
+    mouth = surface(np.zeros(1), MOUTH_V)[0]
+    hinge = np.array([0.0, mouth[1] + 0.06 * height, mouth[2] - 0.9 * depth])
+    lower_shapes, eye_shapes = {}, {"Left": {}, "Right": {}}
+    if with_shapes:
+        lower_shapes["jawOpen"] = rigid_offsets(lower, rotation(0, jaw_degrees), hinge)
+        if not jaw_only:
+            for name, shift in (("jawLeft", (0.05 * height, 0, 0)), ("jawRight", (-0.05 * height, 0, 0)),
+                                ("jawForward", (0, 0, 0.04 * height))):
+                lower_shapes[name] = rigid_offsets(lower, np.eye(3), hinge, shift)
+    radius = 0.11 * width
+    parts = [("UpperTeeth", "upperTeeth", upper, upper_faces, {}),
+             ("LowerTeeth", "lowerTeeth", lower, lower_faces, dict(sorted(lower_shapes.items())))]
+    for side_name, sign in (("Left", 1), ("Right", -1)):
+        lid = surface(np.array([sign * EYE_U]), EYE_V)[0]
+        centre = lid - [0.0, 0.0, 1.15 * radius]
+        pts, faces = eyeball(centre, radius)
+        if with_shapes and not jaw_only:
+            turns = {f"eyeLookOut{side_name}": (1, 12.0 * sign), f"eyeLookIn{side_name}": (1, -12.0 * sign),
+                     f"eyeLookUp{side_name}": (0, -10.0), f"eyeLookDown{side_name}": (0, 10.0)}
+            eye_shapes[side_name] = {n: rigid_offsets(pts, rotation(axis, deg), centre)
+                                     for n, (axis, deg) in sorted(turns.items())}
+        parts.append((f"Eye{side_name}", f"eye{side_name}", pts, faces, eye_shapes[side_name]))
+    return parts
 
 
 def build(folder=HERE):
@@ -262,7 +383,26 @@ def build(folder=HERE):
                         "four artist-made shapes in its own style (wide, left-dominant smile). "
                         "Made by sample_assets/make_samples.py.")
 
+    # The same two faces as whole characters: with procedural teeth and eyeballs. The source's
+    # lower teeth open by 10 degrees in jawOpen and its eyeballs turn in eyeLook*; the target's
+    # artist jawOpen opens its lower teeth 20% further (12 degrees).
+    write_character(os.path.join(folder, "sample_source_full.usda"), "SampleSource", 0.01, src, faces,
+                    src_shapes, inbetweens={"mouthPucker": {"half": (0.5, half)}},
+                    regions=face_regions(uv, faces),
+                    parts=character_parts(uv, 6.5, src_h / 1.2, 5.0, 0.35, 0.05, 10.0, True),
+                    doc="usdfacekey demo source, whole character: the face of sample_source.usda with "
+                        "procedural teeth and eyeballs and their shapes (centimetres). Made by "
+                        "sample_assets/make_samples.py.")
+    write_character(os.path.join(folder, "sample_target_full.usda"), "SampleTarget", 0.1, tgt, faces,
+                    tgt_shapes, regions=face_regions(uv, faces),
+                    anim_samples={1: {}, 12: {"jawOpen": 1.0}, 24: {"mouthSmileLeft": 1.0}},
+                    parts=character_parts(uv, 0.95, tgt_h / 1.2, 0.55, 0.2, 0.12, 12.0, True, jaw_only=True),
+                    doc="usdfacekey demo target, whole character: the face of sample_target.usda with "
+                        "procedural teeth and eyeballs; its artist jawOpen also opens the lower teeth "
+                        "(decimetres). Made by sample_assets/make_samples.py.")
+
 
 if __name__ == "__main__":
     build()
-    print("wrote sample_assets/sample_source.usda, sample_assets/sample_target.usda")
+    print("wrote sample_assets/sample_source.usda, sample_target.usda, sample_source_full.usda, "
+          "sample_target_full.usda")

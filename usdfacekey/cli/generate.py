@@ -32,6 +32,9 @@ def add_parser(subparsers):
     g.add_argument("--mesh", metavar="PRIMPATH", help="target face mesh, if it has several")
     g.add_argument("--source-mesh", metavar="PRIMPATH", help="source face mesh, if it has several")
     g.add_argument("--shapes", metavar="NAME,...", help="generate only these source shapes")
+    g.add_argument("--role", action="append", metavar="MESH=ROLE",
+                   help="role of a secondary mesh (prim path or name; upperTeeth, lowerTeeth, teeth, gums, "
+                        "tongue, eyeLeft, eyeRight, eyelashes, brows, none), e.g. Wolf3D_Teeth=teeth; repeatable")
     g.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     g.add_argument("--force", action="store_true",
                    help="replace an existing output that usdfacekey did not write, or write "
@@ -50,7 +53,9 @@ def run(args) -> int:
     from ..usdio.validate import preflight
     from ..usdio.write import save_layer
     diag = Diagnostics(echo=progress)
+    from ..usdio.character import parse_roles
     shapes = parse_names(args.shapes) if args.shapes else None
+    roles = parse_roles(args.role)
     inputs = [args.source, args.target, args.markers, None if args.weights == "auto" else args.weights]
     # Before any work: the output path, then the same validation as `usdfacekey check`.
     guard_output(args.output, inputs, force=args.force, existing=False)
@@ -66,7 +71,7 @@ def run(args) -> int:
     result = run_job(source_stage, target_stage, write_path, method=args.method, weights=args.weights,
                      markers=args.markers, region_primvar=args.region_primvar, target_mesh=args.mesh,
                      source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag, progress=progress,
-                     cache=not args.no_cache)
+                     cache=not args.no_cache, roles=roles)
     # Again just before writing: the output may have appeared meanwhile.
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
     save_layer(result.layer, write_path)
@@ -87,4 +92,9 @@ def run(args) -> int:
         print(f"{args.output}: {len(s['generated'])} shapes generated ({s['method']}) from "
               f"{len(s['training'])} training shapes ({', '.join(s['training']) or 'none'}), "
               f"{len(s['regions'])} regions, {s['warnings']} warnings")
+        for m in s.get("secondary", {}).get("meshes", []):
+            print(f"  {m['mesh']} ({m['role'] or 'no role'}): {len(m['generated'])} shapes, {m['how']}")
+        if "secondary" in s:
+            c = s["secondary"]["collisions"]
+            print(f"  new collisions: teeth {c['teeth_total']}, eyes {c['eyes_total']}")
     return EXIT_OK

@@ -14,12 +14,14 @@ def add_parser(subparsers):
     i.add_argument("--mesh", metavar="PRIMPATH", help="face mesh, if the file has several")
     i.add_argument("--region-primvar", metavar="NAME",
                    help="region primvar / GeomSubset family (default faceRegion)")
+    i.add_argument("--role", action="append", metavar="MESH=ROLE",
+                   help="role of a secondary mesh (prim path or name), e.g. Wolf3D_Teeth=teeth; repeatable")
     i.add_argument("--json", action="store_true", help="print the description as JSON on stdout")
     i.add_argument("--debug", action="store_true", help="show tracebacks")
     return i
 
 
-def describe(path, source=None, mesh=None, region_primvar=None) -> dict:
+def describe(path, source=None, mesh=None, region_primvar=None, roles=None) -> dict:
     """What ``inspect`` prints, as a JSON-able dict."""
     # Deferred: reading loads pxr and numpy; the parser must not (start-up time).
     from ..jobs.prepare import same_topology
@@ -27,7 +29,10 @@ def describe(path, source=None, mesh=None, region_primvar=None) -> dict:
     from ..usdio.stage import find_face_meshes
     from ..usdio.write import PROVENANCE_KEY
     diag = Diagnostics()
-    char = read_character(path, mesh_path=mesh, region_primvar=region_primvar, diagnostics=diag)
+    from ..jobs.secondary import describe_handling
+    from ..usdio.character import parse_roles
+    roles = parse_roles(roles) if isinstance(roles, (list, tuple)) else roles
+    char = read_character(path, mesh_path=mesh, region_primvar=region_primvar, diagnostics=diag, roles=roles)
     found = find_face_meshes(char.stage)
     info = {
         "file": path, "mesh": char.mesh_path, "face_meshes": found.with_shapes or found.bound,
@@ -46,8 +51,15 @@ def describe(path, source=None, mesh=None, region_primvar=None) -> dict:
         "generated_by_usdfacekey": PROVENANCE_KEY in dict(char.stage.GetRootLayer().customLayerData),
         "warnings": [str(w) for w in diag.warnings],
     }
+    src = read_character(source, diagnostics=diag, role="source", read_regions=False, roles=roles) \
+        if source else None
+    info["secondary"] = [{"mesh": m.path, "role": m.role, "role_origin": m.role_origin, "handling": m.handling,
+                          "points": m.point_count, "shapes": m.shape_names,
+                          "plan": describe_handling(m, src.secondary if src is not None else None,
+                                                    "jaw" in char.region_names)}
+                         for m in char.secondary]
+    info["warnings"] = [str(w) for w in diag.warnings]
     if source:
-        src = read_character(source, diagnostics=diag, role="source", read_regions=False)
         names = set(char.shape_names)
         info["plan"] = {
             "source": source,
@@ -61,7 +73,7 @@ def describe(path, source=None, mesh=None, region_primvar=None) -> dict:
 
 
 def run(args) -> int:
-    info = describe(args.file, args.source, args.mesh, args.region_primvar)
+    info = describe(args.file, args.source, args.mesh, args.region_primvar, args.role)
     if args.json:
         print(json.dumps(info, indent=2, sort_keys=True))
         return EXIT_OK
@@ -81,6 +93,12 @@ def run(args) -> int:
     print(f"  regions   {len(info['regions'])} ({info['region_source']})")
     for name, count in info["regions"].items():
         print(f"    {name:<22} {count:>6} faces")
+    if info["secondary"]:
+        print(f"  secondary meshes {len(info['secondary'])}")
+        for m in info["secondary"]:
+            shapes = ", ".join(m["shapes"]) or "no shapes"
+            print(f"    {m['mesh']:<30} {m['role'] or '(no role)':<11} ({m['role_origin']}) {m['points']:>6} points, "
+                  f"{shapes}; {m['plan']}")
     print(f"  animation {info['animation'] or '(none)'}")
     if info["generated_by_usdfacekey"]:
         print("  this layer was written by usdfacekey (see customLayerData)")

@@ -82,11 +82,14 @@ def new_sphere_collisions(face_rest, face_moved, centre_rest, centre_moved, radi
 
 
 def push_out_of_surface(face_rest, face_moved, part_rest, part_moved, triangles, tol: float, band: float,
-                        rounds: int = 3) -> tuple:
+                        exempt=None, rounds: int = 3) -> tuple:
     """``(corrected (n, 3), pushed (n,) bool)``: face vertices newly more than ``tol`` inside the part
     (see :func:`surface_depth`) moved back out along the part's normal to a depth of ``tol / 2``;
-    a few rounds, since the nearest part point can change once a vertex moves."""
+    a few rounds, since the nearest part point can change once a vertex moves. ``exempt (n,) bool``:
+    vertices left as they are (e.g. those the source itself puts there)."""
     before = surface_depth(face_rest, part_rest, triangles, band) > tol
+    if exempt is not None:
+        before = before | exempt
     normals = vertex_normals(part_moved, triangles)
     tree = cKDTree(part_moved)
     out = np.array(face_moved, dtype=np.float64)
@@ -102,10 +105,13 @@ def push_out_of_surface(face_rest, face_moved, part_rest, part_moved, triangles,
     return out, pushed
 
 
-def push_out_of_sphere(face_rest, face_moved, centre_rest, centre_moved, radius: float, tol: float) -> tuple:
+def push_out_of_sphere(face_rest, face_moved, centre_rest, centre_moved, radius: float, tol: float,
+                       exempt=None) -> tuple:
     """``(corrected (n, 3), pushed (n,) bool)``: lid vertices newly inside the sphere moved radially out to
-    ``radius - tol / 2``."""
+    ``radius - tol / 2`` (``exempt (n,) bool`` left as they are)."""
     before = inside_sphere(face_rest, centre_rest, radius, tol)
+    if exempt is not None:
+        before = before | exempt
     out = np.array(face_moved, dtype=np.float64)
     bad = np.flatnonzero(inside_sphere(out, centre_moved, radius, tol) & ~before)
     if bad.size:

@@ -39,14 +39,16 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..engine import rigid
-from ..engine.alignment import Similarity
+from ..engine.alignment import Similarity, fit_similarity
 from ..engine.collisions import (
     BAND_MM,
     DEPTH_MM,
+    inside_sphere,
     new_sphere_collisions,
     new_surface_collisions,
     push_out_of_sphere,
     push_out_of_surface,
+    surface_depth,
 )
 from ..engine.mesh import bounding_box_diagonal
 from ..usdio.write import GeneratedShape
@@ -97,8 +99,15 @@ class SecondaryResult:
 
 
 def similarity_of(pair) -> Similarity:
-    """Source -> target similarity: the correspondence's, or the unit scale for the same topology."""
-    return pair.corr.similarity if pair.corr is not None else Similarity(pair.scale, np.eye(3), np.zeros(3))
+    """Source -> target similarity: the correspondence's (fitted to the markers); for the same topology
+    the similarity fitted to the two faces' points (the faces are aligned, so a source part's hinge
+    lands where the target's face puts it); the unit scale when those are degenerate."""
+    if pair.corr is not None:
+        return pair.corr.similarity
+    try:
+        return fit_similarity(pair.source.points, pair.target.points)
+    except ValueError:
+        return Similarity(pair.scale, np.eye(3), np.zeros(3))
 
 
 def _by_role(meshes) -> dict:
@@ -132,15 +141,22 @@ class _Driver:
         self.source = source_parts.get(part.role)
         self.kind = part.handling
         if self.source is not None:
-            self.copy = _same_topology(self.source, part)
+            # Offsets are copied only where the neutral parts coincide (a character and its own training
+            # copy); the same topology on other geometry is carried like any other source part.
+            same = _same_topology(self.source, part)
+            self.copy = same and bool(np.abs(self.source.points * pair.scale - part.points).max()
+                                      <= 1e-6 * bounding_box_diagonal(part.points))
             if self.kind == "eyeball":
                 self.src_centre, _ = rigid.fit_sphere(self.source.points)
                 self.centre, _ = rigid.fit_sphere(part.points)
             elif self.kind == "smooth" and not self.copy:
-                aligned = sim.apply(self.source.points)
-                _, self.nearest = cKDTree(aligned).query(part.points)
+                if same:
+                    self.nearest = np.arange(part.point_count)
+                else:
+                    _, self.nearest = cKDTree(sim.apply(self.source.points)).query(part.points)
             self.how = ("copied from" if self.copy else {"rigid": "rigid motion of", "eyeball":
-                        "rotation about its centre as", "smooth": "nearest points of"}.get(self.kind, "")) \
+                        "rotation about its centre as", "smooth": "same points of" if same else
+                        "nearest points of"}.get(self.kind, "")) \
                 + f" source {self.source.path}"
         elif part.role in JAW_FOLLOWERS:
             self.source = source_parts.get("lowerTeeth") or source_parts.get("teeth")
@@ -200,6 +216,28 @@ class _Driver:
         if m is None:
             return None
         return rigid.styled(m, self.centre, style).offsets(pts)
+
+
+def describe_handling(part, source_secondary=None, jaw_region=True) -> str:
+    """How generate will move ``part`` (one line for ``inspect``); ``source_secondary``: the source's
+    secondary meshes (None: no source given)."""
+    if part.role is None:
+        return "left untouched (no role; use --role MESH=ROLE)"
+    general = {"rigid": "moves rigidly", "eyeball": "turns about its own centre", "smooth": "follows the jaw",
+               "attached": "takes the motion of the nearest face point"}[part.handling]
+    if source_secondary is None:
+        return general
+    parts = _by_role(source_secondary)
+    if part.role in parts:
+        return f"{general}, as the source's {parts[part.role].path}"
+    if part.handling == "attached":
+        return general
+    if part.role in JAW_FOLLOWERS:
+        jaw = parts.get("lowerTeeth") or parts.get("teeth")
+        if jaw is not None:
+            return f"follows the lower jaw (the source's {jaw.path})"
+        return "follows the face's jaw region" if jaw_region else "stays still (no jaw region, no source jaw)"
+    return "stays still (the source has no mesh of this role)"
 
 
 def learn_gains(driver, face_training) -> rigid.Style:
@@ -262,7 +300,9 @@ def generate_secondary(pair, generated, shapes=None, method="mapped", say=None, 
             continue
         driver = _Driver(pair, part, source_parts, sim, anchor)
         style = learn_gains(driver, face_training)
-        result = PartResult(part, driver.how, style=style,
+        how = driver.how + (f" (styled: rotation x{style.rotation_gain:.3g}, slide x{style.translation_gain:.3g})"
+                            if not style.neutral else "")
+        result = PartResult(part, how, style=style,
                             source_path=driver.source.path if driver.source is not None else None)
         have = set(part.shape_names)
         for name in names:
@@ -273,13 +313,13 @@ def generate_secondary(pair, generated, shapes=None, method="mapped", say=None, 
             if off is None or not np.all(np.isfinite(off)) or np.linalg.norm(off, axis=1).max() <= threshold:
                 continue
             result.shapes.append(GeneratedShape(name, np.asarray(off, dtype=np.float64), [], method, {}))
-        say(f"  {part.path} ({part.role}): {driver.how}; {len(result.shapes)} shapes")
+        say(f"  {part.path} ({part.role}): {how}; {len(result.shapes)} shapes")
         parts.append(result)
     part_offsets = {p.mesh.path: {g.name: g.offsets for g in p.shapes} for p in parts}
     checked = [g.name for g in generated] + [n for n in names if n not in face]
     collisions = collision_counts(tgt, {**face_training, **face}, part_offsets, checked)
     if guard:
-        pushed = guard_collisions(tgt, generated, part_offsets)
+        pushed = guard_collisions(tgt, generated, part_offsets, source_exemptions(pair))
         before = collisions
         collisions = collision_counts(tgt, {**face_training, **{g.name: g.offsets for g in generated}},
                                       part_offsets, checked)
@@ -288,10 +328,34 @@ def generate_secondary(pair, generated, shapes=None, method="mapped", say=None, 
     return SecondaryResult(parts, collisions)
 
 
-def guard_collisions(target, generated, part_offsets) -> dict:
+def source_exemptions(pair):
+    """Same topology: ``exempt(name, role) -> (n,) bool`` marking the face vertices that the source's own
+    shape already puts inside its part of that role (the guard carries the source's contacts as they
+    are, so a character reproduces itself); None across topologies or without source parts."""
+    src, tgt = pair.source, pair.target
+    if pair.corr is not None or src.point_count != tgt.point_count:
+        return None
+    parts = _by_role(src.secondary)
+    unit = 1.0 / (1000.0 * src.meters_per_unit)
+
+    def exempt(name, role):
+        m = parts.get(role)
+        if m is None or name not in src.shape_names:
+            return None
+        moved = src.points + src.shape(name).offsets
+        off = m.shape(name).offsets if name in m.shape_names else np.zeros_like(m.points)
+        if role in TEETH_ROLES:
+            return surface_depth(moved, m.points + off, m.mesh.triangles, BAND_MM * unit) > DEPTH_MM * unit
+        centre, radius = rigid.fit_sphere(m.points)
+        return inside_sphere(moved, rigid.fit_rigid(m.points, m.points + off).apply(centre), radius, DEPTH_MM * unit)
+    return exempt
+
+
+def guard_collisions(target, generated, part_offsets, exempt=None) -> dict:
     """Push the generated face shapes' vertices that newly go into the teeth or an eyeball back out
-    (every generated shape; the artist's shapes are never touched). Changes ``generated`` in place;
-    returns ``{shape: pushed vertex count}`` for the shapes it changed."""
+    (every generated shape; the artist's shapes are never touched; ``exempt(name, role)`` may spare
+    vertices, see :func:`source_exemptions`). Changes ``generated`` in place; returns
+    ``{shape: pushed vertex count}`` for the shapes it changed."""
     unit = 1.0 / (1000.0 * target.meters_per_unit)
     parts = [m for m in target.secondary if m.role in TEETH_ROLES + EYE_ROLES]
     spheres = {m.path: rigid.fit_sphere(m.points) for m in parts if m.role in EYE_ROLES}
@@ -303,14 +367,15 @@ def guard_collisions(target, generated, part_offsets) -> dict:
             off = part_offsets.get(m.path, {}).get(g.name)
             if off is None:
                 off = m.shape(g.name).offsets if g.name in m.shape_names else np.zeros_like(m.points)
+            spare = exempt(g.name, m.role) if exempt is not None else None
             if m.role in TEETH_ROLES:
                 moved, p = push_out_of_surface(target.points, moved, m.points, m.points + off, m.mesh.triangles,
-                                               DEPTH_MM * unit, BAND_MM * unit)
+                                               DEPTH_MM * unit, BAND_MM * unit, spare)
             else:
                 centre, radius = spheres[m.path]
                 motion = rigid.fit_rigid(m.points, m.points + off)
                 moved, p = push_out_of_sphere(target.points, moved, centre, motion.apply(centre), radius,
-                                              DEPTH_MM * unit)
+                                              DEPTH_MM * unit, spare)
             pushed |= p
         if pushed.any():
             g.offsets = moved - target.points

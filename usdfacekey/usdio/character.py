@@ -134,12 +134,15 @@ def read_secondary(stage, file, face_path, roles=None, diag=None, read_shapes=No
             role, origin = (None if override == "none" else override), "--role"
         else:
             role, origin = authored_role(prim)
-            if role is not None and role not in ROLES:
+            if role == "none":
+                override = "none"
+                role = None
+            elif role is not None and role not in ROLES:
                 if diag is not None:
                     diag.warn(f"unknown role '{role}' in {origin}; the mesh is left untouched", file, path,
                               code="mesh.role")
                 role = None
-            if role is None:
+            if role is None and override != "none":
                 role, origin = role_from_name(prim.GetName()), "name"
         if role == "face":
             if diag is not None:
