@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Below this rotation angle (radians, 2 degrees) a motion is treated as mostly a
+#: Below about this rotation angle (radians, 2 degrees) a motion is treated as mostly a
 #: translation: its pivot is not defined well (I - R is nearly singular), so the
-#: pivot is pulled to the mesh centre (Tikhonov weight sin(2 deg)^2). Chosen on the
+#: pivot is pulled to the mesh centre (Tikhonov weight sin(2 deg)^2, fading out above). Chosen on the
 #: MakeHuman helpers (jawLeft turns < 1 degree, jawOpen ~21) and confirmed on ICT
 #: (jaw* translations < 0.5 degree, jawOpen 25 degrees).
 SMALL_ANGLE = np.deg2rad(2.0)
@@ -134,8 +134,11 @@ def screw(motion: RigidMotion, centre: np.ndarray) -> tuple:
     axis, angle = axis_angle(motion.rotation)
     a = np.eye(3) - motion.rotation
     rhs = motion.translation - a @ centre
-    lam = np.sin(SMALL_ANGLE) ** 2
-    q = np.linalg.solve(a.T @ a + lam * np.eye(3), a.T @ rhs)
+    # The pull towards the centre fades out above SMALL_ANGLE, so a real turn keeps its exact hinge;
+    # along the axis I - R is singular and the pivot stays level with the centre.
+    lam = np.sin(SMALL_ANGLE) ** 2 * np.exp(-(angle / SMALL_ANGLE) ** 2)
+    stacked = np.vstack([a, np.sqrt(lam) * np.eye(3)])
+    q, *_ = np.linalg.lstsq(stacked, np.concatenate([rhs, np.zeros(3)]), rcond=1e-12)
     pivot = centre + q
     slide = motion.translation - a @ pivot
     return axis, angle, pivot, slide

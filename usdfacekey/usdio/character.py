@@ -20,7 +20,7 @@ from pxr import UsdGeom, UsdSkel
 
 from ..engine.mesh import MeshError, TriangleMesh
 from ..errors import UsdFaceKeyError
-from .stage import authored_role, attribute_value
+from .stage import attribute_value, authored_role
 
 #: Every role a secondary mesh can have, and how generate treats it:
 #: ``rigid`` moves as one body (per-shape rigid motion), ``eyeball`` turns about its
