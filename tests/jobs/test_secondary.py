@@ -60,8 +60,9 @@ def test_sample_whole_character(sample_out):
     assert set(parts["EyeLeft"].shape_names) == {n for n in src["EyeLeft"].shape_names}
     # Rigid: every generated part shape is a rigid motion of its mesh.
     for m in parts.values():
+        size = bounding_box_diagonal(m.points)
         for s in m.shapes:
-            assert rigid.rigid_residual(m.points, s.offsets, motion(m, s.offsets)) < 1e-5 * bounding_box_diagonal(m.points)
+            assert rigid.rigid_residual(m.points, s.offsets, motion(m, s.offsets)) < 1e-5 * size
     # The eyeballs turn about their own centre by the source's angle (12 degrees sideways).
     centre, _ = rigid.fit_sphere(parts["EyeLeft"].points)
     look = motion(parts["EyeLeft"], parts["EyeLeft"].shape("eyeLookOutLeft").offsets)

@@ -89,10 +89,13 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(s, indent=2, sort_keys=True))
     else:
+        meshes = s.get("secondary", {}).get("meshes", [])
+        parts = (f"; {sum(len(m['generated']) for m in meshes)} shapes on "
+                 f"{sum(bool(m['generated']) for m in meshes)} of {len(meshes)} secondary meshes") if meshes else ""
         print(f"{args.output}: {len(s['generated'])} shapes generated ({s['method']}) from "
               f"{len(s['training'])} training shapes ({', '.join(s['training']) or 'none'}), "
-              f"{len(s['regions'])} regions, {s['warnings']} warnings")
-        for m in s.get("secondary", {}).get("meshes", []):
+              f"{len(s['regions'])} regions, {s['warnings']} warnings{parts}")
+        for m in meshes:
             print(f"  {m['mesh']} ({m['role'] or 'no role'}): {len(m['generated'])} shapes, {m['how']}")
         if "secondary" in s:
             c = s["secondary"]["collisions"]
