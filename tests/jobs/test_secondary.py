@@ -1,5 +1,7 @@
 """Whole characters: teeth, tongue and eyes follow the face (jobs.secondary through generate and evaluate)."""
 
+import json
+
 import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdSkel, UsdUtils
@@ -8,7 +10,7 @@ from usd_helpers import SAMPLES, SOURCE, TARGET, sha
 
 from usdfacekey.engine import rigid
 from usdfacekey.engine.mesh import bounding_box_diagonal
-from usdfacekey.jobs.evaluate import evaluate_files
+from usdfacekey.jobs.evaluate import evaluate_files, format_table
 from usdfacekey.jobs.generate import generate_file, run
 from usdfacekey.usdio.read import read_character
 
@@ -164,6 +166,10 @@ def test_ict_to_makehuman_held_out_lower_teeth(ict_makehuman):
     eyes = block["meshes"]["/MakeHumanHead/Geom/EyeLeft"]["shapes"]
     assert all(not r["generated"] for r in eyes.values())
     assert block["collisions"]["teeth_total"] == 0 and block["collisions"]["eyes_total"] == 0
+    # The report is JSON (evaluate --json) and its table has the secondary meshes.
+    assert json.loads(json.dumps(report))["secondary"]["meshes"].keys() == block["meshes"].keys()
+    table = format_table(report)
+    assert "secondary meshes" in table and "/MakeHumanHead/Geom/LowerTeeth (lowerTeeth, rigid)" in table
 
 
 def training_copy_without(path, folder, drop):
@@ -219,3 +225,59 @@ def test_makehuman_reproduces_every_shape_of_every_mesh(tmp_path):
         assert set(a.shape_names) == set(b.shape_names)
         for s in b.shapes:
             assert np.abs(a.shape(s.name).offsets - s.offsets).max() < 1e-6 * diag, s.name
+
+
+def merge_teeth(path, out):
+    """A copy of a sample whole character whose two teeth meshes are one ``Teeth`` mesh (role teeth, named
+    like Ready Player Me's ``Wolf3D_Teeth`` holds both rows), with the lower row's shapes."""
+    from usdfacekey.usdio.read import read_character as read
+    char = read(str(path))
+    upper, lower = [m for m in char.secondary if m.role == "upperTeeth"][0], \
+        [m for m in char.secondary if m.role == "lowerTeeth"][0]
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    copy = Sdf.Layer.CreateNew(str(out))
+    copy.TransferContent(layer)
+    stage = Usd.Stage.Open(copy)
+    root = str(stage.GetDefaultPrim().GetPath())
+    geom_u = stage.GetPrimAtPath(upper.path)
+    counts = list(geom_u.GetAttribute("faceVertexCounts").Get())
+    indices = list(geom_u.GetAttribute("faceVertexIndices").Get())
+    geom_l = stage.GetPrimAtPath(lower.path)
+    counts += list(geom_l.GetAttribute("faceVertexCounts").Get())
+    indices += [i + upper.point_count for i in geom_l.GetAttribute("faceVertexIndices").Get()]
+    points = np.concatenate([upper.points, lower.points])
+    Sdf.CopySpec(copy, lower.path, copy, f"{root}/Geom/Teeth")
+    teeth = stage.GetPrimAtPath(f"{root}/Geom/Teeth")
+    teeth.GetAttribute("points").Set(points.astype(np.float32).tolist())
+    teeth.GetAttribute("faceVertexCounts").Set(counts)
+    teeth.GetAttribute("faceVertexIndices").Set(indices)
+    teeth.GetAttribute("facial:role").Set("teeth")
+    binding = UsdSkel.BindingAPI(teeth)
+    targets = []
+    for s in lower.shapes:
+        bs = UsdSkel.BlendShape(stage.GetPrimAtPath(f"{root}/Geom/Teeth/{s.name}"))
+        bs.GetOffsetsAttr().Set(s.offsets.astype(np.float32).tolist())
+        bs.GetPointIndicesAttr().Set(list(range(upper.point_count, upper.point_count + lower.point_count)))
+        targets.append(bs.GetPath())
+    binding.GetBlendShapeTargetsRel().SetTargets(targets)
+    stage.RemovePrim(upper.path)
+    stage.RemovePrim(lower.path)
+    copy.Save()
+    return out, upper.point_count
+
+
+def test_one_mesh_with_both_rows_of_teeth(tmp_path, sample_out):
+    """A target whose teeth are one mesh: the lower row follows the source's lower teeth, the upper stays;
+    the same from a source whose teeth are one mesh."""
+    separate = {m.name: m for m in read_character(str(sample_out[0])).secondary}
+    target, n_upper = merge_teeth(TARGET_FULL, tmp_path / "target.usda")
+    generate_file(str(SOURCE_FULL), str(target), str(tmp_path / "a.usda"))
+    teeth = {m.name: m for m in read_character(str(tmp_path / "a.usda")).secondary}["Teeth"]
+    source, _ = merge_teeth(SOURCE_FULL, tmp_path / "source.usda")
+    generate_file(str(source), str(TARGET_FULL), str(tmp_path / "b.usda"))
+    lower = {m.name: m for m in read_character(str(tmp_path / "b.usda")).secondary}["LowerTeeth"]
+    for name in HELD_JAW:
+        off = teeth.shape(name).offsets
+        assert np.abs(off[:n_upper]).max() == 0
+        assert np.allclose(off[n_upper:], separate["LowerTeeth"].shape(name).offsets, atol=1e-6)
+        assert np.allclose(lower.shape(name).offsets, separate["LowerTeeth"].shape(name).offsets, atol=1e-6)

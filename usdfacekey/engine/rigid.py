@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .mesh import vertex_components
+
 #: Below about this rotation angle (radians, 2 degrees) a motion is treated as mostly a
 #: translation: its pivot is not defined well (I - R is nearly singular), so the
 #: pivot is pulled to the mesh centre (Tikhonov weight sin(2 deg)^2, fading out above). Chosen on the
@@ -220,3 +222,17 @@ def motion_errors(estimate: RigidMotion, truth: RigidMotion, points: np.ndarray)
     return {"rotation_deg": rotation_angle_deg(estimate.rotation @ truth.rotation.T),
             "translation": float(np.linalg.norm(estimate.apply(c) - truth.apply(c))),
             "amplitude_ratio": float(de / dt) if dt > 0 else (1.0 if de == 0 else float("inf"))}
+
+
+def lower_rows(points: np.ndarray, triangles: np.ndarray, up: int = 1) -> np.ndarray:
+    """``(n,) bool``: the lower row of a mesh holding both rows of teeth (e.g. Ready Player Me's one
+    teeth mesh): its connected pieces split at the widest gap between their heights along axis
+    ``up``; one piece only: its points split at the widest gap between their heights."""
+    count, labels = vertex_components(np.asarray(triangles, dtype=np.int64), len(points))
+    heights = np.bincount(labels, weights=points[:, up], minlength=count) / np.maximum(
+        np.bincount(labels, minlength=count), 1)
+    values = heights if count >= 2 else points[:, up]
+    order = np.sort(values)
+    k = int(np.argmax(np.diff(order))) if len(order) > 1 else 0
+    cut = 0.5 * (order[k] + order[min(k + 1, len(order) - 1)])
+    return (heights[labels] if count >= 2 else points[:, up]) < cut

@@ -14,8 +14,9 @@ generate, its motion comes from (first that applies):
    - a shape the source part does not have leaves the part still (ICT's
      ``eyeLook*`` do not turn its eyeballs, so neither do the target's);
 2. no such source mesh: the lower teeth, tongue and gums follow the lower jaw
-   (the source's lower teeth, else the rigid motion of the target face's
-   ``jaw`` region in the generated shape); upper teeth and eyeballs stay;
+   (the source's lower teeth, else, in ``jaw*`` shapes, the rigid motion of the
+   target face's ``jaw`` region in the generated shape); upper teeth and
+   eyeballs stay;
 3. lashes and brows take the offset of the nearest face point.
 
 Style: where the target has artist shapes on a secondary mesh (its training
@@ -50,7 +51,8 @@ from ..engine.collisions import (
     push_out_of_surface,
     surface_depth,
 )
-from ..engine.mesh import bounding_box_diagonal
+from ..engine.mesh import TriangleMesh, bounding_box_diagonal
+from ..usdio.read import Shape
 from ..usdio.write import GeneratedShape
 
 #: A generated shape is authored on a secondary mesh when it moves one of its points by more
@@ -58,6 +60,10 @@ from ..usdio.write import GeneratedShape
 MIN_OFFSET_MM = 0.5
 #: Shapes in which the teeth must stay inside the lips (the issue's list; glob patterns).
 TEETH_COLLISION_SHAPES = ("jawOpen", "mouthClose", "mouthPress*", "mouthRoll*")
+#: Without a source jaw (lower teeth), the jaw followers move with the target face's ``jaw`` region only
+#: in these shapes (glob patterns): the skin there also moves in lip shapes (mouthLeft shifts the
+#: MakeHuman chin 4 mm) where no jaw moves; ARKit names the jaw's own motion ``jaw*``.
+FACE_JAW_SHAPES = ("jaw*",)
 #: Roles that follow the lower jaw when the source has no mesh of their role.
 JAW_FOLLOWERS = ("lowerTeeth", "tongue", "gums")
 #: Roles whose volume is checked against the face (their surface / a fitted sphere).
@@ -111,11 +117,32 @@ def similarity_of(pair) -> Similarity:
 
 
 def _by_role(meshes) -> dict:
+    """``{role: first mesh of that role}``; a combined ``teeth`` mesh also stands for the ``upperTeeth``
+    and ``lowerTeeth`` it holds when there are no such meshes (its rows, :func:`teeth_rows`)."""
     out = {}
     for m in meshes:
         if m.role is not None and m.role not in out:
             out[m.role] = m
+    if "teeth" in out and "lowerTeeth" not in out and "upperTeeth" not in out:
+        out["upperTeeth"], out["lowerTeeth"] = teeth_rows(out["teeth"])
     return out
+
+
+def _subset(mesh, keep, role):
+    """The points ``keep (n,) bool`` of a SecondaryMesh (and the triangles among them) as its own mesh."""
+    index = np.full(mesh.point_count, -1, dtype=np.int64)
+    index[keep] = np.arange(int(keep.sum()))
+    tris = mesh.mesh.triangles
+    tris = index[tris[np.all(keep[tris], axis=1)]]
+    points = mesh.points[keep]
+    shapes = [Shape(s.name, s.prim_path, s.offsets[keep]) for s in mesh.shapes]
+    return replace(mesh, role=role, points=points, mesh=TriangleMesh.from_triangles(points, tris), shapes=shapes)
+
+
+def teeth_rows(mesh):
+    """``(upper, lower)``: the two rows of a combined teeth mesh as meshes of their own."""
+    lower = rigid.lower_rows(mesh.points, mesh.mesh.triangles)
+    return _subset(mesh, ~lower, "upperTeeth"), _subset(mesh, lower, "lowerTeeth")
 
 
 def _same_topology(a, b) -> bool:
@@ -190,7 +217,7 @@ class _Driver:
         if self.kind in ("rigid", "eyeball"):
             if self.source is not None:
                 return self.source_motion(name)
-            if face_offsets is None:
+            if face_offsets is None or not any(fnmatch.fnmatchcase(name, p) for p in FACE_JAW_SHAPES):
                 return None
             pts = self.pair.target.points[self.anchor]
             return rigid.fit_rigid(pts, pts + face_offsets[self.anchor])
@@ -298,21 +325,40 @@ def generate_secondary(pair, generated, shapes=None, method="mapped", say=None, 
         if part.role is None:
             parts.append(PartResult(part, "left untouched (no role)"))
             continue
-        driver = _Driver(pair, part, source_parts, sim, anchor)
-        style = learn_gains(driver, face_training)
-        how = driver.how + (f" (styled: rotation x{style.rotation_gain:.3g}, slide x{style.translation_gain:.3g})"
-                            if not style.neutral else "")
-        result = PartResult(part, how, style=style,
-                            source_path=driver.source.path if driver.source is not None else None)
+        rows = None
+        if part.role == "teeth" and "teeth" in source_parts:
+            probe = _Driver(pair, part, source_parts, sim, anchor)
+            rows = None if probe.copy else teeth_rows(part)
+        elif part.role == "teeth":
+            rows = teeth_rows(part)
+        if rows is None:
+            pieces = [(part, np.arange(part.point_count))]
+        else:   # both rows in one mesh: each row moves as its own part (the lower one with the jaw)
+            lower = rigid.lower_rows(part.points, part.mesh.triangles)
+            pieces = [(rows[0], np.flatnonzero(~lower)), (rows[1], np.flatnonzero(lower))]
+        drivers = [(_Driver(pair, piece, source_parts, sim, anchor), index) for piece, index in pieces]
+        styles = [learn_gains(d, face_training) for d, _ in drivers]
+        how = "; ".join((f"{d.part.role}: " if rows is not None else "") + d.how
+                        + (f" (styled: rotation x{st.rotation_gain:.3g}, slide x{st.translation_gain:.3g})"
+                           if not st.neutral else "") for (d, _), st in zip(drivers, styles))
+        main = drivers[-1][0]
+        result = PartResult(part, how, style=styles[-1],
+                            source_path=main.source.path if main.source is not None else None)
         have = set(part.shape_names)
         for name in names:
             if name in have:
                 continue
-            off = driver.offsets(name, face.get(name, face_training.get(name)), style) \
-                if driver.kind != "still" else None
-            if off is None or not np.all(np.isfinite(off)) or np.linalg.norm(off, axis=1).max() <= threshold:
+            off = np.zeros_like(part.points)
+            moved = False
+            for (driver, index), style in zip(drivers, styles):
+                piece = driver.offsets(name, face.get(name, face_training.get(name)), style) \
+                    if driver.kind != "still" else None
+                if piece is not None:
+                    off[index] = piece
+                    moved = True
+            if not moved or not np.all(np.isfinite(off)) or np.linalg.norm(off, axis=1).max() <= threshold:
                 continue
-            result.shapes.append(GeneratedShape(name, np.asarray(off, dtype=np.float64), [], method, {}))
+            result.shapes.append(GeneratedShape(name, off, [], method, {}))
         say(f"  {part.path} ({part.role}): {how}; {len(result.shapes)} shapes")
         parts.append(result)
     part_offsets = {p.mesh.path: {g.name: g.offsets for g in p.shapes} for p in parts}
