@@ -2,14 +2,16 @@
 
     python benchmarks/bench_secondary.py [--json OUT.json]
 
-Runs from any folder. Two leave-out runs, as ``usdfacekey evaluate`` runs them
+Runs from any folder. Three leave-out runs, as ``usdfacekey evaluate`` runs them
 (the secondary meshes are scored by ``jobs.secondary.evaluate_secondary``):
 
 - ``real``: source ict_full_source.usdc, truth makehuman_full.usdc, markers
   markers_ict_makehuman.json, the 8 training shapes of makehuman_full_train.usdc
   (jawOpen also on the lower teeth and tongue); the other 43 face shapes held out;
 - ``same``: source makehuman_full.usdc, truth makehuman_full.usdc trained on
-  every shape except eyeLook* and jaw* (the 12 held out, on every mesh).
+  every shape except eyeLook* and jaw* (the 12 held out, on every mesh);
+- ``face``: as ``real`` from the face-only ict_source.usdc (no source teeth or
+  eyes: the lower teeth and tongue follow the face's jaw region in jaw* shapes).
 
 Prints per mesh and held-out shape the RMS (mm) and, for rigid parts, the
 rotation error (degrees), translation error (mm) and amplitude ratio
@@ -72,8 +74,9 @@ def main(argv=None):
     full = DATA / "makehuman_full.usdc"
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        out["real"] = run_pair("real", DATA / "ict_full_source.usdc", full, TRAINING,
-                               str(DATA / "markers_ict_makehuman.json"), str(Path(tmp) / "corr.npz"))
+        markers, cache = str(DATA / "markers_ict_makehuman.json"), str(Path(tmp) / "corr.npz")
+        out["real"] = run_pair("real", DATA / "ict_full_source.usdc", full, TRAINING, markers, cache)
+        out["face"] = run_pair("face", DATA / "ict_source.usdc", full, TRAINING, markers, cache)
         names = read_character(str(full)).shape_names
         train = [n for n in names if not n.startswith(("eyeLook", "jaw"))]
         out["same"] = run_pair("same", full, full, train, None, None)

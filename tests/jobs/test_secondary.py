@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdSkel, UsdUtils
 from shared_data import TRAINING, data_path
-from usd_helpers import SAMPLES, SOURCE, TARGET, sha
+from usd_helpers import SAMPLES, SOURCE, TARGET, sha, validation_messages
 
 from usdfacekey.engine import rigid
 from usdfacekey.engine.mesh import bounding_box_diagonal
@@ -75,6 +75,17 @@ def test_sample_whole_character(sample_out):
     assert block["/SampleTarget/Geom/LowerTeeth"]["style_gains"]["rotation"] == pytest.approx(1.2, abs=1e-3)
     c = result.summary["secondary"]["collisions"]
     assert c["teeth_total"] == 0 and c["eyes_total"] == 0
+    # Pixar's validators find nothing new; UsdSkel evaluates every shape of every mesh as read.
+    assert validation_messages(out) - validation_messages(TARGET_FULL) == set()
+    stage = Usd.Stage.Open(str(out))
+    for m in parts.values():
+        query = UsdSkel.BindingAPI(stage.GetPrimAtPath(m.path))
+        names = list(query.GetBlendShapesAttr().Get() or [])
+        for name, target in zip(names, query.GetBlendShapeTargetsRel().GetTargets()):
+            bs = UsdSkel.BlendShape(stage.GetPrimAtPath(target))
+            dense = np.zeros_like(m.points)
+            dense[np.asarray(bs.GetPointIndicesAttr().Get())] = np.asarray(bs.GetOffsetsAttr().Get())
+            assert np.allclose(dense, m.shape(name).offsets, atol=1e-6)
 
 
 def test_sample_face_is_the_face_only_result(sample_out, tmp_path):
@@ -118,11 +129,13 @@ def ict_makehuman(tmp_path_factory):
                            cache=str(cache))
     report, _, _ = evaluate_files(src, str(data_path("makehuman_full.usdc")), list(TRAINING), markers=markers,
                                   cache_path=str(cache))
-    return out, result, report
+    unguarded = run(src, str(data_path("makehuman_full_train.usdc")), str(folder / "raw.usda"), markers=markers,
+                    cache=str(cache), collision_guard=False)
+    return out, result, report, unguarded
 
 
 def test_ict_to_makehuman_layer(ict_makehuman):
-    out, result, _ = ict_makehuman
+    out, result, _, unguarded = ict_makehuman
     char = read_character(str(out))
     check_lists(char)
     truth = read_character(str(data_path("makehuman_full.usdc")))
@@ -137,10 +150,15 @@ def test_ict_to_makehuman_layer(ict_makehuman):
     c = result.summary["secondary"]["collisions"]
     assert c["teeth_total"] == 0 and c["eyes_total"] == 0
     assert c["before_guard"]["teeth_total"] >= c["teeth_total"]
+    # Without the guard the generated lips and lids do collide (the guard is what removes it), and
+    # the face shapes are the ones the guard started from.
+    raw = unguarded.summary["secondary"]["collisions"]
+    assert "before_guard" not in raw and raw["teeth_total"] == c["before_guard"]["teeth_total"] > 0
+    assert raw["eyes_total"] == c["before_guard"]["eyes_total"]
 
 
 def test_ict_to_makehuman_tongue_follows_the_lower_jaw(ict_makehuman):
-    out, _, _ = ict_makehuman
+    out = ict_makehuman[0]
     char = read_character(str(out))
     parts = {m.name: m for m in char.secondary}
     teeth, tongue = parts["LowerTeeth"], parts["Tongue"]
@@ -153,7 +171,7 @@ def test_ict_to_makehuman_tongue_follows_the_lower_jaw(ict_makehuman):
 
 
 def test_ict_to_makehuman_held_out_lower_teeth(ict_makehuman):
-    _, _, report = ict_makehuman
+    report = ict_makehuman[2]
     block = report["secondary"]
     teeth = block["meshes"]["/MakeHumanHead/Geom/LowerTeeth"]["shapes"]
     for name in HELD_JAW:

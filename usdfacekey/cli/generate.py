@@ -35,6 +35,9 @@ def add_parser(subparsers):
     g.add_argument("--role", action="append", metavar="MESH=ROLE",
                    help="role of a secondary mesh (prim path or name; upperTeeth, lowerTeeth, teeth, gums, "
                         "tongue, eyeLeft, eyeRight, eyelashes, brows, none), e.g. Wolf3D_Teeth=teeth; repeatable")
+    g.add_argument("--no-collision-guard", action="store_true",
+                   help="whole characters: keep generated face vertices that go into the teeth or eyeballs "
+                        "(only count them)")
     g.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     g.add_argument("--force", action="store_true",
                    help="replace an existing output that usdfacekey did not write, or write "
@@ -71,7 +74,7 @@ def run(args) -> int:
     result = run_job(source_stage, target_stage, write_path, method=args.method, weights=args.weights,
                      markers=args.markers, region_primvar=args.region_primvar, target_mesh=args.mesh,
                      source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag, progress=progress,
-                     cache=not args.no_cache, roles=roles)
+                     cache=not args.no_cache, roles=roles, collision_guard=not args.no_collision_guard)
     # Again just before writing: the output may have appeared meanwhile.
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
     save_layer(result.layer, write_path)

@@ -265,7 +265,7 @@ def summary_of(pair: PreparedPair, generated, training, method, guards, timings,
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
         diagnostics=None, progress=None, engine=None, cache=True,
-        fade_uncovered=True, roles=None) -> GenerateResult:
+        fade_uncovered=True, roles=None, collision_guard=True) -> GenerateResult:
     """Read, generate, author; return the unsaved layer and a summary.
 
     Parameters
@@ -296,6 +296,9 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         ``vertex_fade`` so target parts the source lacks stay at rest.
     roles : dict, optional
         ``{mesh path or name: role}`` for secondary meshes (``--role``, see usdio.character).
+    collision_guard : bool
+        Whole characters: push generated face vertices that newly enter the teeth or an
+        eyeball back out (``jobs.secondary.guard_collisions``).
     """
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
@@ -328,7 +331,7 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     secondary = None
     if tgt.secondary:
         t_sec = time.perf_counter()
-        secondary = generate_secondary(pair, generated, shapes, method, say)
+        secondary = generate_secondary(pair, generated, shapes, method, say, guard=collision_guard)
         timings["secondary"] = time.perf_counter() - t_sec
     # <<< whole character
 

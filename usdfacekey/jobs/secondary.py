@@ -252,6 +252,8 @@ def describe_handling(part, source_secondary=None, jaw_region=True) -> str:
         return "left untouched (no role; use --role MESH=ROLE)"
     general = {"rigid": "moves rigidly", "eyeball": "turns about its own centre", "smooth": "follows the jaw",
                "attached": "takes the motion of the nearest face point"}[part.handling]
+    if part.role == "teeth" and not (source_secondary and any(m.role == "teeth" for m in source_secondary)):
+        general = "split at the gap between its rows; the lower row follows the jaw, the upper stays"
     if source_secondary is None:
         return general
     parts = _by_role(source_secondary)
