@@ -165,6 +165,7 @@ class _Driver:
         self.pair, self.part, self.sim, self.anchor = pair, part, sim, anchor
         self.centre = part.points.mean(axis=0)
         self.copy = False
+        self.moving = None          # (n,) bool: the points that move (gums: those of the lower jaw)
         self.source = source_parts.get(part.role)
         self.kind = part.handling
         if self.source is not None:
@@ -188,6 +189,8 @@ class _Driver:
         elif part.role in JAW_FOLLOWERS:
             self.source = source_parts.get("lowerTeeth") or source_parts.get("teeth")
             self.kind = "rigid"
+            if part.role == "gums":
+                self.moving = _nearer_lower_teeth(pair.target, part)
             self.how = (f"follows the lower jaw (source {self.source.path})" if self.source is not None
                         else "follows the target face's jaw region" if len(anchor) >= 3 else "stays still (no jaw)")
             if self.source is None and len(anchor) < 3:
@@ -242,7 +245,20 @@ class _Driver:
         m = self.motion(name, face_offsets)
         if m is None:
             return None
-        return rigid.styled(m, self.centre, style).offsets(pts)
+        off = rigid.styled(m, self.centre, style).offsets(pts)
+        return off if self.moving is None else off * self.moving[:, None]
+
+
+def _nearer_lower_teeth(target, part):
+    """``(n,) bool``: the points of ``part`` nearer the target's lower teeth than its upper teeth (all of
+    them without both): the lower gum follows the jaw, the upper gum and palate stay."""
+    rows = _by_role(target.secondary)
+    upper, lower = rows.get("upperTeeth"), rows.get("lowerTeeth")
+    if upper is None or lower is None or upper is part or lower is part:
+        return None
+    d_up, _ = cKDTree(upper.points).query(part.points)
+    d_low, _ = cKDTree(lower.points).query(part.points)
+    return d_low < d_up
 
 
 def describe_handling(part, source_secondary=None, jaw_region=True) -> str:
@@ -284,7 +300,8 @@ def learn_gains(driver, face_training) -> rigid.Style:
             carried = driver.motion(shape.name, face_training.get(shape.name))
         if carried is None:
             continue
-        artist = rigid.fit_rigid(part.points, part.points + shape.offsets)
+        keep = slice(None) if driver.moving is None else driver.moving
+        artist = rigid.fit_rigid(part.points[keep], part.points[keep] + shape.offsets[keep])
         pairs.append((carried, artist))
     length = bounding_box_diagonal(part.points)
     style = rigid.style_gains(pairs, driver.centre, length)
