@@ -3,7 +3,7 @@
     python benchmarks/bench_secondary.py [--json OUT.json]
 
 Runs from any folder. Three leave-out runs, as ``usdfacekey evaluate`` runs them
-(the secondary meshes are scored by ``jobs.secondary.evaluate_secondary``):
+(the secondary meshes are scored by ``jobs.secondary_eval.evaluate_secondary``):
 
 - ``real``: source ict_full_source.usdc, truth makehuman_full.usdc, markers
   markers_ict_makehuman.json, the 8 training shapes of makehuman_full_train.usdc
@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 DATA = (ROOT / ".." / "shared" / "data").resolve()
 
 from usdfacekey.jobs.evaluate import evaluate_files  # noqa: E402
-from usdfacekey.jobs.secondary import format_secondary  # noqa: E402
+from usdfacekey.jobs.secondary_eval import format_secondary  # noqa: E402
 from usdfacekey.usdio.read import read_character  # noqa: E402
 
 TRAINING = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",

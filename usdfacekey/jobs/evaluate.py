@@ -40,7 +40,7 @@ from ..regions import DEFAULT_SEGMENTER
 from ..usdio.read import Character
 from .prepare import PreparedPair, fade_generated, read_pair, relate_pair
 from .regions import segment_pair
-from .secondary import evaluate_secondary, format_secondary
+from .secondary_eval import evaluate_secondary, format_secondary
 
 CURVE_COUNTS = (0, 2, 4, 8, 16)
 
