@@ -24,6 +24,7 @@ def add_parser(subparsers):
 def describe(path, source=None, mesh=None, region_primvar=None, roles=None) -> dict:
     """What ``inspect`` prints, as a JSON-able dict."""
     # Deferred: reading loads pxr and numpy; the parser must not (start-up time).
+    from ..jobs.contacts import contacts_summary
     from ..jobs.prepare import same_topology
     from ..usdio.read import read_character
     from ..usdio.stage import find_face_meshes
@@ -59,6 +60,7 @@ def describe(path, source=None, mesh=None, region_primvar=None, roles=None) -> d
                                                     "jaw" in char.region_names)}
                          for m in char.secondary]
     info["warnings"] = [str(w) for w in diag.warnings]
+    info["contacts"] = contacts_summary(char, char.markers)   # issue 11: eyelid margins and lip lines
     if source:
         names = set(char.shape_names)
         info["plan"] = {
@@ -100,6 +102,9 @@ def run(args) -> int:
             print(f"    {m['mesh']:<30} {m['role'] or '(no role)':<11} ({m['role_origin']}) {m['points']:>6} points, "
                   f"{shapes}; {m['plan']}")
     print(f"  animation {info['animation'] or '(none)'}")
+    from ..jobs.contacts import format_contacts_summary  # issue 11
+    for line in format_contacts_summary(info["contacts"]):
+        print(f"  {line}")
     if info["generated_by_usdfacekey"]:
         print("  this layer was written by usdfacekey (see customLayerData)")
     for w in info["warnings"]:

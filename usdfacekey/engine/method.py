@@ -16,6 +16,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from . import contacts as contact_module
 from .flips import folded_triangles
 from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
@@ -80,6 +81,10 @@ class MethodResult:
         ``alpha_regions``, the blend's ``blend_beta_global``.
     change_kept : dict of str -> float
         Per generated shape, the factor the change gate kept of its change (1: all).
+    contacts : dict
+        ``{shape: {feature: {source, before, after, samples}}}`` of the contact
+        step (figures in target units; see ``contacts.carry_contacts``), and under
+        ``"_missing"`` the features that could not be found and why.
     """
 
     names: list
@@ -90,6 +95,7 @@ class MethodResult:
     guards: dict = field(default_factory=dict)
     learned: dict = field(default_factory=dict)
     change_kept: dict = field(default_factory=dict)
+    contacts: dict = field(default_factory=dict)
 
 
 def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
@@ -273,7 +279,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                     triangle_regions=None, region_names: Sequence[str] | None = None,
                     correspondence=None, vertex_correspondence=None, weights="auto",
                     options: MethodOptions | None = None, solver: TransferSolver | None = None,
-                    source_triangle_regions=None) -> MethodResult:
+                    source_triangle_regions=None, contacts=None) -> MethodResult:
     """Plain transfer and generated key shapes of every source expression.
 
     Parameters
@@ -303,6 +309,10 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         A solver already built for this target neutral.
     source_triangle_regions : (m_s,) int, optional
         Source regions for ``weight_model="source"`` across topologies.
+    contacts : (Contacts, Contacts), optional
+        Source and target contact features (``contacts.contact_pair``, with the
+        markers as hints); default: found from the meshes alone. Used when
+        ``options.contacts``.
 
     The job runs in three stages: the plain transfer of every expression, the
     fit (``fit_style``, ``fit_mappings``: what the training samples teach) and
@@ -322,6 +332,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     if options.method == "transfer" or not problem.training_names:
         result.offsets[problem.training_index] = problem.artist
         guards["invalid_mappings"] = 0
+        apply_contacts(result, problem, options, contacts)
         return result
 
     style = fit_style(problem, transfer, options)
@@ -340,6 +351,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                           for e, name in enumerate(problem.names)}
     result.offsets[problem.training_index] = problem.artist
     apply_guards(result, problem, options)
+    apply_contacts(result, problem, options, contacts)
     return result
 
 
@@ -490,6 +502,43 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions)
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
+
+
+# ----------------------------------------------------------------------------- contacts (issue 11)
+
+def apply_contacts(result: MethodResult, problem: Problem, options: MethodOptions, contacts=None):
+    """The source's lid and lip contacts carried over to the generated shapes, in place (last step).
+
+    Soft positional constraints are added to the final solve where the source
+    closes (``contacts.ContactSolver``); training shapes are never changed, and
+    correctives are closed on top of their (trained) base shape.
+    """
+    if not options.contacts or not len(problem.todo):
+        return
+    if not problem.across_topologies:
+        # Same topology: the transfer carries the source's gradients, hence its contacts, by
+        # construction (self-transfer is exact). Measured on the three same-mesh pairs
+        # (benchmarks/bench_contacts.py), constraints there only pulled the target's own style
+        # (stylized lips press further than the source's) back: RMS up to 4.6x worse.
+        result.contacts["_off"] = "same topology: the transfer carries the source's contacts"
+        result.guards["contact_shapes"] = 0
+        return
+    if contacts is None:
+        contacts = contact_module.contact_pair(problem.source_points, problem.source_triangles,
+                                               problem.target_points, problem.target_triangles,
+                                               same_topology=not problem.across_topologies)
+    source, target = contacts
+    missing = {side: dict(c.problems) for side, c in (("source", source), ("target", target)) if c.problems}
+    if missing:
+        result.contacts["_missing"] = missing
+    if not (set(source.features) & set(target.features)):
+        result.guards["contact_shapes"] = 0
+        return
+    solver = contact_module.ContactSolver(problem.target_points, problem.target_triangles)
+    report = contact_module.carry_contacts(problem.names, result.offsets, problem.todo, problem.source_points,
+                                           problem.source_offsets, problem.target_points, source, target, solver)
+    result.contacts.update(report)
+    result.guards["contact_shapes"] = sum(any(v["samples"] for v in entry.values()) for entry in report.values())
 
 
 def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,

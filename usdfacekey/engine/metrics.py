@@ -175,3 +175,80 @@ def summary(method: Evaluation, baseline: Evaluation | None = None) -> dict:
         out["peak_vs_baseline"] = method.mean["peak"] / baseline.mean["peak"] \
             if baseline.mean["peak"] > 0 else float("nan")
     return out
+
+
+# ----------------------------------------------------------------------------- contacts (issue 11)
+
+#: The contact checks ``evaluate`` reports: single shapes and the source's combinations
+#: (a corrective on its base, blink with squint), with the feature each concerns.
+CONTACT_CHECKS = (
+    (("eyeBlinkLeft",), "eyeLeft"), (("eyeBlinkRight",), "eyeRight"),
+    (("eyeBlinkLeft", "eyeSquintLeft"), "eyeLeft"), (("eyeBlinkRight", "eyeSquintRight"), "eyeRight"),
+    (("jawOpen", "mouthClose"), "lips"), (("mouthPressLeft",), "lips"), (("mouthPressRight",), "lips"),
+    (("mouthRollUpper",), "lips"), (("mouthRollLower",), "lips"),
+)
+
+
+def contact_checks(names, held_out, predictions: dict, truth, target_points, target_contacts,
+                   meters_per_unit: float, source_points=None, source_offsets=None, source_contacts=None) -> dict:
+    """Lid gaps, lip openings and crossings per check and method, against the artist's (mm).
+
+    Parameters
+    ----------
+    names : k shape names (rows of every offsets array)
+    held_out : names of the generated shapes (a check is reported when it includes one)
+    predictions : {method: (k, n_t, 3) offsets}
+    truth : (k, n_t, 3) artist offsets
+    target_points : (n_t, 3)
+    target_contacts, source_contacts : contacts.Contacts
+    source_points : (n_s, 3) in the target's frame; source_offsets : (k, n_s, 3)
+
+    Returns
+    -------
+    {"checks": {label: {"feature", "artist": figures, "source": figures, method: figures}},
+     "crossings": {method or "artist": {shape: {feature: excess crossings over the source's}}},
+     "excess_crossings": {method or "artist": total}}
+    where figures are ``ContactFeature.check``'s dicts.
+    """
+    index = {n: i for i, n in enumerate(names)}
+    held = set(held_out)
+    out = {"checks": {}, "crossings": {}, "excess_crossings": {}}
+
+    def source_check(feature, shapes):
+        if source_contacts is None or feature not in source_contacts.features or source_offsets is None:
+            return None
+        f = source_contacts.features[feature]
+        offsets = sum(source_offsets[index[s]] for s in shapes)
+        return f.check(source_points + offsets, source_points, meters_per_unit)
+
+    for shapes, feature in CONTACT_CHECKS:
+        if feature not in target_contacts.features or not all(s in index for s in shapes) \
+                or not held.intersection(shapes):
+            continue
+        f = target_contacts.features[feature]
+        entry = {"feature": feature,
+                 "artist": f.check(target_points + sum(truth[index[s]] for s in shapes), target_points,
+                                   meters_per_unit),
+                 "source": source_check(feature, shapes)}
+        for method, offsets in predictions.items():
+            entry[method] = f.check(target_points + sum(offsets[index[s]] for s in shapes), target_points,
+                                    meters_per_unit)
+        out["checks"]["+".join(shapes)] = entry
+    features = [name for name in target_contacts.features
+                if source_contacts is not None and name in source_contacts.features]
+    source_cross = {s: {name: (source_check(name, (s,)) or {"crossings": 0})["crossings"] for name in features}
+                    for s in held_out}
+    for method, offsets in list(predictions.items()) + [("artist", truth)]:
+        per_shape = {}
+        for s in held_out:
+            excess = {}
+            for name in features:
+                f = target_contacts.features[name]
+                count = f.check(target_points + offsets[index[s]], target_points, meters_per_unit)["crossings"]
+                if count > source_cross[s][name]:
+                    excess[name] = count - source_cross[s][name]
+            if excess:
+                per_shape[s] = excess
+        out["crossings"][method] = per_shape
+        out["excess_crossings"][method] = int(sum(sum(v.values()) for v in per_shape.values()))
+    return out

@@ -69,6 +69,12 @@ class MethodOptions:
         Blend generated shapes back toward their transfer around triangles they flip.
     repair_flips : bool
         Repair the triangles the plain transfer flips; False: the published transfer.
+    contacts : bool
+        Carry the source's lid and lip contacts over (``contacts.carry_contacts``):
+        where the source closes a generated shape's eyes or lips (or the target
+        crosses and the source does not), soft positional constraints in the final
+        solve make the target close the same way. Off in the ``transfer`` and
+        ``published`` presets (the baselines).
     """
 
     method: str = "mapped"
@@ -82,6 +88,7 @@ class MethodOptions:
     change_floor: float = DEFAULT_CHANGE_FLOOR
     guard_flips: bool = True
     repair_flips: bool = True
+    contacts: bool = True
 
     def __post_init__(self):
         for name, allowed in (("method", METHODS), ("style", STYLES), ("weight_model", WEIGHT_MODELS),
@@ -112,23 +119,27 @@ class MethodOptions:
     @classmethod
     def transfer(cls) -> "MethodOptions":
         """Plain deformation transfer (with the flip repair, as ``generate --method transfer``)."""
-        return cls(method="transfer")
+        return cls(method="transfer", contacts=False)
 
     @classmethod
     def published(cls) -> "MethodOptions":
         """The published method exactly: Sumner transfer, NNLS weights on hard regions, slerp, no extras."""
         return cls(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False,
-                   change_floor=0.0, guard_flips=False, repair_flips=False, rotation_blend="slerp")
+                   change_floor=0.0, guard_flips=False, repair_flips=False, rotation_blend="slerp",
+                   contacts=False)
 
 
 #: ``generate --method NAME`` -> options.
 GENERATE_PRESETS = {"mapped": MethodOptions.default(), "transfer": MethodOptions.transfer()}
 
 #: ``evaluate --variants NAME`` -> options. ``mapped`` is what ``generate``
-#: writes; ``transfer`` the baseline; ``published`` the paper's blend alone.
+#: writes; ``transfer`` the baseline; ``published`` the paper's blend alone;
+#: ``mapped-nocontacts`` / ``transfer-contacts`` switch the contacts off / on.
 VARIANTS = {
     "transfer": MethodOptions.transfer(),
     "mapped": MethodOptions.default(),
+    "mapped-nocontacts": MethodOptions(contacts=False),
+    "transfer-contacts": MethodOptions(method="transfer"),
     "published": MethodOptions.published(),
     "published-log-soft2": MethodOptions(style="none", weight_model="auto", blend_shrink=False,
                                          soft_rings=2, rotation_blend="log"),

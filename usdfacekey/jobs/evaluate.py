@@ -38,6 +38,7 @@ from ..errors import Diagnostics, UsdFaceKeyError
 from ..names import parse_names
 from ..regions import DEFAULT_SEGMENTER
 from ..usdio.read import Character
+from .contacts import contacts_for
 from .prepare import PreparedPair, fade_generated, read_pair, relate_pair
 from .regions import segment_pair
 from .secondary_eval import evaluate_secondary, format_secondary
@@ -64,6 +65,7 @@ class Pair:
     prepared: PreparedPair | None = None
     _delta: object = None             # across topologies: generate's re-pinning shift (k, n_t, 3)
     _plain: object = None             # ... and the re-pinned plain transfers
+    contacts: object = None           # (source, target) engine.contacts.Contacts (issue 11)
 
     def truth_offsets(self, names):
         return np.stack([self.truth.shape(n).offsets for n in names]) if names else \
@@ -92,9 +94,12 @@ def load_pair(source, truth, markers=None, source_mesh=None, truth_mesh=None, re
     t2 = time.perf_counter()
     solver = TransferSolver(tru.points, tru.mesh.triangles)
     timings["factor"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    contacts = contacts_for(src, tru, prepared.source_points, prepared.markers, prepared.corr is None)
+    timings["contacts"] = time.perf_counter() - t3
     return Pair(src, tru, prepared.source_points, offsets, names, prepared.engine_correspondence,
                 tru.triangle_regions, list(tru.region_names), solver, timings, prepared.corr, prepared.to_target,
-                prepared=prepared)
+                prepared=prepared, contacts=contacts)
 
 
 def check_training(pair: Pair, train):
@@ -125,7 +130,8 @@ def run_variant(pair: Pair, variant: str, train, triangle_regions=None, region_n
     t0 = time.perf_counter()
     result = generate_shapes(pair.truth.points, pair.truth.mesh.triangles, pair.source_points,
                              pair.source.mesh.triangles, pair.source_offsets, pair.names, training,
-                             regions, rnames, solver=pair.solver, options=VARIANTS[variant], **pair.correspondence)
+                             regions, rnames, solver=pair.solver, options=VARIANTS[variant],
+                             contacts=pair.contacts, **pair.correspondence)
     if pair.corr is not None:
         result.offsets = fade_generated(pair.corr, result.offsets, pair.names, training)
         result.transfer = pair.corr.fade_uncovered(np.asarray(result.transfer))
@@ -196,12 +202,24 @@ def evaluate_pair(pair: Pair, train, variants=DEFAULT_VARIANTS, regions=None, pr
         report_methods[variant] = {"options": VARIANTS[variant].as_dict(), "time_s": round(seconds, 3),
                                    "training_max_error_mm": exact, "training_exact": exact == 0.0,
                                    "guards": {k: (int(v) if float(v).is_integer() else float(v))
-                                              for k, v in result.guards.items()}}
+                                              for k, v in result.guards.items()},
+                                   "contacts_corrected": sorted(
+                                       n for n, entry in result.contacts.items() if not n.startswith("_")
+                                       and any(v["samples"] for v in entry.values()))}
+    if pair.contacts is not None:
+        say("contact checks")
+        report_contacts = ev.contact_checks(pair.names, held, predictions, pair.truth_offsets(pair.names),
+                                            pair.truth.points, pair.contacts[1], mpu, pair.source_points,
+                                            pair.source_offsets, pair.contacts[0])
+        report_contacts["features"] = {side: c.summary(points, mpu) for side, c, points in
+                                       (("source", pair.contacts[0], pair.source_points),
+                                        ("target", pair.contacts[1], pair.truth.points))}
     zero = score(pair, np.zeros_like(true), true, held)
     base = evaluations["transfer"]
     for variant, e in evaluations.items():
         report_methods[variant].update(_evaluation_dict(e, base))
     report = {
+        "contacts": report_contacts if pair.contacts is not None else None,
         "source": pair.source.file, "truth": pair.truth.file,
         "meters_per_unit": mpu, "units": "mm",
         "training": train, "held_out": held,
@@ -311,6 +329,7 @@ def format_table(report) -> str:
         cells = " ".join(f"{methods[v]['shapes'][shape]['rms']:7.3f} ({methods[v]['shapes'][shape]['cosine']:5.2f})"
                          .rjust(16) for v in names)
         lines.append(f"{shape:22s} {report['zero']['shapes'][shape]['rms']:7.3f} {cells}")
+    lines += format_contacts(report, names)
     regions = report["regions"]["names"]
     if len(regions) > 1 and held and methods["transfer"]["regions"]:
         lines += ["", "per region: mean over held-out shapes of RMS mm"]
@@ -327,3 +346,27 @@ def format_table(report) -> str:
         lines.append(f"  face RMS with the collision guard: {f['mapped_with_collision_guard']:.3f} mm "
                      f"(without: {f['mapped']:.3f})")
     return "\n".join(lines)
+
+
+def format_contacts(report, methods) -> list:
+    """Lines of the contact table: per check the lid gap / lip opening in mm of the source, each
+    method and the artist, with crossings in brackets; then the excess crossings per method."""
+    contacts = report.get("contacts")
+    if not contacts or not contacts["checks"]:
+        if contacts is not None:
+            missing = [f"{side} {name}" for side, feats in contacts["features"].items()
+                       for name, f in feats.items() if not f["found"]]
+            return ["", "contacts: no check to report" + (f" (not found: {', '.join(missing)})" if missing else "")]
+        return []
+    cols = ["source"] + list(methods) + ["artist"]
+    lines = ["", "contacts: lid gap (eyes, >= 0) / lip opening (lips) in mm [crossed samples of 15]"]
+    lines.append(f"{'check':30s} " + " ".join(f"{c:>16s}" for c in cols))
+    for label, entry in contacts["checks"].items():
+        cells = []
+        for c in cols:
+            v = entry.get(c)
+            cells.append(f"{'-':>16s}" if v is None else f"{v['figure']:8.2f} [{v['crossings']:2d}]".rjust(16))
+        lines.append(f"{label:30s} " + " ".join(cells))
+    lines.append(f"{'excess crossings (all shapes)':30s} {'':>16s} "
+                 + " ".join(f"{contacts['excess_crossings'].get(c, 0):16d}" for c in cols[1:]))
+    return lines

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import __version__
+from ..engine.contacts import summary_in_mm
 from ..engine.method import generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.transfer import TransferSolver
@@ -25,6 +26,7 @@ from ..usdio.safety import guard_output
 from ..usdio.weights import load_weights
 from ..usdio.write import GeneratedShape, author_layer, check_output_path, relative_asset_path, save_layer
 from .cache import correspondence_cache_path
+from .contacts import contacts_for, missing_message
 from .prepare import PreparedPair, read_pair, relate_pair
 from .secondary import generate_secondary
 
@@ -175,14 +177,25 @@ def collect_expressions(pair: PreparedPair, training, wanted) -> Expressions:
 
 
 def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, method, engine, say,
-                     fade_uncovered=True):
-    """Run the engine batch by batch; returns ``(generated shapes, merged guards)``."""
+                     fade_uncovered=True, contact_report: dict | None = None):
+    """Run the engine batch by batch; returns ``(generated shapes, merged guards)``.
+
+    ``contact_report`` (a dict, filled in place): the contact step's features and
+    per-shape figures (issue 11), ``{"pair": (source, target) Contacts, "shapes": {...}}``.
+    """
     src, tgt = pair.source, pair.target
     training_exprs = [e for e in exprs.names if e in exprs.training]
     batches = expression_batches(wanted, src, len(training_exprs), tgt.mesh.triangle_count)
     extra = {}
     if engine is None and (len(batches) > 1 or pair.corr is not None):
         extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)   # one factorization, every batch
+    if engine is None and GENERATE_PRESETS[method].contacts:
+        # Contacts: found once with the markers as hints, carried over by the engine.
+        extra["contacts"] = contacts_for(src, tgt, pair.source_points, pair.markers, pair.corr is None)
+        if missing_message(extra["contacts"]):
+            say(f"  {missing_message(extra['contacts'])}")
+        if contact_report is not None:
+            contact_report["pair"] = extra["contacts"]
     engine = engine or generate_shapes
     position = exprs.position()
     generated, guards = [], {}
@@ -204,6 +217,9 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
         if pair.corr is not None and fade_uncovered:
             offsets = pair.fade_generated(offsets, result.names, exprs.training)
         guards = merge_guards(guards, getattr(result, "guards", {}) or {})
+        if contact_report is not None:
+            contact_report.setdefault("shapes", {}).update(
+                {k: v for k, v in (getattr(result, "contacts", {}) or {}).items() if k in batch})
         used_weights = dict(getattr(result, "weights", {}) or {})
         for name in batch:
             inbetweens = [(ib.name, ib.weight, offsets[index[f"{name}{INBETWEEN_SEPARATOR}{ib.name}"]].copy())
@@ -322,10 +338,11 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
 
     t2 = time.perf_counter()
     say(f"generating {len(wanted)} shapes ({method}) from {len(training)} training shapes")
-    generated, guards = [], {}
+    generated, guards, contact_report = [], {}, {}
     if wanted:
         exprs = collect_expressions(pair, training, wanted)
-        generated, guards = generate_batches(pair, exprs, wanted, weights, method, engine, say, fade_uncovered)
+        generated, guards = generate_batches(pair, exprs, wanted, weights, method, engine, say, fade_uncovered,
+                                             contact_report)
     timings["generate"] = time.perf_counter() - t2
     # >>> whole character (issue 14): teeth, tongue, gums, eyes after the face
     secondary = None
@@ -347,6 +364,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     summary = summary_of(pair, generated, training, method, guards, timings, diag, output_path)
     if secondary is not None:   # issue 14
         summary["secondary"] = secondary.summary()
+    summary["contacts"] = summary_in_mm(contact_report["pair"], contact_report.get("shapes", {}),
+                                        tgt.meters_per_unit) if "pair" in contact_report else {"enabled": False}
     return GenerateResult(layer, summary, list(diag.warnings), src, tgt)
 
 
