@@ -1,6 +1,7 @@
 """Contacts carried over (issue 11): lid gaps, lip openings, crossings and what they cost in RMS.
 
-    python benchmarks/bench_contacts.py [--cases real6,real8,style,stiff,ict,self] [--json OUT.json]
+    python benchmarks/bench_contacts.py [--cases real6,real8,style,stiff,ict,reverse,self] [--json OUT.json]
+    python benchmarks/bench_contacts.py --sweep     # weight x falloff on real6 (how they were chosen)
 
 Runs from any folder (paths are relative to this file; data in ../shared/data).
 Cases (each a leave-out evaluation as ``usdfacekey evaluate`` runs it, with
@@ -38,7 +39,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 DATA = (ROOT / ".." / "shared" / "data").resolve()
 
-from usdfacekey.jobs.evaluate import evaluate_pair, load_pair  # noqa: E402
+import numpy as np  # noqa: E402
+
+from usdfacekey.engine import contacts as C  # noqa: E402
+from usdfacekey.jobs.evaluate import evaluate_pair, load_pair, run_variant  # noqa: E402
 
 TRAIN8 = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
           "mouthSmileLeft", "mouthSmileRight"]
@@ -99,6 +103,7 @@ def run_case(name, cache_dir):
         "goals": goals,
         "excess_crossings": {col: contacts["excess_crossings"].get(key) for key, col in COLUMNS[1:]},
         "rms": {col: methods[key]["summary"]["rms"] for key, col in COLUMNS[1:4]},
+        "flips": {col: methods[key]["summary"]["flips"] for key, col in COLUMNS[1:4]},
         "max_rms_ratio": ratios.get(worst), "max_rms_ratio_shape": worst,
         "rms_worse_5pct": sorted(s for s, r in ratios.items() if r > RMS_GOAL),
         "corrected": methods["mapped"]["contacts_corrected"],
@@ -122,17 +127,64 @@ def print_case(c):
     print("mean RMS mm: " + ", ".join(f"{k} {v:.4f}" for k, v in c["rms"].items())
           + f"; largest per-shape ratio contacts/default {c['max_rms_ratio'] or float('nan'):.3f} "
             f"({c['max_rms_ratio_shape']}); worse by > 5%: {c['rms_worse_5pct'] or 'none'}")
+    print("flipped triangles beyond the artist's (all held-out shapes): "
+          + ", ".join(f"{k} {v}" for k, v in c["flips"].items()))
     print(f"corrected shapes: {', '.join(c['corrected']) or 'none'}; training exact: {c['training_exact']}")
     if c["case"] == "self":
         print(f"self-transfer: largest held-out RMS error {c['max_error_mm']:.2e} mm (exact: "
               f"{'yes' if c['max_error_mm'] < 1e-6 else 'NO'})")
 
 
+SWEEP_WEIGHTS = (1.0, 3.0, 10.0, 30.0, 100.0)
+SWEEP_FALLOFFS = (0.5, 0.75, 1.0, 1.5)
+SWEEP_CHECKS = ((("eyeBlinkLeft",), "eyeLeft"), (("jawOpen", "mouthClose"), "lips"), (("mouthPressLeft",), "lips"),
+                (("mouthRollUpper",), "lips"), (("mouthRollLower",), "lips"))
+
+
+def sweep(cache_dir):
+    """The contact step on real6's default-without-contacts shapes for every weight and falloff."""
+    source, truth, markers, train = CASES["real6"]
+    pair = load_pair(str(DATA / source), str(DATA / truth), str(DATA / markers),
+                     cache_path=os.path.join(cache_dir, "real6.npz"))
+    base = np.asarray(run_variant(pair, "mapped-nocontacts", train)[0].offsets)
+    names, mpu = pair.names, pair.truth.meters_per_unit
+    index = {n: i for i, n in enumerate(names)}
+    truth_offsets = pair.truth_offsets(names)
+    generated = [i for i, n in enumerate(names) if n not in set(train)]
+    source_c, target_c = pair.contacts
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1)))) * 1000.0 * mpu
+    before = np.array([rms(base[i], truth_offsets[i]) for i in generated])
+    labels = ["+".join(shapes) for shapes, _ in SWEEP_CHECKS]
+    print(f"{'weight':>6s} {'falloff':>7s} {'max ratio':>9s} {'mean ratio':>10s}  "
+          + " ".join(f"{x:>18s}" for x in labels))
+    artist = [target_c.features[f].check(pair.truth.points + sum(truth_offsets[index[s]] for s in shapes),
+                                         pair.truth.points, mpu)["figure"] for shapes, f in SWEEP_CHECKS]
+    print(f"{'artist':>6s} {'':>7s} {'':>9s} {'':>10s}  " + " ".join(f"{a:18.2f}" for a in artist))
+    for weight in SWEEP_WEIGHTS:
+        for falloff in SWEEP_FALLOFFS:
+            offsets = base.copy()
+            C.carry_contacts(names, offsets, generated, pair.source_points, pair.source_offsets, pair.truth.points,
+                             source_c, target_c, C.ContactSolver(pair.truth.points, pair.truth.mesh.triangles,
+                                                                 weight, falloff))
+            ratio = np.array([rms(offsets[i], truth_offsets[i]) for i in generated]) / before
+            figures = [target_c.features[f].check(pair.truth.points + sum(offsets[index[s]] for s in shapes),
+                                                  pair.truth.points, mpu)["figure"] for shapes, f in SWEEP_CHECKS]
+            print(f"{weight:6g} {falloff:7g} {ratio.max():9.3f} {ratio.mean():10.4f}  "
+                  + " ".join(f"{x:18.2f}" for x in figures), flush=True)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cases", default=",".join(CASES))
     p.add_argument("--json", dest="json_out")
+    p.add_argument("--sweep", action="store_true", help="only the weight x falloff sweep on real6")
     args = p.parse_args(argv)
+    if args.sweep:
+        with tempfile.TemporaryDirectory() as cache_dir:
+            sweep(cache_dir)
+        return
     names = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in names if c not in CASES]
     if unknown:

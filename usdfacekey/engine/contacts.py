@@ -32,7 +32,21 @@ feature's rest vertical; negative means crossed (pressed lips, rolled lips).
 The lid gap of a shape is the smallest sample gap, the lip opening the
 median, the crossings the samples whose gap is below ``-CROSSING_TOLERANCE``.
 
-Correction (``ContactSolver``): see its docstring.
+Correction (``desired_gaps``, ``ContactSolver``, ``carry_contacts``): see their docstrings.
+
+How the constants were chosen: on ICT -> MakeHuman with the blinks held out
+(trained on the other 6 of the 8 training shapes; ``benchmarks/bench_contacts.py
+--sweep``), confirmed with all 8 trained and on MakeHuman -> ICT (markers
+swapped). ``ACTIVE_FRACTION`` went 0.1% -> 1% -> 2%: below 2% corrections of
+0.2-0.5 mm at the mouth corners (``mouthFrown*``) made those shapes 5% worse in
+RMS, at 2% no shape is worse. ``PRESS_FRACTION``: ICT's fixed inner-lip
+vertices read its own ``jawOpen`` + ``mouthClose`` as -8.6 mm (the lips
+compress and roll), MakeHuman's artist seals at +0.1 mm; 1% of the mouth width
+(0.44 mm) is about MakeHuman's ``mouthPress*`` (-0.44 mm). ``DEFAULT_WEIGHT`` and
+``DEFAULT_FALLOFF`` were swept over 1-100 and 0.5-1.5: the figures move by less
+than 0.1 mm and no shape gets worse anywhere in that range (mean RMS ratio
+0.990-0.994), so the values sit in its middle. On the same topology the step is
+off (``method.apply_contacts``).
 """
 
 from __future__ import annotations
@@ -493,13 +507,13 @@ PRESS_FRACTION = 0.01
 #: stays exact; 2% is 0.46 mm on a 23 mm eye, 0.9 mm on a 44 mm mouth: what shows).
 ACTIVE_FRACTION = 0.02
 #: Soft constraint weight, relative to the mean diagonal of the cotangent Laplacian at
-#: the constrained vertices (see ContactSolver; chosen in benchmarks/bench_contacts.py).
+#: the constrained vertices (see ContactSolver and the module docstring).
 DEFAULT_WEIGHT = 10.0
 #: Rounds of measure-and-constrain per shape and feature: the constraints are soft, so a
 #: second round settles samples that the first left just outside their tolerance.
 PASSES = 2
 #: Geodesic radius, as a fraction of the feature's width, beyond which the correction is
-#: zero (the falloff; chosen in benchmarks/bench_contacts.py).
+#: zero (the falloff; see the module docstring).
 DEFAULT_FALLOFF = 1.0
 
 

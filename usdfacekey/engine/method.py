@@ -535,10 +535,21 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
         result.guards["contact_shapes"] = 0
         return
     solver = contact_module.ContactSolver(problem.target_points, problem.target_triangles)
-    report = contact_module.carry_contacts(problem.names, result.offsets, problem.todo, problem.source_points,
+    todo = problem.todo
+    before = result.offsets[todo].copy()
+    report = contact_module.carry_contacts(problem.names, result.offsets, todo, problem.source_points,
                                            problem.source_offsets, problem.target_points, source, target, solver)
     result.contacts.update(report)
     result.guards["contact_shapes"] = sum(any(v["samples"] for v in entry.values()) for entry in report.values())
+    if options.guard_flips:
+        # The constraints fold nothing the shape did not fold before them: where they do (a
+        # corrective that seals on its base crosses the lips alone, e.g. mouthClose), the
+        # flip guard blends back toward the shape before the constraints, locally.
+        guarded, folded, left = flip_guard(problem.target_points, problem.target_triangles, result.offsets[todo],
+                                           before, iterations=ACROSS_TOPOLOGY_FLIP_ITERATIONS)
+        result.offsets[todo] = guarded
+        result.guards["contact_flips_before_guard"] = int(folded.sum())
+        result.guards["contact_flips_after_guard"] = int(left.sum())
 
 
 def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
