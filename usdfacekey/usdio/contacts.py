@@ -37,19 +37,19 @@ def read_contact_overrides(character) -> dict:
         margin = name[len(PREFIX):]
         if margin not in MARGINS:
             raise UsdFaceKeyError(f"{name}: unknown contact margin (use one of {', '.join(MARGINS)})",
-                                  character.file, character.mesh_path, code="contacts")
+                                  character.file, character.mesh_path, code="mesh.contact_unknown")
         value = attr.Get()
         try:
             path = np.asarray(value, dtype=np.int64).ravel()
         except (TypeError, ValueError):
             raise UsdFaceKeyError(f"{name} must be an int[] of point indices", character.file,
-                                  character.mesh_path, code="contacts") from None
+                                  character.mesh_path, code="mesh.contact_type") from None
         if path.size < 2:
             raise UsdFaceKeyError(f"{name} needs at least 2 point indices, got {path.size}", character.file,
-                                  character.mesh_path, code="contacts")
+                                  character.mesh_path, code="mesh.contact_short")
         bad = path[(path < 0) | (path >= character.point_count)]
         if bad.size:
             raise UsdFaceKeyError(f"{name}: point index {int(bad[0])} is outside [0, {character.point_count})",
-                                  character.file, character.mesh_path, code="contacts")
+                                  character.file, character.mesh_path, code="mesh.contact_index")
         out[margin] = path
     return out
