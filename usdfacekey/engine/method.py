@@ -56,6 +56,12 @@ _EXPRESSION_CHUNK = 8
 #: Rounds of the mapped shapes' flip guard across topologies (see ``_safety``).
 ACROSS_TOPOLOGY_FLIP_ITERATIONS = 8
 
+#: Rounds of contacts then flip guard (``apply_contacts``): on ICT -> MakeHuman with
+#: the blinks held out, jawOpen + mouthClose reopens to 0.98 mm after one round's
+#: guard, 0.91 after two and -0.06 after three, with no flip beyond the unconstrained
+#: shape's (benchmarks/bench_contacts.py).
+CONTACT_ROUNDS = 3
+
 
 @dataclass
 class MethodResult:
@@ -537,19 +543,27 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
     solver = contact_module.ContactSolver(problem.target_points, problem.target_triangles)
     todo = problem.todo
     before = result.offsets[todo].copy()
-    report = contact_module.carry_contacts(problem.names, result.offsets, todo, problem.source_points,
-                                           problem.source_offsets, problem.target_points, source, target, solver)
+    report, folded_total = {}, 0
+    for _ in range(CONTACT_ROUNDS if options.guard_flips else 1):
+        step = contact_module.carry_contacts(problem.names, result.offsets, todo, problem.source_points,
+                                             problem.source_offsets, problem.target_points, source, target, solver)
+        for shape, entry in step.items():   # first round's "before", last round's "after", any round's samples
+            for feature, v in entry.items():
+                kept = report.setdefault(shape, {}).setdefault(feature, dict(v))
+                kept["after"], kept["samples"] = v["after"], max(kept["samples"], v["samples"])
+        if not options.guard_flips or not any(v["samples"] for e in step.values() for v in e.values()):
+            break
+        # The constraints fold nothing the shape did not fold before them: where they do (a
+        # corrective that seals on its base crosses the lips alone, e.g. mouthClose), the flip
+        # guard blends back toward the shape before the constraints, locally; the next round
+        # closes again what that reopened.
+        guarded, folded, _ = flip_guard(problem.target_points, problem.target_triangles, result.offsets[todo],
+                                        before, iterations=ACROSS_TOPOLOGY_FLIP_ITERATIONS)
+        result.offsets[todo] = guarded
+        folded_total += int(folded.sum())
     result.contacts.update(report)
     result.guards["contact_shapes"] = sum(any(v["samples"] for v in entry.values()) for entry in report.values())
-    if options.guard_flips:
-        # The constraints fold nothing the shape did not fold before them: where they do (a
-        # corrective that seals on its base crosses the lips alone, e.g. mouthClose), the
-        # flip guard blends back toward the shape before the constraints, locally.
-        guarded, folded, left = flip_guard(problem.target_points, problem.target_triangles, result.offsets[todo],
-                                           before, iterations=ACROSS_TOPOLOGY_FLIP_ITERATIONS)
-        result.offsets[todo] = guarded
-        result.guards["contact_flips_before_guard"] = int(folded.sum())
-        result.guards["contact_flips_after_guard"] = int(left.sum())
+    result.guards["contact_flips_guarded"] = folded_total
 
 
 def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
