@@ -442,9 +442,38 @@ def guard_collisions(target, generated, part_offsets, exempt=None) -> dict:
                                               DEPTH_MM * unit, spare)
             pushed |= p
         if pushed.any():
+            moved = _pull_back_where_still_inside(target, moved, parts, spheres, part_offsets, g.name, unit, pushed)
             g.offsets = moved - target.points
             changed[g.name] = int(pushed.sum())
     return changed
+
+
+def _pull_back_where_still_inside(target, moved, parts, spheres, part_offsets, name, unit, pushed):
+    """Pushed vertices still newly inside some part after every part's push (pushed out of one tooth
+    row into the other, e.g. an upper lip corner that a sealed ``mouthClose`` brings between both
+    rows) are pulled back toward their rest position, which is outside by definition, halving their
+    offset until they are out of every part (issue 11)."""
+    tol, band = DEPTH_MM * unit, BAND_MM * unit
+
+    def inside(points):
+        hit = np.zeros(len(points), dtype=bool)
+        for m in parts:
+            off = part_offsets.get(m.path, {}).get(name)
+            if off is None:
+                off = m.shape(name).offsets if name in m.shape_names else np.zeros_like(m.points)
+            if m.role in TEETH_ROLES:
+                hit |= surface_depth(points, m.points + off, m.mesh.triangles, band) > tol
+            else:
+                centre, radius = spheres[m.path]
+                hit |= inside_sphere(points, rigid.fit_rigid(m.points, m.points + off).apply(centre), radius, tol)
+        return hit
+    at_rest = inside(target.points)
+    for _ in range(12):
+        bad = np.flatnonzero(pushed & inside(moved) & ~at_rest)
+        if bad.size == 0:
+            break
+        moved[bad] = target.points[bad] + 0.5 * (moved[bad] - target.points[bad])
+    return moved
 
 
 def collision_counts(target, face_offsets: dict, part_offsets: dict, names) -> dict:
