@@ -12,9 +12,10 @@
     usdfacekey regions SOURCE TARGET -o OUT [...]
     usdfacekey view LAYER [--compare L2 ...] [--truth T] [--source S] [-o review.html] [--usd R.usda]
     usdfacekey preview LAYER -o DIR [--shapes A,B,...] [--compare L2 ...] [--truth T]
+    usdfacekey batch MANIFEST -o OUTDIR [--executor local|dask] [--scheduler tcp://HOST:PORT] [...]
 
 Exit codes (``usdfacekey.errors``): 0 success; 1 ``diff`` found differences,
-``check`` found problems; 2 bad input or usage (one line on stderr naming
+``check`` found problems, ``batch`` had a failing target; 2 bad input or usage (one line on stderr naming
 file, prim and problem; for ``check``: a file could not be read); 3 internal
 error; 130 interrupted (nothing written, a previous output left as it was).
 Progress goes to stderr, results (and ``--json`` summaries) to stdout.
@@ -41,7 +42,7 @@ __all__ = ["main", "EXIT_OK", "EXIT_DIFFERENT", "EXIT_BAD_INPUT", "EXIT_INTERNAL
 #: Subcommand name -> module of this package (help order).
 SUBCOMMANDS = {"generate": "generate", "check": "check", "inspect": "inspect", "cat": "cat",
                "diff": "diff", "evaluate": "evaluate", "regions": "regions", "view": "view",
-               "preview": "preview"}
+               "preview": "preview", "batch": "batch"}
 
 
 class _Parser(argparse.ArgumentParser):

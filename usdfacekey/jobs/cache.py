@@ -22,6 +22,13 @@ def correspondence_cache_path(output_path) -> str:
     return os.path.splitext(os.fspath(output_path))[0] + CACHE_SUFFIX
 
 
+def cache_file(path, key) -> str:
+    """The cache file of ``key``: ``path`` itself, or ``path/<key>.facekey-corr.npz`` when ``path``
+    is a folder (``batch``'s shared cache: one file per content key, reused across targets and runs)."""
+    path = os.fspath(path)
+    return os.path.join(path, f"{key}{CACHE_SUFFIX}") if os.path.isdir(path) else path
+
+
 def load_cached(path, key) -> Correspondence | None:
     """The cached correspondence of ``key`` at ``path``, or None (absent, other key, unreadable)."""
     if not path or not os.path.isfile(path):

@@ -24,7 +24,7 @@ from ..engine.correspondence import (
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..usdio.markers import MarkerPairs, read_markers_json
 from ..usdio.read import Character, read_character
-from .cache import load_cached, save_cache
+from .cache import cache_file, load_cached, save_cache
 
 
 def same_topology(a: Character, b: Character) -> bool:
@@ -146,6 +146,7 @@ def correspond(source: Character, target: Character, markers: MarkerPairs | None
         src_pts, src_tris = source.points, source.mesh.triangles
         tgt_pts, tgt_tris = target.points, target.mesh.triangles
         key = content_key(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
+        cache_path = cache_file(cache_path, key) if cache_path else None   # a folder: one file per key
         corr = load_cached(cache_path, key) if cache_path else None
         if corr is not None:
             return corr, True
@@ -171,8 +172,10 @@ def read_pair(source, target, *, source_mesh=None, target_mesh=None, region_prim
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
     say("reading source")
-    src = read_character(source, mesh_path=source_mesh, diagnostics=diag, role="source", read_regions=False,
-                         load_payloads=load_payloads, roles=roles)
+    # A Character already read (batch: the source is read once per worker) is used as it is.
+    src = source if isinstance(source, Character) else \
+        read_character(source, mesh_path=source_mesh, diagnostics=diag, role="source", read_regions=False,
+                       load_payloads=load_payloads, roles=roles)
     say(f"  {src.mesh_path}: {src.point_count} points, {src.face_count} faces, {len(src.shapes)} shapes")
     say(f"reading {target_role}")
     tgt = read_character(target, mesh_path=target_mesh, region_primvar=region_primvar, diagnostics=diag,
