@@ -334,14 +334,117 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                                       problem.source_offsets, correspondence, vertex_correspondence,
                                       repair_flips=options.repair_flips,
                                       counted=[name not in training_offsets for name in problem.names])
+    fitted = fit_method(problem, transfer, solver, weights, options)
+    return apply_method(fitted, problem, transfer, guards, contacts)
+
+
+# --- fit once, apply per batch (begin: issue 13) -----------------------------------------------
+#
+# What the training samples teach (their plain transfer, the style fit, the polar mappings, the
+# soft memberships and the blend shrinkage's cross-validation) depends on the training samples
+# only, so a job that generates its shapes in memory-bounded batches fits once (``fit_method``)
+# and applies per batch (``apply_method``); ``generate_shapes`` is the two in one call.
+
+@dataclass
+class FittedMethod:
+    """The fit of one job: everything that depends only on the training samples.
+
+    ``training`` the training names in order; ``transfer`` their plain
+    transfer ``(K, n_t, 3)``; ``style`` the learned style (or None);
+    ``mappings`` the polar mappings, inverse rest frames and soft memberships
+    (or None for the transfer / styled methods); ``shrinkage`` the blend's
+    per-vertex shrinkage ``(n_t,)`` and its global value (or None).
+    """
+
+    options: MethodOptions
+    solver: TransferSolver
+    weights: object
+    training: list
+    transfer: np.ndarray
+    style: FittedStyle | None = None
+    mappings: FittedMappings | None = None
+    shrinkage: tuple | None = None
+
+
+def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, weights="auto",
+               options: MethodOptions | None = None) -> FittedMethod:
+    """Fit on the training rows of ``problem`` and ``transfer`` (k, n_t, 3); other rows are not read."""
+    options = options or MethodOptions.default()
+    train = problem.training_index
+    fitted = FittedMethod(options, solver, weights, list(problem.training_names), transfer[train].copy())
+    if options.method == "transfer" or not problem.training_names:
+        return fitted
+    fitted.style = fit_style(problem, transfer, options, training_only=True)
+    if options.method == "styled":
+        return fitted
+    fitted.mappings = fit_mappings(problem, transfer, fitted.style, solver, weights, options, training_only=True)
+    if options.blend_shrink:
+        fitted.shrinkage = _blend_shrinkage(problem, fitted.mappings, fitted.style, solver, options, transfer)
+    return fitted
+
+
+def fit_training(target_points, target_triangles, source_points, source_triangles, training_source_offsets,
+                 training_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
+                 triangle_regions=None, region_names: Sequence[str] | None = None,
+                 correspondence=None, vertex_correspondence=None, weights="auto",
+                 options: MethodOptions | None = None, solver: TransferSolver | None = None,
+                 source_triangle_regions=None) -> FittedMethod:
+    """``fit_method`` from the training expressions alone (``generate_shapes``' arguments, k = K):
+    their plain transfer (flips counted nowhere: the generated shapes count) and the fit."""
+    options = options or MethodOptions.default()
+    problem = make_problem(target_points, target_triangles, source_points, source_triangles,
+                           training_source_offsets, training_names, training_offsets, triangle_regions,
+                           region_names, correspondence, vertex_correspondence, source_triangle_regions)
+    if solver is None:
+        solver = TransferSolver(problem.target_points, problem.target_triangles)
+    transfer, _ = plain_transfer(solver, problem.source_points, problem.source_triangles, problem.source_offsets,
+                                 correspondence, vertex_correspondence, repair_flips=options.repair_flips,
+                                 counted=np.zeros(len(problem.names), dtype=bool))
+    return fit_method(problem, transfer, solver, weights, options)
+
+
+def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_points, source_triangles,
+                 source_offsets, source_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
+                 triangle_regions=None, region_names: Sequence[str] | None = None, correspondence=None,
+                 vertex_correspondence=None, source_triangle_regions=None, contacts=None) -> MethodResult:
+    """``generate_shapes`` of a batch with the training work of ``fitted`` reused.
+
+    ``source_names`` must hold the fitted training names (their rows of
+    ``source_offsets`` are not transferred again); the result is that of
+    ``generate_shapes`` on the same arguments.
+    """
+    problem = make_problem(target_points, target_triangles, source_points, source_triangles, source_offsets,
+                           source_names, training_offsets, triangle_regions, region_names, correspondence,
+                           vertex_correspondence, source_triangle_regions)
+    if problem.training_names != fitted.training:
+        raise ValueError("the batch's training expressions differ from the fitted ones")
+    todo = problem.todo
+    transfer = np.empty((len(problem.names),) + problem.target_points.shape)
+    transfer[problem.training_index] = fitted.transfer
+    guards = {}
+    if len(todo):
+        transfer[todo], guards = plain_transfer(fitted.solver, problem.source_points, problem.source_triangles,
+                                                problem.source_offsets[todo], correspondence,
+                                                vertex_correspondence, repair_flips=fitted.options.repair_flips)
+    else:
+        guards = {"degenerate_source_triangles": int(degenerate_triangles(problem.source_points,
+                                                                          problem.source_triangles).sum()),
+                  "degenerate_target_triangles": int(fitted.solver.degenerate.sum())}
+    return apply_method(fitted, problem, transfer, guards, contacts)
+
+
+def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, guards: dict,
+                 contacts=None) -> MethodResult:
+    """The generated shapes of ``problem`` (k expressions, its training rows those of ``fitted``);
+    ``contacts`` as ``generate_shapes`` takes them."""
+    options, solver = fitted.options, fitted.solver
     result = MethodResult(problem.names, transfer.copy(), transfer, {}, problem.training_names, guards)
     if options.method == "transfer" or not problem.training_names:
         result.offsets[problem.training_index] = problem.artist
         guards["invalid_mappings"] = 0
         apply_contacts(result, problem, options, contacts)
         return result
-
-    style = fit_style(problem, transfer, options)
+    style = fitted.style.applied(transfer)
     result.learned.update(style.info)
     if style.info:
         guards["style_alpha_global"] = style.info["alpha_global"]
@@ -349,9 +452,9 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
         result.offsets = style.base.copy()
         guards["invalid_mappings"] = 0
     else:
-        model = fit_mappings(problem, transfer, style, solver, weights, options)
+        model = fitted.mappings.with_expressions(problem, transfer, solver, fitted.weights, options)
         guards["invalid_mappings"] = int((~model.polar.valid).sum())
-        result.offsets = apply_mappings(problem, model, style, solver, options, result)
+        result.offsets = apply_mappings(problem, model, style, solver, options, result, fitted.shrinkage)
         result.weights = {name: weights_as_mapping(model.region_weights[e], problem.region_names,
                                                    problem.training_names)
                           for e, name in enumerate(problem.names)}
@@ -359,6 +462,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     apply_guards(result, problem, options)
     apply_contacts(result, problem, options, contacts)
     return result
+
+# --- fit once, apply per batch (end: issue 13) -------------------------------------------------
 
 
 @dataclass
@@ -370,20 +475,31 @@ class FittedStyle:
     base: np.ndarray
     loo_base: np.ndarray
     info: dict
+    model: object = None
+
+    def applied(self, transfer: np.ndarray) -> FittedStyle:
+        """The same style on the expressions of ``transfer`` (k, n_t, 3)."""
+        base = transfer if self.model is None else self.model.apply(transfer)
+        return FittedStyle(base, self.loo_base, self.info, self.model)
 
 
-def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions) -> FittedStyle:
-    """Learned style field (beyond the paper): the plain transfer moved toward the character's style."""
+def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
+              training_only: bool = False) -> FittedStyle:
+    """Learned style field (beyond the paper): the plain transfer moved toward the character's style.
+
+    ``training_only``: ``base`` holds the training rows only (``applied`` gives the others).
+    """
+    train = problem.training_index
     if options.style == "none":
-        return FittedStyle(transfer, transfer[problem.training_index], {})
+        return FittedStyle(transfer[train] if training_only else transfer, transfer[train], {})
     per_region = options.style_options.per_region
     groups = vertex_regions(problem.target_triangles, problem.triangle_regions, len(problem.target_points)) \
         if per_region else None
-    fitted, info = fit_shrunk_style(transfer[problem.training_index], problem.artist, problem.target_triangles,
+    fitted, info = fit_shrunk_style(transfer[train], problem.artist, problem.target_triangles,
                                     groups, model=options.style, **options.style_options.fit_arguments())
     learned = {"alpha_global": info["alpha_global"],
                "alpha_regions": dict(zip(problem.region_names, info["alpha_groups"])) if per_region else {}}
-    return FittedStyle(fitted.apply(transfer), info["loo"], learned)
+    return FittedStyle(fitted.apply(transfer[train] if training_only else transfer), info["loo"], learned, fitted)
 
 
 @dataclass
@@ -402,34 +518,58 @@ class FittedMappings:
         """Target gradients ``(b, 3, 3, m)`` of ``offsets`` (b, n_t, 3)."""
         return gradient_components(self.inverse, problem.target_points[None] + offsets, problem.target_triangles)
 
+    def with_expressions(self, problem: Problem, transfer: np.ndarray, solver: TransferSolver, weights,
+                         options: MethodOptions) -> FittedMappings:
+        """The same mappings with the similarity and region weights of ``problem``'s expressions."""
+        if isinstance(weights, Mapping):   # authored weights of shapes in other batches are not this one's
+            weights = {name: w for name, w in weights.items() if name in set(problem.names)}
+        similarity = _similarity(options.weight_model, transfer, lambda offsets: self.gradients_of(problem, offsets),
+                                 problem.source_offsets, problem.source_triangles,
+                                 problem.source_triangle_regions, problem.correspondence, solver)
+        region_weights = _region_weights(weights, transfer, problem.training_index, problem.names,
+                                         problem.training_names, problem.region_names, problem.target_triangles,
+                                         problem.triangle_regions, len(problem.target_points),
+                                         similarity=similarity, bound=options.weight_bound)
+        return FittedMappings(self.polar, similarity, region_weights, self.inverse, self.soft)
+
 
 def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, solver: TransferSolver,
-                 weights, options: MethodOptions) -> FittedMappings:
-    """Mappings G^M = T^M (S^M)^-1 relative to the styled transfer, and the region weights (METHOD.md 3-4)."""
+                 weights, options: MethodOptions, training_only: bool = False) -> FittedMappings:
+    """Mappings G^M = T^M (S^M)^-1 relative to the styled transfer, and the region weights (METHOD.md 3-4).
+
+    ``training_only``: ``style.base`` holds the training rows only and the
+    region weights are left for ``FittedMappings.with_expressions``.
+    """
     inverse = inverse_frames(problem.target_points, problem.target_triangles, solver.degenerate)
 
     def gradients_of(offsets):
         return gradient_components(inverse, problem.target_points[None] + offsets, problem.target_triangles)
 
-    mappings, valid = mappings_from_components(gradients_of(problem.artist),
-                                               gradients_of(style.base[problem.training_index]))
+    styled_training = style.base if training_only else style.base[problem.training_index]
+    mappings, valid = mappings_from_components(gradients_of(problem.artist), gradients_of(styled_training))
     valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
     polar = PolarMappings.from_components(mappings, valid)
-    similarity = _similarity(options.weight_model, transfer, gradients_of, problem.source_offsets,
-                             problem.source_triangles, problem.source_triangle_regions, problem.correspondence,
-                             solver)
-    region_weights = _region_weights(weights, transfer, problem.training_index, problem.names,
-                                     problem.training_names, problem.region_names, problem.target_triangles,
-                                     problem.triangle_regions, len(problem.target_points),
-                                     similarity=similarity, bound=options.weight_bound)
     soft = soft_region_weights(problem.target_triangles, problem.triangle_regions, len(problem.region_names),
                                options.soft_rings) if options.soft_rings > 0 else None
-    return FittedMappings(polar, similarity, region_weights, inverse, soft)
+    model = FittedMappings(polar, None, None, inverse, soft)
+    model.similarity = _similarity(options.weight_model, transfer, gradients_of, problem.source_offsets,
+                                   problem.source_triangles, problem.source_triangle_regions,
+                                   problem.correspondence, solver)
+    if not training_only:
+        model.region_weights = _region_weights(weights, transfer, problem.training_index, problem.names,
+                                               problem.training_names, problem.region_names,
+                                               problem.target_triangles, problem.triangle_regions,
+                                               len(problem.target_points), similarity=model.similarity,
+                                               bound=options.weight_bound)
+    return model
 
 
 def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
-                   options: MethodOptions, result: MethodResult) -> np.ndarray:
+                   options: MethodOptions, result: MethodResult, shrinkage=None) -> np.ndarray:
     """Blend the mappings per expression, solve with G S^E, shrink by cross-validation (METHOD.md 4-5).
+
+    ``shrinkage``: the blend shrinkage ``(beta, beta_global)`` already cross-validated
+    (``fit_method``); computed here when None and ``options.blend_shrink``.
 
     Returns the ``(k, n_t, 3)`` offsets (training rows still the styled transfer).
     """
@@ -464,7 +604,8 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
     solved[bad] = base[todo][bad]
     result.guards["non_finite_shapes"] = int(bad.sum())
     if options.blend_shrink:
-        beta, beta_global = _blend_shrinkage(problem, model, style, solver, options, result.transfer)
+        beta, beta_global = shrinkage if shrinkage is not None else \
+            _blend_shrinkage(problem, model, style, solver, options, result.transfer)
         solved = base[todo] + beta[None, :, None] * (solved - base[todo])
         result.learned["blend_beta_global"] = beta_global
         result.guards["blend_beta_global"] = beta_global

@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import __version__
 from ..engine.contacts import summary_in_mm
-from ..engine.method import generate_shapes
+from ..engine.method import apply_fitted, fit_training, generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.transfer import TransferSolver
 from ..errors import Diagnostics, UsdFaceKeyError
@@ -196,8 +196,12 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
             say(f"  {missing_message(extra['contacts'])}")
         if contact_report is not None:
             contact_report["pair"] = extra["contacts"]
-    engine = engine or generate_shapes
     position = exprs.position()
+    # issue 13: with several batches the training work (their transfer, the style, the mappings,
+    # the blend shrinkage) is fitted once and only applied per batch (same results).
+    if engine is None and len(batches) > 1:
+        engine = batched_engine(pair, exprs, training_exprs, weights, method, extra.pop("solver"))
+    engine = engine or generate_shapes
     generated, guards = [], {}
     for b, batch in enumerate(batches):
         if len(batches) > 1:
@@ -228,6 +232,24 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
                                             used_weights.get(name, {}) if method == "mapped" else {}))
         del result, offsets
     return generated, guards
+
+
+def batched_engine(pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver):
+    """An engine (``generate_shapes``' signature) that reuses one fit of the training samples (issue 13)."""
+    src, tgt = pair.source, pair.target
+    position = exprs.position()
+    fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
+                          exprs.offsets[[position[e] for e in training_exprs]], training_exprs, exprs.training,
+                          tgt.triangle_regions, list(tgt.region_names),
+                          weights=weights if isinstance(weights, dict) else "auto",
+                          options=GENERATE_PRESETS[method], solver=solver, **pair.engine_correspondence)
+
+    def engine(target_points, target_triangles, source_points, source_triangles, source_offsets, names,
+               training_offsets, triangle_regions, region_names, weights=None, options=None, **correspondence):
+        return apply_fitted(fitted, target_points, target_triangles, source_points, source_triangles,
+                            source_offsets, names, training_offsets, triangle_regions, region_names,
+                            **correspondence)
+    return engine
 
 
 def provenance_of(pair: PreparedPair, generated, training, method, weights, weights_file, output_path,
