@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from synthetic import bump_offsets, grid_patch, smooth_warp
 
-from usdfacekey.engine.method import apply_fitted, fit_training, generate_shapes
 from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.method import apply_fitted, fit_training, generate_shapes
 from usdfacekey.engine.options import MethodOptions
 
 
