@@ -229,6 +229,19 @@ def plan(manifest: Manifest, outdir, cache_dir=None, force=False) -> list:
             for i, spec in enumerate(manifest.targets)]
 
 
+def remove_stale_temporaries(tasks):
+    """Temporary files of this batch's outputs that a killed worker left (``save_layer``'s
+    ``.<name>.<ext>.*``); called when every task is over, so none is being written."""
+    import glob as globbing
+    for task in tasks:
+        name = task.spec.output_name()
+        for tmp in globbing.glob(os.path.join(globbing.escape(task.outdir), f".{globbing.escape(name)}.*")):
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+
+
 def prepare_outdir(outdir, cache_dir):
     """Create OUTDIR (and the cache folder); one clear error when that is impossible."""
     for folder in (outdir, cache_dir):
@@ -311,6 +324,7 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
         return fail_fast and record["status"] == "failed"
 
     run_tasks(tasks, finished, executor=executor, scheduler=scheduler, workers=workers)
+    remove_stale_temporaries(tasks)
     report = make_report(manifest, records)
     write_report(report_path, report)
     failed = sum(1 for r in records if r["status"] in ("failed", "not_run"))
