@@ -35,6 +35,7 @@ from importlib import import_module
 
 from .. import __version__
 from ..engine.parallel import thread_count
+from ..engine.solver_choice import requested_solver
 from ..errors import EXIT_BAD_INPUT, EXIT_DIFFERENT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, UsdFaceKeyError
 
 __all__ = ["main", "EXIT_OK", "EXIT_DIFFERENT", "EXIT_BAD_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
@@ -92,6 +93,7 @@ def main(argv=None) -> int:
     debug = getattr(args, "debug", False)
     try:
         thread_count()       # a bad USDFACEKEY_THREADS is a usage error, before any work
+        requested_solver()   # so is a bad USDFACEKEY_SOLVER
     except ValueError as e:
         return _fail(str(e))
     _terminate_as_interrupt()

@@ -26,17 +26,47 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .solver_choice import SOLVER_VARIABLE, requested_solver  # noqa: F401 (SOLVER_VARIABLE: re-exported)
+
+try:   # optional: CHOLMOD (scikit-sparse), a supernodal Cholesky (issue 13)
+    from sksparse.cholmod import cholesky as _cholmod_cholesky
+except ImportError:   # the scipy path is the fallback
+    _cholmod_cholesky = None
+
+
 #: Above this many unknowns the column ordering (COLAMD) is used: it factors
 #: big meshes faster (see the table above; the crossover depends on the matrix).
 MINIMUM_DEGREE_LIMIT = 50000
+
+#: What "auto" picks when scikit-sparse is installed (measured: see the module docstring).
+SOLVER_AUTO_PREFERS = "cholmod"
 
 #: Relative residual at which conjugate gradients stop.
 CG_TOLERANCE = 1e-12
 
 
+def solver_backend() -> str:
+    """The factorization ``factor_spd`` uses ("superlu" or "cholmod"; see ``engine.solver_choice``)."""
+    backend = requested_solver(SOLVER_AUTO_PREFERS)
+    return backend if _cholmod_cholesky is not None else "superlu"
+
+
+class _Cholmod:
+    """A CHOLMOD factor with SuperLU's ``.solve(b)`` (b (n,) or (n, c))."""
+
+    def __init__(self, matrix):
+        self._factor = _cholmod_cholesky(matrix)
+
+    def solve(self, b):
+        return self._factor(np.asarray(b, dtype=np.float64))
+
+
 def factor_spd(matrix: sp.spmatrix):
-    """SuperLU factorization of a symmetric positive definite sparse matrix (``.solve(b)``)."""
+    """Factorization of a symmetric positive definite sparse matrix (``.solve(b)``): SuperLU, or
+    CHOLMOD when ``solver_backend()`` says so."""
     matrix = sp.csc_matrix(matrix)
+    if solver_backend() == "cholmod":
+        return _Cholmod(matrix)
     ordering = "MMD_AT_PLUS_A" if matrix.shape[0] <= MINIMUM_DEGREE_LIMIT else "COLAMD"
     return spla.splu(matrix, permc_spec=ordering, diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 

@@ -78,6 +78,14 @@ def target_triangles(task) -> int:
         return 0
 
 
+def admits(running, need: int, budget: float, workers: int) -> bool:
+    """Whether a target needing ``need`` bytes may start beside ``running`` (their needs): a free
+    worker, and the memory of all within ``budget`` (a target alone always starts)."""
+    if len(running) >= workers:
+        return False
+    return not running or sum(running) + need <= budget
+
+
 def default_workers(count: int) -> int:
     return max(1, min(os.cpu_count() or 1, count))
 
@@ -120,12 +128,9 @@ def run_local(tasks, finished, workers=None):
             while (pending and not stop) or running:
                 # Start what fits: the next target in order while the workers and the memory allow
                 # (a target bigger than the budget runs alone).
-                while pending and not stop and len(running) < workers:
-                    task = pending[0]
-                    used = sum(need[t.index] for t in running.values())
-                    if running and used + need[task.index] > budget:
-                        break
-                    pending.pop(0)
+                while pending and not stop and admits([need[t.index] for t in running.values()],
+                                                      need[pending[0].index], budget, workers):
+                    task = pending.pop(0)
                     running[pool.submit(run_target, task)] = task
                 done, _ = wait(list(running), return_when=FIRST_COMPLETED)
                 for fut in done:
