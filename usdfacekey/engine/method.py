@@ -52,6 +52,9 @@ STATIC_FRACTION = 0.02
 
 #: Expressions whose gradients are held at once (memory stays bounded; each is 9 m floats).
 _EXPRESSION_CHUNK = 8
+#: At most this many bytes of gradients per chunk (issue 13: 3 expressions at 295k triangles,
+#: 8 on the usual 18k-triangle faces).
+_CHUNK_BYTES = 64 << 20
 
 #: Rounds of the mapped shapes' flip guard across topologies (see ``_safety``).
 ACROSS_TOPOLOGY_FLIP_ITERATIONS = 8
@@ -194,7 +197,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
 
     def solve_batch(index, grads):
         offsets[index] = solve(grads, index)
-    pipelined(carried, solve_batch, _batches(len(source_offsets)))
+    pipelined(carried, solve_batch, _batches(len(source_offsets), solver.triangle_count))
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
@@ -546,9 +549,19 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
         return gradient_components(inverse, problem.target_points[None] + offsets, problem.target_triangles)
 
     styled_training = style.base if training_only else style.base[problem.training_index]
-    mappings, valid = mappings_from_components(gradients_of(problem.artist), gradients_of(styled_training))
-    valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
-    polar = PolarMappings.from_components(mappings, valid)
+    # One training sample at a time: a sample's gradients, mapping and polar parts are
+    # ~10 (3, 3, m) arrays, so all K at once peaked at +1.2 GB on the 295k-triangle face
+    # (every step is per sample and triangle: the same numbers).
+    parts = []
+    for j in range(len(problem.artist)):
+        mappings, valid = mappings_from_components(gradients_of(problem.artist[j:j + 1]),
+                                                   gradients_of(styled_training[j:j + 1]))
+        valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
+        parts.append(PolarMappings.from_components(mappings, valid))
+        del mappings, valid
+    polar = PolarMappings(*(np.concatenate([getattr(q, f) for q in parts]) for f in
+                            ("rotation_axes", "rotation_angles", "log_stretches", "valid")))
+    del parts
     soft = soft_region_weights(problem.target_triangles, problem.triangle_regions, len(problem.region_names),
                                options.soft_rings) if options.soft_rings > 0 else None
     model = FittedMappings(polar, None, None, inverse, soft)
@@ -599,7 +612,7 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         solved[batch] = solver.solve_components(grads, reference_offsets=base[todo[batch]],
                                                 anchor_weights=solver.resting_components(grads))
     # The next batch is blended while this one is solved.
-    pipelined(blend_batch, solve_batch, _batches(len(todo)))
+    pipelined(blend_batch, solve_batch, _batches(len(todo), len(triangles)))
     bad = ~np.all(np.isfinite(solved), axis=(1, 2))
     solved[bad] = base[todo][bad]
     result.guards["non_finite_shapes"] = int(bad.sum())
@@ -620,9 +633,13 @@ def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.nda
     return per_triangle(region_weights, triangle_regions)
 
 
-def _batches(count: int) -> list:
-    """Index arrays of ``_EXPRESSION_CHUNK`` consecutive expressions covering ``range(count)``."""
-    return [np.arange(start, min(start + _EXPRESSION_CHUNK, count)) for start in range(0, count, _EXPRESSION_CHUNK)]
+def _batches(count: int, triangles: int = 0) -> list:
+    """Index arrays of consecutive expressions covering ``range(count)``: ``_EXPRESSION_CHUNK``, fewer
+    on big meshes so that a chunk's gradients stay within ``_CHUNK_BYTES`` (two chunks are alive at
+    once: one solved while the next is built). Every expression is solved on its own: the chunking
+    does not change the numbers."""
+    size = int(np.clip(_CHUNK_BYTES // max(1, 72 * triangles), 1, _EXPRESSION_CHUNK))
+    return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
 def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions):
@@ -805,7 +822,9 @@ def _region_weights(weights, transfer, training_index, names, training_names, re
     if unknown:
         raise ValueError(f"weights given for shapes the source lacks: {', '.join(unknown)}")
     out = np.zeros((k, r, n_train))
-    automatic = [e for e, name in enumerate(names) if name not in authored]
+    # Training rows are 1 on themselves (below): their automatic weights are not computed.
+    trained = set(training_index)
+    automatic = [e for e, name in enumerate(names) if name not in authored and e not in trained]
     if automatic:
         similarity = similarity if similarity is not None else ("offsets", transfer, None)
         out[automatic] = _automatic_weights(similarity, automatic, list(training_index), triangles,

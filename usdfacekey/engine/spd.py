@@ -52,7 +52,10 @@ def solver_backend() -> str:
 
 
 class _Cholmod:
-    """A CHOLMOD factor with SuperLU's ``.solve(b)`` (b (n,) or (n, c))."""
+    """A CHOLMOD factor with SuperLU's ``.solve(b)`` (b (n,) or (n, c)); solving many columns at
+    once is faster per column (``many_columns``), unlike SuperLU's."""
+
+    many_columns = True
 
     def __init__(self, matrix):
         self._factor = _cholmod_cholesky(matrix)
