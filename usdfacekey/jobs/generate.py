@@ -40,7 +40,7 @@ INBETWEEN_SEPARATOR = "@"
 #: keep the peak bounded. Results do not depend on the batching (every
 #: expression is solved on its own; the training samples are in every batch, in
 #: the same order).
-BATCH_MEMORY_BYTES = 7 << 28
+BATCH_MEMORY_BYTES = 3 << 29
 # (issue 13: 1.75 GiB, was 2.5 GiB: the training work is fitted once, not per batch, so smaller
 # batches cost little time; on the 148k-point face batches of 6 shapes keep the peak under 2 GiB.)
 #: Bytes a run needs per expression and target triangle, with margin: on the
