@@ -84,16 +84,17 @@ _SOURCES_LOCK = threading.Lock()
 
 def _source(task: TargetTask):
     """The source stage and Character of this process, read once (the source-only work)."""
+    from ..usdio.character import parse_roles
     from ..usdio.read import read_character
     from ..usdio.stage import open_stage
-    key = (task.source, task.source_mesh, task.source_sha256, not task.spec.no_payloads)
+    key = (task.source, task.source_mesh, task.source_sha256, not task.spec.no_payloads, task.spec.roles)
     with _SOURCES_LOCK:
         if key not in _SOURCES:
             _SOURCES.clear()     # one source per batch: keep at most one in memory
             diag = Diagnostics()
             stage = open_stage(task.source, "source", not task.spec.no_payloads).stage
             char = read_character(stage, mesh_path=task.source_mesh, diagnostics=diag, role="source",
-                                  read_regions=False)
+                                  read_regions=False, roles=parse_roles(task.spec.roles))
             _SOURCES[key] = (stage, char, list(diag.warnings))
         return _SOURCES[key]
 
@@ -167,6 +168,7 @@ def run_target(task: TargetTask) -> dict:
 
 
 def _run_target(task: TargetTask, t0: float) -> dict:
+    from ..usdio.character import parse_roles
     from ..usdio.safety import guard_output
     from ..usdio.validate import preflight
     from ..usdio.write import save_layer
@@ -195,7 +197,8 @@ def _run_target(task: TargetTask, t0: float) -> dict:
     result = run_job(src_char, target_stage, write_path, method=spec.method, weights=weights,
                      markers=spec.markers, region_primvar=spec.region_primvar, target_mesh=spec.mesh,
                      source_mesh=task.source_mesh, shapes=list(spec.shapes) if spec.shapes is not None else None,
-                     diagnostics=diag, cache=task.cache_dir or False)
+                     diagnostics=diag, cache=task.cache_dir or False, roles=parse_roles(spec.roles),
+                     collision_guard=not spec.no_collision_guard)
     write_path = guard_output(output, inputs, report.stages)
     t_write = time.perf_counter()
     save_layer(result.layer, write_path)

@@ -26,8 +26,9 @@ relative to the manifest's folder::
 
 Per target (and in ``defaults``): ``method``, ``weights``, ``markers``,
 ``mesh``, ``region_primvar``, ``shapes`` (list of source shape names),
-``format``, ``no_payloads`` (bool). Unknown keys, missing files, an empty
-glob, an unknown method, two targets of one output name are errors (exit 2)
+``format``, ``no_payloads`` (bool), ``roles`` (list of ``"MESH=ROLE"``, as
+``generate --role``), ``no_collision_guard`` (bool, as ``generate --no-collision-guard``).
+Unknown keys, missing files, an empty glob, an unknown method, two targets of one output name are errors (exit 2)
 before anything runs.
 """
 
@@ -44,7 +45,7 @@ from ..errors import UsdFaceKeyError
 
 #: Keys a target (or ``defaults``) may set, with their types.
 TARGET_KEYS = {"method": str, "weights": str, "markers": str, "mesh": str, "region_primvar": str,
-               "shapes": list, "format": str, "no_payloads": bool}
+               "shapes": list, "format": str, "no_payloads": bool, "roles": list, "no_collision_guard": bool}
 #: Output formats (the extension of OUTDIR/<name>.<format>).
 FORMATS = ("usda", "usdc")
 
@@ -63,6 +64,8 @@ class TargetSpec:
     shapes: tuple | None = None
     format: str = "usda"
     no_payloads: bool = False
+    roles: tuple = ()
+    no_collision_guard: bool = False
 
     def output_name(self) -> str:
         return f"{self.name}.{self.format}"
@@ -189,6 +192,10 @@ def load_manifest(path) -> Manifest:
                 options[key] = _existing(options[key], base, f"{where} {key}", path)
         if "shapes" in options:
             options["shapes"] = tuple(options["shapes"])
+        if "roles" in options:
+            from ..usdio.character import parse_roles
+            parse_roles(options["roles"])      # MESH=ROLE items, checked now
+            options["roles"] = tuple(options["roles"])
         for name, file in files:
             if not name or name.startswith(".") or os.sep in name or (os.altsep and os.altsep in name):
                 raise _error(f"{where}: '{name}' is not a usable output name", path)
