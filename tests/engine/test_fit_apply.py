@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from synthetic import bump_offsets, grid_patch, smooth_warp
 
+from usdfacekey.engine import method
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.method import apply_fitted, fit_training, generate_shapes
 from usdfacekey.engine.options import MethodOptions
@@ -27,12 +28,15 @@ def _job(seed=0):
     return target, tris, points, offsets, names, training, regions
 
 
+@pytest.mark.parametrize("chunk_bytes", [None, 1], ids=["chunks", "one-expression-chunks"])
 @pytest.mark.parametrize("options", [MethodOptions.default(), MethodOptions.published(), MethodOptions.transfer()],
                          ids=["default", "published", "transfer"])
-def test_batches_of_one_fit_agree_with_one_call(options):
+def test_batches_of_one_fit_agree_with_one_call(options, chunk_bytes, monkeypatch):
     target, tris, points, offsets, names, training, regions = _job()
     whole = generate_shapes(target, tris, points, tris, offsets, names, training, regions, ["left", "right"],
                             options=options)
+    if chunk_bytes is not None:   # gradients one expression at a time (what big meshes get)
+        monkeypatch.setattr(method, "_CHUNK_BYTES", chunk_bytes)
     train = [n for n in names if n in training]
     index = {n: i for i, n in enumerate(names)}
     fitted = fit_training(target, tris, points, tris, offsets[[index[n] for n in train]], train, training,

@@ -400,9 +400,14 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                            region_names, correspondence, vertex_correspondence, source_triangle_regions)
     if solver is None:
         solver = TransferSolver(problem.target_points, problem.target_triangles)
-    transfer, _ = plain_transfer(solver, problem.source_points, problem.source_triangles, problem.source_offsets,
-                                 correspondence, vertex_correspondence, repair_flips=options.repair_flips,
-                                 counted=np.zeros(len(problem.names), dtype=bool))
+    # A few expressions at a time (the flip repair holds gradients of all it repairs): the same
+    # numbers, each expression is transferred on its own.
+    transfer = np.empty((len(problem.names),) + problem.target_points.shape)
+    for index in _batches(len(problem.names), solver.triangle_count):
+        transfer[index], _ = plain_transfer(solver, problem.source_points, problem.source_triangles,
+                                            problem.source_offsets[index], correspondence, vertex_correspondence,
+                                            repair_flips=options.repair_flips,
+                                            counted=np.zeros(len(index), dtype=bool))
     return fit_method(problem, transfer, solver, weights, options)
 
 
