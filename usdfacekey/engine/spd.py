@@ -14,6 +14,12 @@ Laplacian, 148,402 points      6.4 s / 76 ms              2.8 s / 85 ms
 correspondence, 27,820 rows    2.7 s                      5.0 s
 =============================  =========================  ======================
 
+CHOLMOD (scikit-sparse, optional; ``USDFACEKEY_SOLVER``) against SuperLU on the
+same Laplacians, both in one run of ``benchmarks/bench_solver.py`` on a loaded
+machine (factor / 3-column solve): 9,409 points 0.36 s / 28 ms against
+0.95 s / 26 ms; 37,280 points 0.88 s / 75 ms against 9.3 s / 196 ms; 148,402
+points 3.2 s / 292 ms against 22 s / 709 ms. "auto" uses it above 50k unknowns.
+
 ``solve_spd`` is for a system solved once and well conditioned (a diagonal
 plus a smoothness Laplacian, as in the style fit): Jacobi-preconditioned
 conjugate gradients, 0.15 s where a factorization takes 2.5 s on the
@@ -21,6 +27,8 @@ conjugate gradients, 0.15 s where a factorization takes 2.5 s on the
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import scipy.sparse as sp
@@ -40,15 +48,27 @@ MINIMUM_DEGREE_LIMIT = 50000
 
 #: What "auto" picks when scikit-sparse is installed (measured: see the module docstring).
 SOLVER_AUTO_PREFERS = "cholmod"
+#: "auto" uses CHOLMOD above this many unknowns: at 37k and 148k points it factors 7-10x and
+#: solves 2.4-2.6x faster than SuperLU (``benchmarks/bench_solver.py``); at 9k the solves cost
+#: the same, so the usual face meshes (and the correspondence) keep SuperLU's exact results.
+CHOLMOD_MIN_UNKNOWNS = MINIMUM_DEGREE_LIMIT
 
 #: Relative residual at which conjugate gradients stop.
 CG_TOLERANCE = 1e-12
 
 
 def solver_backend() -> str:
-    """The factorization ``factor_spd`` uses ("superlu" or "cholmod"; see ``engine.solver_choice``)."""
+    """The factorization ``factor_spd`` uses for big systems ("superlu" or "cholmod"; see
+    ``engine.solver_choice``; "auto" keeps SuperLU up to ``CHOLMOD_MIN_UNKNOWNS``)."""
     backend = requested_solver(SOLVER_AUTO_PREFERS)
     return backend if _cholmod_cholesky is not None else "superlu"
+
+
+def _use_cholmod(unknowns: int) -> bool:
+    """CHOLMOD for this system: when forced (``USDFACEKEY_SOLVER=cholmod``), or by "auto" above
+    ``CHOLMOD_MIN_UNKNOWNS`` (below, SuperLU's results are kept bit for bit)."""
+    value = os.environ.get(SOLVER_VARIABLE, "").strip().lower() or "auto"
+    return value == "cholmod" or (value == "auto" and unknowns > CHOLMOD_MIN_UNKNOWNS)
 
 
 class _Cholmod:
@@ -68,7 +88,7 @@ def factor_spd(matrix: sp.spmatrix):
     """Factorization of a symmetric positive definite sparse matrix (``.solve(b)``): SuperLU, or
     CHOLMOD when ``solver_backend()`` says so."""
     matrix = sp.csc_matrix(matrix)
-    if solver_backend() == "cholmod":
+    if _cholmod_cholesky is not None and _use_cholmod(matrix.shape[0]):
         return _Cholmod(matrix)
     ordering = "MMD_AT_PLUS_A" if matrix.shape[0] <= MINIMUM_DEGREE_LIMIT else "COLAMD"
     return spla.splu(matrix, permc_spec=ordering, diag_pivot_thresh=0.0, options={"SymmetricMode": True})

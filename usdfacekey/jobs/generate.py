@@ -41,8 +41,9 @@ INBETWEEN_SEPARATOR = "@"
 #: expression is solved on its own; the training samples are in every batch, in
 #: the same order).
 BATCH_MEMORY_BYTES = 3 << 29
-# (issue 13: 1.75 GiB, was 2.5 GiB: the training work is fitted once, not per batch, so smaller
-# batches cost little time; on the 148k-point face batches of 6 shapes keep the peak under 2 GiB.)
+# (issue 13: 1.5 GiB, was 2.5 GiB: the training work is fitted once, not per batch, so smaller
+# batches cost little time; on the 148k-point face batches of 4 generated shapes (and the training
+# transfer chunked) peaked at 2.07 GiB, against 2.28 GiB with 6 and 2.47 GiB with 12.)
 #: Bytes a run needs per expression and target triangle, with margin: on the
 #: 148k-point face (295k triangles) the generate process peaked at 2.87 GiB with
 #: batches of 4 shapes and 3.87 GiB with batches of 29 (~150 bytes each).
