@@ -164,3 +164,29 @@ def test_dask_without_a_scheduler_is_a_usage_error(cast, tmp_path, capsys):
     manifest = write_manifest(folder / "d.toml", source, [targets[0]])
     rc, out, err = _batch([manifest, "-o", tmp_path / "out", "--executor", "dask"], capsys)
     assert rc == 2 and "--scheduler" in err and not (tmp_path / "out").exists()
+
+
+def test_an_interrupted_batch_keeps_what_finished(cast, tmp_path, capsys, monkeypatch):
+    import usdfacekey.jobs.batch as batch
+    folder, source, targets = cast
+    manifest = write_manifest(folder / "interrupt.toml", source, [targets[0], targets[1], targets[2]],
+                              defaults={"method": "transfer"})
+    real = batch.run_target
+    calls = []
+
+    def interrupted_on_the_second(task):
+        calls.append(task.spec.name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(task)
+    monkeypatch.setattr(batch, "run_target", interrupted_on_the_second)
+    outdir = tmp_path / "out"
+    rc, out, err = _batch([manifest, "-o", outdir, "-j", "1"], capsys)
+    assert rc == 130 and "interrupted" in err and "Traceback" not in err
+    report = _report(outdir)
+    assert [t["status"] for t in report["targets"]] == ["ok", "not_run", "not_run"]
+    check_written_layer(outdir / "char00.usda", targets[0])
+    assert sorted(p.name for p in outdir.iterdir() if p.is_file()) == ["char00.usda", "report.json"]
+    monkeypatch.setattr(batch, "run_target", real)
+    rc, out, err = _batch([manifest, "-o", outdir, "-j", "1"], capsys)     # the rerun resumes
+    assert rc == 0 and [t["status"] for t in _report(outdir)["targets"]] == ["skipped", "ok", "ok"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from ..errors import EXIT_DIFFERENT, EXIT_OK
+from ..errors import EXIT_DIFFERENT, EXIT_INTERRUPTED, EXIT_OK
 from .common import progress
 
 #: Executors (kept here too so that building the parser imports no job code).
@@ -95,6 +95,14 @@ def run(args) -> int:
         result = run_batch(manifest, args.outdir, executor=args.executor, scheduler=args.scheduler,
                            workers=args.jobs, cache_dir=False if args.no_cache else args.cache_dir,
                            force=args.force, fail_fast=args.fail_fast, on_record=on_record)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        bar.close()
+        print(f"usdfacekey: interrupted; the finished targets' outputs are kept and listed in "
+              f"{args.outdir.rstrip('/')}/{REPORT_NAME}, no partial output was written (rerun to resume)",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
         bar.close()
     if args.json:
