@@ -43,6 +43,14 @@ class Case:
     expect: str = ""
     skip_if_root: bool = False
     inputs: list = field(default_factory=list)
+    # issue 16: cases that must RECOVER (exit 0) and what they must show
+    exit: int = 2                                        # expected exit code (2: a clean error; 0: recovery)
+    changes: list = field(default_factory=list)          # files allowed to change (a recomputed cache)
+    gone: list = field(default_factory=list)             # files that must not exist afterwards (stale temps)
+    stderr_has: str = ""                                 # for exit 0: a fragment stderr must contain
+    stdout_has: str = ""                                 # for exit 0: a fragment stdout must contain
+    api: str | None = None                               # run API_CASES[api](folder) instead of the CLI
+    max_stderr: int = 0                                  # stderr at most this many bytes (0: no limit)
 
 
 # --------------------------------------------------------------------------- valid pair
@@ -306,7 +314,7 @@ def build_corpus(root, use_samples=True):
     cases = []
 
     def case(name, problem, args=None, setup=None, expect="", output="out.usda", preexisting=False,
-             skip_if_root=False):
+             skip_if_root=False, **extra):
         folder = os.path.join(root, name)
         if os.path.exists(folder):
             shutil.rmtree(folder)
@@ -316,7 +324,7 @@ def build_corpus(root, use_samples=True):
         if setup:
             setup(folder)
         cases.append(Case(name, problem, list(args or GEN), output, preexisting, expect,
-                          skip_if_root))
+                          skip_if_root, **extra))
 
     def tgt_edit(fn):
         return lambda d: _edit(os.path.join(d, "tgt.usda"), fn)
@@ -521,6 +529,8 @@ def build_corpus(root, use_samples=True):
          lambda d: (os.makedirs(os.path.join(d, "ro")), os.chmod(os.path.join(d, "ro"), 0o555)),
          "not writable", output="ro/out.usda", skip_if_root=True)
 
+    hardening_cases(case, root, info, crate_bytes, tgt_text)
+
     # Record the input files of each case (everything in its folder but the output).
     for c in cases:
         folder = os.path.join(root, c.name)
@@ -531,12 +541,361 @@ def build_corpus(root, use_samples=True):
                 if os.path.islink(full) or (c.output and os.path.abspath(full) ==
                                             os.path.abspath(os.path.join(folder, c.output))):
                     continue
+                if os.path.relpath(full, folder) in c.gone:
+                    continue
                 files.append(os.path.relpath(full, folder))
         c.inputs = sorted(files)
     assert src_bytes  # the base pair was written
     with open(os.path.join(root, "cases.json"), "w", encoding="utf-8") as f:
         json.dump([asdict(c) for c in cases], f, indent=1)
     return cases
+
+
+# --------------------------------------------------------------------------- issue 16: hostile inputs
+
+
+TOPO_FINE = GRID + 2          # a finer grid of the same extent: a different topology
+#: Grid points both grids share (corners, centre, edge midpoints) as (i, j) per grid.
+_SHARED = [((0, 0), (0, 0)), ((0, 8), (0, 10)), ((8, 0), (10, 0)), ((8, 8), (10, 10)), ((4, 4), (5, 5)),
+           ((0, 4), (0, 5)), ((4, 0), (5, 0)), ((8, 4), (10, 5)), ((4, 8), (5, 10))]
+
+
+def write_topology_pair(folder):
+    """``src.usda`` (9x9 grid, 4 shapes), ``tgt.usda`` (11x11, 2 training shapes) and ``m.json``."""
+    os.makedirs(folder, exist_ok=True)
+    src = write_face(os.path.join(folder, "src.usda"), "Source")
+    tgt = write_face(os.path.join(folder, "tgt.usda"), "Target", names=TRAINING, gain=1.3, n=TOPO_FINE)
+    pairs = [(j * GRID + i, jj * TOPO_FINE + ii) for (i, j), (ii, jj) in _SHARED]
+    _write_markers(os.path.join(folder, "m.json"), pairs)
+    return src, tgt, os.path.join(folder, "m.json")
+
+
+def _tamper_cache(name, fn):
+    def setup(d):
+        path = os.path.join(d, "out.facekey-corr.npz")
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays[name] = fn(np.array(arrays[name]))
+        np.savez(path, **arrays)
+    return setup
+
+
+def _object_cache(d):
+    path = os.path.join(d, "out.facekey-corr.npz")
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["deformed_source"] = np.array([{"evil": 1}], dtype=object)
+    np.savez(path, **arrays)
+
+
+def _add_inbetween(path, shape, name, scale, weight=0.5):
+    def edit(stage):
+        bs = _shape(stage, shape)
+        ib = bs.CreateInbetween(name)
+        ib.SetWeight(weight)
+        ib.SetOffsets([o * scale for o in bs.GetOffsetsAttr().Get()])
+    _edit(path, edit)
+
+
+def _add_token_shape(path, token, prim_name):
+    from pxr import UsdSkel, Vt
+
+    def edit(stage):
+        mesh = _mesh(stage)
+        binding = UsdSkel.BindingAPI(mesh.GetPrim())
+        points = np.array(mesh.GetPointsAttr().Get(), dtype=np.float64)
+        bs = UsdSkel.BlendShape.Define(stage, mesh.GetPath().AppendChild(prim_name))
+        bs.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy((2 * shape_offsets(points, "browUp")).astype(np.float32)))
+        binding.GetBlendShapesAttr().Set(list(binding.GetBlendShapesAttr().Get()) + [token])
+        binding.GetBlendShapeTargetsRel().AddTarget(bs.GetPath())
+    _edit(path, edit)
+
+
+def _rename_tokens(path, rename):
+    from pxr import UsdSkel
+
+    def edit(stage):
+        for prim in stage.Traverse():
+            if prim.HasAPI(UsdSkel.BindingAPI):
+                attr = UsdSkel.BindingAPI(prim).GetBlendShapesAttr()
+                if attr.HasAuthoredValue():
+                    attr.Set([rename(n) for n in attr.Get()])
+            if prim.IsA(UsdSkel.Animation):
+                attr = UsdSkel.Animation(prim).GetBlendShapesAttr()
+                if attr.HasAuthoredValue():
+                    attr.Set([rename(n) for n in attr.Get()])
+    _edit(path, edit)
+
+
+def _patched_crate(crate_bytes, value, occurrence=None):
+    """The crate with every (or the n-th) little-endian uint64 equal to ``value`` set to 2^31."""
+    import struct
+    data = bytearray(crate_bytes)
+    key = struct.pack("<Q", value)
+    spots = [i for i in range(len(data) - 7) if data[i:i + 8] == key]
+    for k, i in enumerate(spots):
+        if occurrence is None or k == occurrence:
+            data[i:i + 8] = struct.pack("<Q", 1 << 31)
+    return bytes(data)
+
+
+def _fifo(name):
+    return lambda d: os.mkfifo(os.path.join(d, name))
+
+
+def _text(name, text):
+    def setup(d):
+        with open(os.path.join(d, name), "w", encoding="utf-8") as f:
+            f.write(text)
+    return setup
+
+
+def _all(*setups):
+    def setup(d):
+        for s in setups:
+            s(d)
+    return setup
+
+
+def _api_save_over_target(folder):
+    from usdfacekey import pipeline
+    layer = pipeline.generate(os.path.join(folder, "src.usda"), os.path.join(folder, "tgt.usda"))
+    pipeline.save_layer(layer, os.path.join(folder, "tgt.usda"))
+
+
+def _api_save_dangling(folder):
+    from usdfacekey import pipeline
+    layer = pipeline.generate(os.path.join(folder, "src.usda"), os.path.join(folder, "tgt.usda"),
+                              output_path=os.path.join(folder, "out.usda"))
+    pipeline.save_layer(layer, os.path.join(folder, "sub", "out.usda"))
+
+
+def _api_save_over_handmade(folder):
+    from usdfacekey import pipeline
+    layer = pipeline.generate(os.path.join(folder, "src.usda"), os.path.join(folder, "tgt.usda"),
+                              output_path=os.path.join(folder, "out.usda"))
+    pipeline.save_layer(layer, os.path.join(folder, "out.usda"))
+
+
+def _api_generate_file_over_sublayer(folder):
+    from usdfacekey import pipeline
+    pipeline.generate_file(os.path.join(folder, "src.usda"), os.path.join(folder, "shell.usda"),
+                           os.path.join(folder, "tgt.usda"))
+
+
+def _api_low_level_writer_over_sublayer(folder):
+    from usdfacekey import pipeline
+    from usdfacekey.usdio.write import save_layer
+    layer = pipeline.generate(os.path.join(folder, "src.usda"), os.path.join(folder, "tgt.usda"),
+                              output_path=os.path.join(folder, "out.usda"))
+    save_layer(layer, os.path.join(folder, "tgt.usda"))
+
+
+#: API misuse cases: each must raise UsdFaceKeyError and change nothing.
+API_CASES = {"save_over_target": _api_save_over_target, "save_dangling": _api_save_dangling,
+             "save_over_handmade": _api_save_over_handmade,
+             "generate_file_over_sublayer": _api_generate_file_over_sublayer,
+             "writer_over_sublayer": _api_low_level_writer_over_sublayer}
+
+SHELL = '#usda 1.0\n(\n    metersPerUnit = 0.01\n    subLayers = [@./tgt.usda@]\n)\n'
+
+
+def hardening_cases(case, root, info, crate_bytes, tgt_text):
+    """The issue-16 cases: hostile caches, killed runs' temps, API misuse, every writer's output
+    rules, separators, bad weights/markers/devices, patched crates, deep nesting, swapped
+    arguments, names needing the rule. Recovery cases expect exit 0."""
+    G1, T1 = info.generated[0], info.training[0]
+    base = os.path.join(root, "_topo")
+    write_topology_pair(base)
+    from usdfacekey import pipeline
+    pipeline.generate_file(os.path.join(base, "src.usda"), os.path.join(base, "tgt.usda"),
+                           os.path.join(base, "out.usda"), markers=os.path.join(base, "m.json"))
+    cache0 = os.path.join(base, "out.facekey-corr.npz")
+    topo_args = ["generate", "src.usda", "tgt.usda", "-o", "out.usda", "--markers", "m.json"]
+    cache_file = "out.facekey-corr.npz"
+
+    def topo_case(name, problem, tamper, stderr_has="damaged", gone=()):
+        def setup(d):
+            for f in ("src.usda", "tgt.usda", "m.json"):
+                shutil.copy(os.path.join(base, f), os.path.join(d, f))
+            shutil.copy(cache0, os.path.join(d, cache_file))
+            tamper(d)
+        case(name, problem, topo_args, setup, exit=0, changes=[cache_file], stderr_has=stderr_has, gone=list(gone))
+
+    # --- tampered caches with a valid key: recomputed with a warning (never a crash)
+    topo_case("cache_triangle_indices_shifted", "cache: triangle map column indices shifted out of range",
+              _tamper_cache("triangles_indices", lambda v: v + 10 ** 7))
+    topo_case("cache_vertex_indices_negative", "cache: vertex map indices negative",
+              _tamper_cache("vertices_indices", lambda v: v - 10 ** 6))
+    topo_case("cache_indptr_broken", "cache: CSR row pointers past the data",
+              _tamper_cache("triangles_indptr", lambda v: np.concatenate([v[:-1], [v[-1] + 9]])))
+    topo_case("cache_weights_nan", "cache: NaN weights", _tamper_cache(
+        "vertices_data", lambda v: np.where(np.arange(len(v)) == 0, np.nan, v)))
+    topo_case("cache_row_sums", "cache: rows summing to 5", _tamper_cache("triangles_data", lambda v: v * 5))
+    topo_case("cache_deformed_short", "cache: deformed source one row short",
+              _tamper_cache("deformed_source", lambda v: v[:-1]))
+    topo_case("cache_shape_lie", "cache: CSR shape claims more columns",
+              _tamper_cache("vertices_shape", lambda v: v + 7))
+    topo_case("cache_stats_bad", "cache: stats not JSON", _tamper_cache("stats_json", lambda v: np.array("[")))
+    topo_case("cache_object_array", "cache: an object (pickled) array: never unpickled, recomputed",
+              _object_cache, stderr_has="")
+
+    # --- stale temporary files of a killed run: removed by the next run; planted links left alone
+    dead = "999999999"
+    stale = [f".out.usda.tmp{dead}-deadbeef.usda", f".out.usda.tmp{dead}-deadbeef.Ab12Cd", ".out.usda.abcd1234.usda",
+             ".out.usda.abcd1234.Zz09Yy"]
+    case("stale_temps_removed", "temps of killed runs (dead pid, older versions, USD's inner temp)", None,
+         _all(*[_text(n, "partial") for n in stale]), exit=0, gone=stale)
+    case("stale_temp_link_not_followed", "a symbolic link planted at a temp name: left, its target intact",
+         None, _all(_text("victim.txt", "precious"),
+                    lambda d: os.symlink("victim.txt", os.path.join(d, f".out.usda.tmp{dead}-cafe0000.usda"))),
+         exit=0)
+    topo_case("stale_cache_temps_removed", "temps of a killed cache write are removed",
+              _text(f".{cache_file}.tmp{dead}-deadbeef.npz", "partial"), stderr_has="",
+              gone=[f".{cache_file}.tmp{dead}-deadbeef.npz"])
+    # --- the Python API refuses what the command line refuses
+    case("api_save_over_target", "pipeline.save_layer onto the target it sublayers", None, None,
+         "one of the inputs", output=None, api="save_over_target")
+    case("api_save_dangling", "pipeline.save_layer where its relative sublayer would dangle", None,
+         lambda d: os.makedirs(os.path.join(d, "sub")), "does not exist relative", output="sub/out.usda",
+         api="save_dangling")
+    case("api_save_over_handmade", "pipeline.save_layer over a hand-made layer without force", None,
+         lambda d: _make_handmade(os.path.join(d, "out.usda")), "force", preexisting=True,
+         api="save_over_handmade")
+    case("api_generate_file_over_sublayer", "generate_file onto a layer the target sublayers", None,
+         _text("shell.usda", SHELL), "refusing", output=None, api="generate_file_over_sublayer")
+    case("api_writer_over_sublayer", "usdio.write.save_layer onto its own sublayer", None, None,
+         "sublayers", output=None, api="writer_over_sublayer")
+
+    # --- every writing subcommand follows generate's output rules
+    reg = ["regions", "src.usda", "tgt.usda", "--count", "2", "-o"]
+    case("regions_onto_sublayer", "regions -o a layer the target sublayers", reg[:2] + ["shell.usda"] + reg[3:]
+         + ["tgt.usda"], _text("shell.usda", SHELL), "one of the inputs", output=None)
+    case("regions_over_handmade", "regions over a hand-made file without --force", reg + ["out.usda"],
+         lambda d: _make_handmade(os.path.join(d, "out.usda")), "--force", preexisting=True)
+    case("regions_through_symlink", "regions onto a symbolic link without --force", reg + ["out.usda"],
+         lambda d: (_make_handmade(os.path.join(d, "real.usda")), os.symlink("real.usda", os.path.join(d, "out.usda"))),
+         "symbolic link", preexisting=True)
+    case("regions_over_source", "regions -o the source", reg + ["src.usda"], None, "one of the inputs", output=None)
+    case("generate_json_file_over_input", "generate --json-file names the target", _gen("--json-file", "tgt.usda"),
+         None, "one of the inputs")
+    case("generate_json_file_symlink", "generate --json-file through a symbolic link", _gen("--json-file", "r.json"),
+         _all(_text("victim.txt", "precious"), lambda d: os.symlink("victim.txt", os.path.join(d, "r.json"))),
+         "symbolic link")
+    case("evaluate_json_over_input", "evaluate --json FILE (old spelling) names the truth",
+         ["evaluate", "src.usda", "tgt.usda", "--train", T1, "--json", "tgt.usda"], None, "one of the inputs",
+         output=None)
+    case("evaluate_json_file_handmade", "evaluate --json-file over a file that is not a JSON report",
+         ["evaluate", "src.usda", "tgt.usda", "--train", T1, "--json-file", "notes.txt"],
+         _text("notes.txt", "my notes"), "not a JSON report", output=None)
+    case("evaluate_json_old_temp_link", "a link planted at the old fixed temp name report.json.tmp",
+         ["evaluate", "src.usda", "src.usda", "--train", ",".join(info.src_names[:2]), "--json-file", "report.json"],
+         _all(_text("victim.txt", "precious"), lambda d: os.symlink("victim.txt", os.path.join(d, "report.json.tmp"))),
+         output="report.json", exit=0)
+    case("cache_option_names_input", "--cache names an input: not written, warning, input intact",
+         topo_args + ["--cache", "tgt.usda"],
+         lambda d: [shutil.copy(os.path.join(base, f), os.path.join(d, f)) for f in ("src.usda", "tgt.usda", "m.json")],
+         exit=0, stderr_has="not written")
+
+    # --- names colliding with internal separators
+    case("shape_named_like_inbetween", "a shape named 'G@half' beside G's inbetween 'half'", None,
+         lambda d: (_add_inbetween(os.path.join(d, "src.usda"), G1, "half", 0.5),
+                    _add_token_shape(os.path.join(d, "src.usda"), f"{G1}@half", "atHalf")), exit=0,
+         stdout_has=f"{len(info.generated) + 1} shapes generated")
+    case("inbetweens_colon_underscore", "inbetweens named x:y and x_y on one shape", None,
+         lambda d: (_add_inbetween(os.path.join(d, "src.usda"), G1, "x:y", 0.5),
+                    _add_inbetween(os.path.join(d, "src.usda"), G1, "x_y", 0.25, 0.25)), exit=0)
+
+    # --- bad weights, markers and name maps: numbers, nesting, FIFOs, devices
+    for name, text, expect in (("weights_negative", "-0.5", "between 0 and 1"),
+                               ("weights_above_one", "1.5", "between 0 and 1"),
+                               ("weights_huge", "1e308", "between 0 and 1"),
+                               ("weights_400_digits", "9" * 400, "not a finite number"),
+                               ("weights_nan_literal", "NaN", "JSON"),
+                               ("weights_string", '"0.5"', "not a finite number")):
+        case(name, f"--weights with a weight of {text[:20]}", _gen("--weights", "w.json"),
+             _text("w.json", '{"%s": {"%s": {"%s": %s}}}' % (G1, _first_region(root), T1, text)), expect)
+    case("weights_deep_nesting", "--weights nested 100000 deep", _gen("--weights", "w.json"),
+         _text("w.json", "[" * 100000 + "]" * 100000), "nested too deeply")
+    case("markers_deep_nesting", "--markers nested 100000 deep", _gen("--markers", "m.json"),
+         _text("m.json", '{"markers": ' + "[" * 100000 + "]" * 100000 + "}"), "nested too deeply")
+    case("weights_fifo", "--weights is a FIFO (would block forever)", _gen("--weights", "w.json"),
+         _fifo("w.json"), "FIFO")
+    case("markers_fifo", "--markers is a FIFO", _gen("--markers", "m.json"), _fifo("m.json"), "FIFO")
+    case("weights_dev_zero", "--weights /dev/zero (endless)", _gen("--weights", "/dev/zero"), None, "device")
+    case("name_map_fifo", "--name-map is a FIFO", _gen("--name-map", "n.json"), _fifo("n.json"), "FIFO")
+    case("name_map_unknown_shape", "--name-map names a shape the source lacks", _gen("--name-map", "n.json"),
+         _text("n.json", '{"noSuchShape": "%s"}' % T1), "not a source shape")
+    for name, value in (("markers_1e30", "1e30"), ("markers_2_63", str(2 ** 63)), ("markers_400_digits", "7" * 400)):
+        case(name, f"a marker index of {value[:20]}", _gen("--markers", "m.json"),
+             _text("m.json", '{"markers": [{"source": %s, "target": 0}, {"source": 1, "target": 1}, '
+                   '{"source": 2, "target": 2}, {"source": 3, "target": 3}]}' % value), "integer")
+    case("sublayer_fifo", "the target sublayers a FIFO", _gen(tgt="shell.usda"),
+         _all(_fifo("pipe.usda"), _text("shell.usda", SHELL.replace("@./tgt.usda@", "@./pipe.usda@, @./tgt.usda@"))),
+         "FIFO")
+    case("sublayer_device", "the target sublayers /dev/zero", _gen(tgt="shell.usda"),
+         _text("shell.usda", SHELL.replace("@./tgt.usda@", "@/dev/zero@, @./tgt.usda@")), "device")
+    case("sublayer_huge_syntax_error", "a 3 MB one-line sublayer with a syntax error: bounded messages",
+         _gen(tgt="shell.usda"),
+         _all(_text("big.usda", '#usda 1.0\ndef Xform "A" {\n  custom string s = "' + "x" * 3_000_000 + "\n"),
+              _text("shell.usda", SHELL.replace("@./tgt.usda@", "@./big.usda@, @./tgt.usda@"))),
+         exit=0, max_stderr=20000)
+
+    # --- patched crate sizes (declared counts far beyond the file)
+    case("crate_points_count_2_31", "crate: every uint64 equal to the point count patched to 2^31",
+         _gen(tgt="tgt.usdc"), write_bytes_setup("tgt.usdc", _patched_crate(crate_bytes, info.points)), "")
+    case("crate_indices_count_2_31", "crate: the face index count patched to 2^31", _gen(tgt="tgt.usdc"),
+         write_bytes_setup("tgt.usdc", _patched_crate(crate_bytes, 4 * info.faces)), "")
+    case("crate_table_count_2_31", "crate: the first uint64 equal to 2 (a section count) patched to 2^31",
+         _gen(tgt="tgt.usdc"), write_bytes_setup("tgt.usdc", _patched_crate(crate_bytes, 2, 0)), "")
+
+    # --- deep nesting and topology
+    deep = "".join('def Xform "N" {\n' for _ in range(2000))
+    case("mesh_2000_prims_deep", "the face mesh 2000 prims deep (the writer's over chain)",
+         _gen(tgt="deep.usda"),
+         _text("deep.usda", '#usda 1.0\n(\n    metersPerUnit = 0.01\n)\n' + deep
+               + 'def "%s" (references = @./tgt.usda@</%s>) {\n}\n' % ((info.tgt_mesh.split("/")[1],) * 2)
+               + "}\n" * 2000), exit=0)
+    case("face_counts_negative", "negative faceVertexCounts", None,
+         lambda d: _edit(os.path.join(d, "tgt.usda"), lambda s: _mesh(s).GetFaceVertexCountsAttr().Set(
+             __import__("pxr").Vt.IntArray([-4, 12] + list(_mesh(s).GetFaceVertexCountsAttr().Get())[2:]))),
+         "negative")
+
+    # --- swapped arguments
+    case("swapped_arguments", "generate TARGET SOURCE", _gen(src="tgt.usda", tgt="src.usda"), None, "swapped")
+    case("swapped_arguments_markers", "generate TARGET SOURCE with a markers file naming them",
+         _gen("--markers", "m.json", src="tgt.usda", tgt="src.usda"),
+         lambda d: _write_markers(os.path.join(d, "m.json"), [(0, 0), (10, 10), (20, 30), (40, 40)]), "swapped")
+
+    # --- names needing the matching rule: trained as if named like the source
+    case("names_capitalised", "target shapes capitalised (JawOpen)", None,
+         lambda d: _rename_tokens(os.path.join(d, "tgt.usda"), lambda n: n[0].upper() + n[1:]), exit=0,
+         stdout_has=f"from {len(info.training)} training shapes")
+    case("names_exporter_prefix", "target shapes prefixed Wolf3D_Head. / blendShape1.", None,
+         lambda d: _rename_tokens(os.path.join(d, "tgt.usda"), lambda n: "Wolf3D_Head." + n), exit=0,
+         stdout_has=f"from {len(info.training)} training shapes")
+    case("names_prefixed_source", "source shapes prefixed blendShape1.", None,
+         lambda d: _rename_tokens(os.path.join(d, "src.usda"), lambda n: "blendShape1." + n), exit=0,
+         stdout_has=f"from {len(info.training)} training shapes")
+
+
+def _first_region(root):
+    """A region name of the base target (its faceRegion primvar or GeomSubset family)."""
+    from pxr import Usd, UsdGeom
+    stage = Usd.Stage.Open(os.path.join(root, "_base", "tgt.usda"))
+    prim = _mesh(stage).GetPrim()
+    pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar("faceRegion")
+    if pv and pv.Get():
+        return str(pv.Get()[0])
+    subsets = UsdGeom.Subset.GetGeomSubsets(UsdGeom.Imageable(prim), UsdGeom.Tokens.face, "faceRegion")
+    return subsets[0].GetPrim().GetName()
+
+
+def write_bytes_setup(name, data):
+    def setup(d):
+        with open(os.path.join(d, name), "wb") as f:
+            f.write(data)
+    return setup
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
-import usdfacekey  # noqa: F401  (registers the schema before any stage is opened)
+import usdfacekey.usdio  # noqa: F401  (registers the schema before any stage is opened)
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "sample_assets"

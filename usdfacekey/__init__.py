@@ -4,19 +4,12 @@ Layers, from USD in to USD out: ``usdio`` (every pxr import: read, validate,
 write, diff), ``jobs`` (prepare, generate, evaluate, regions), ``engine``
 (the pxr-free math), ``regions`` (pxr-free segmenters), ``cli`` (the
 command), ``pipeline`` (the Python facade for hooks).
+
+Importing ``usdfacekey`` itself loads nothing heavy (the command line starts
+fast). The FaceKey schemas are registered with USD by ``usdfacekey.usdio``,
+which every part that reads or writes USD imports (``pipeline``, ``jobs``,
+the subcommands' work); other USD tools find them through
+``PXR_PLUGINPATH_NAME`` (``usdfacekey plugin-path`` prints the folder).
 """
 
 __version__ = "0.1.0"
-
-
-def _register_schema_plugin():
-    """Register the codeless schema on import, before any stage is opened; silently
-    skipped when pxr is not installed (the engine does not need it)."""
-    try:
-        from .usdio.schema import register_schema_plugin  # deferred: pxr is optional for the engine
-    except ImportError:  # pragma: no cover - pxr-free use of the engine
-        return
-    register_schema_plugin()
-
-
-_register_schema_plugin()

@@ -17,7 +17,7 @@ EXIT_OK, EXIT_DIFFERENT, EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1,
 #: warnings and the validator's findings. A test keeps every code in the
 #: package on one of these topics.
 CODE_TOPICS = ("file", "stage", "mesh", "blendshape", "offsets", "inbetween", "regions", "markers",
-               "weights", "units", "pair", "training", "correspondence", "output", "usage", "numerics",
+               "weights", "names", "units", "pair", "training", "correspondence", "output", "usage", "numerics",
                "dependency", "internal")
 
 
@@ -84,12 +84,27 @@ class Finding:
 
 @dataclass
 class Diagnostics:
-    """Warnings collected while reading/writing; ``warn`` may also echo them."""
+    """Warnings collected while reading/writing; ``warn`` may also echo them.
+
+    One job keeps one ``Diagnostics``: a warning of the same code about the same
+    file and prim (e.g. the validator's and the reader's "no metersPerUnit") is
+    kept, counted and printed once, so a summary's count is what was printed.
+    """
 
     warnings: list = field(default_factory=list)
     echo: object = None  # callable(str) or None
 
+    @staticmethod
+    def _key(code, file, prim_path):
+        import os
+        return code, os.path.realpath(str(file)) if file else None, str(prim_path) if prim_path else None
+
     def warn(self, message, file=None, prim_path=None, code="internal"):
+        key = self._key(code, file, prim_path)
+        if code != "internal":
+            for old in self.warnings:
+                if self._key(old.code, old.file, old.prim_path) == key:
+                    return old
         w = Finding(message, file, prim_path, code)
         self.warnings.append(w)
         if self.echo is not None:

@@ -23,16 +23,27 @@ The work itself lives in ``usdfacekey.jobs`` (``prepare``, ``generate``,
 from __future__ import annotations
 
 from .jobs.cache import CACHE_SUFFIX, correspondence_cache_path
-from .jobs.generate import INBETWEEN_SEPARATOR, GenerateResult, generate_file, run
+from .jobs.generate import GenerateResult, expression_key, generate_file, run
 from .jobs.prepare import PreparedPair, prepare_pair, same_topology
 from .usdio.markers import MarkerPairs
 from .usdio.markers import read_markers_json as load_markers
 from .usdio.weights import load_weights
-from .usdio.write import save_layer
 
 __all__ = ["generate", "generate_file", "run", "save_layer", "GenerateResult", "load_weights",
            "load_markers", "MarkerPairs", "prepare_pair", "PreparedPair", "same_topology",
-           "correspondence_cache_path", "CACHE_SUFFIX", "INBETWEEN_SEPARATOR"]
+           "correspondence_cache_path", "CACHE_SUFFIX", "expression_key"]
+
+
+def save_layer(layer, path, force=False):
+    """Save a layer from :func:`generate` at ``path`` under ``generate``'s output rules
+    (``usdio.safety``): never over a layer it sublayers (an input), never over a file
+    usdfacekey did not write or through a symbolic link without ``force``, atomically
+    (``usdio.write.save_layer``). Returns the path written."""
+    from .usdio.safety import guard_layer_output
+    from .usdio.write import save_layer as write_layer
+    write_path = guard_layer_output(layer, path, force=force)
+    write_layer(layer, write_path)
+    return write_path
 
 
 def generate(source, target, output_path=None, **kwargs):

@@ -20,6 +20,7 @@ import json
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -50,6 +51,8 @@ def _digest(path):
         return "link:" + os.readlink(path)
     if os.path.isdir(path):
         return "dir"
+    if not stat.S_ISREG(os.stat(path).st_mode):       # a FIFO: never opened (it would block)
+        return "special"
     with open(path, "rb") as f:
         return hashlib.sha256(f.read()).hexdigest()
 
@@ -74,6 +77,44 @@ def _run_inprocess(args, cwd, capfd):
     return rc, captured.err
 
 
+def _run_inprocess_out(args, cwd, capfd):
+    old = os.getcwd()
+    os.chdir(cwd)
+    try:
+        rc = cli.main(list(args))
+    finally:
+        os.chdir(old)
+    captured = capfd.readouterr()
+    return rc, captured.err, captured.out
+
+
+def _check_recovery(case, folder, before, rc, err, out_text):
+    """A recovery case: exit 0, no traceback, a complete output, inputs intact, stale temps gone."""
+    name = case.name
+    assert rc == 0, f"{name}: exit {rc}, stderr:\n{err[-3000:]}"
+    assert "Traceback" not in err and "internal error" not in err
+    assert case.stderr_has.lower() in err.lower(), f"{name}: stderr lacks {case.stderr_has!r}:\n{err}"
+    assert case.stdout_has in out_text, f"{name}: stdout lacks {case.stdout_has!r}:\n{out_text}"
+    if case.max_stderr:
+        assert len(err.encode()) <= case.max_stderr, f"{name}: {len(err)} bytes on stderr"
+    if case.output and case.output.endswith((".usda", ".usdc", ".usd")):
+        from pxr import Sdf
+        layer = Sdf.Layer.OpenAsAnonymous(os.path.join(folder, case.output))
+        assert layer is not None and "usdfacekey" in dict(layer.customLayerData)
+    elif case.output:
+        json.loads(Path(folder, case.output).read_text())
+    for gone in case.gone:
+        assert not os.path.lexists(os.path.join(folder, gone)), f"{name}: {gone} survived"
+    after = _snapshot(folder)
+    keep = set(case.changes) | set(case.gone) | ({case.output} if case.output else set())
+    changed = sorted(k for k in (set(before) | set(after)) - keep if before.get(k) != after.get(k))
+    assert not changed, f"{name}: inputs changed: {changed}"
+    out_dir = os.path.dirname(os.path.join(folder, case.output or "x"))
+    stray = [f for f in os.listdir(out_dir) if f.startswith(".") and ".tmp" in f and not os.path.islink(
+        os.path.join(out_dir, f)) and f not in case.gone]
+    assert not stray, f"{name}: temporary files left: {stray}"
+
+
 def _run_subprocess(args, cwd, **kw):
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.run([sys.executable, "-m", "usdfacekey.cli.main", *args], cwd=cwd, env=env,
@@ -84,6 +125,17 @@ def _error_lines(stderr):
     return [ln for ln in stderr.splitlines() if "error:" in ln.lower()]
 
 
+def _run_api(case, folder, capfd):
+    """An API misuse case: it must raise UsdFaceKeyError (the API's exit 2)."""
+    from usdfacekey.errors import UsdFaceKeyError
+    try:
+        make_corpus.API_CASES[case.api](folder)
+    except UsdFaceKeyError as e:
+        capfd.readouterr()
+        return cli.EXIT_BAD_INPUT, f"usdfacekey: error: {e}\n", ""
+    return 0, capfd.readouterr().err, ""
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_corpus_case(name, capfd):
     case = CASES[name]
@@ -91,11 +143,17 @@ def test_corpus_case(name, capfd):
         pytest.skip("running as root: permissions do not stop root from writing")
     folder = os.path.join(_ROOT, name)
     before = _snapshot(folder)
-    if name in SUBPROCESS:
+    out_text = ""
+    if case.api:
+        rc, err, out_text = _run_api(case, folder, capfd)
+    elif name in SUBPROCESS:
         proc = _run_subprocess(case.args, folder)
-        rc, err = proc.returncode, proc.stderr
+        rc, err, out_text = proc.returncode, proc.stderr, proc.stdout
     else:
-        rc, err = _run_inprocess(case.args, folder, capfd)
+        rc, err, out_text = _run_inprocess_out(case.args, folder, capfd)
+    if case.exit == 0:
+        _check_recovery(case, folder, before, rc, err, out_text)
+        return
     assert rc == cli.EXIT_BAD_INPUT, f"{name}: exit {rc}, stderr:\n{err}"
     assert "Traceback" not in err
     errors = _error_lines(err)
@@ -119,7 +177,8 @@ def test_corpus_case(name, capfd):
 
 
 def test_corpus_is_large_enough():
-    assert len(CASES) >= 30
+    assert len(CASES) >= 100       # 60 of issue 6, 40+ of issue 16
+    assert sum(c.exit == 0 for c in CASES.values()) >= 10 and sum(bool(c.api) for c in CASES.values()) >= 4
 
 
 # --------------------------------------------------------------------------- the valid pair

@@ -1,7 +1,5 @@
 """``python -m usdfacekey.cli``: the same as the ``usdfacekey`` console script."""
 
-import sys
+from .main import console
 
-from .main import main
-
-sys.exit(main())
+console()

@@ -16,7 +16,10 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
+    from ..usdio.budget import input_bytes, read_budget
     from ..usdio.diff import flattened_layer, open_layer  # deferred: pxr (start-up time)
-    layer = flattened_layer(args.file) if args.flatten else open_layer(args.file)
-    sys.stdout.write(layer.ExportToString())
+    with read_budget(input_bytes([args.file]), args.file):    # declared sizes bounded by the file size
+        layer = flattened_layer(args.file) if args.flatten else open_layer(args.file)
+        text = layer.ExportToString()
+    sys.stdout.write(text)
     return EXIT_OK

@@ -24,6 +24,8 @@ def add_parser(subparsers):
     c.add_argument("--method", choices=GENERATE_METHODS, default="mapped",
                    help="the method generate would use (no common shape names is an error "
                         "only for mapped)")
+    c.add_argument("--name-map", metavar="MAP.json",
+                   help='explicit {"source shape": "target shape"} pairs (a pair), before the name rule')
     c.add_argument("--no-payloads", action="store_true", help="open inputs without loading payloads")
     c.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
     c.add_argument("-q", "--quiet", action="store_true", help="leave out notes (info)")
@@ -39,7 +41,7 @@ def build_report(args):
         return check_pair(args.file, args.file2, markers=args.markers, region_primvar=primvar,
                           source_mesh=getattr(args, "source_mesh", None),
                           target_mesh=getattr(args, "mesh", None), load_payloads=load,
-                          method=getattr(args, "method", "mapped"))
+                          method=getattr(args, "method", "mapped"), name_map=getattr(args, "name_map", None))
     report = check_asset(args.file, region_primvar=primvar, mesh_path=getattr(args, "mesh", None),
                          load_payloads=load)
     if args.markers:

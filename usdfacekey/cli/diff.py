@@ -17,8 +17,10 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
+    from ..usdio.budget import input_bytes, read_budget
     from ..usdio.diff import diff_files  # deferred: pxr (start-up time)
-    lines = diff_files(args.a, args.b, composed=args.flatten, rtol=args.tolerance, atol=args.tolerance)
+    with read_budget(input_bytes([args.a, args.b]), args.a):   # declared sizes bounded by the file sizes
+        lines = diff_files(args.a, args.b, composed=args.flatten, rtol=args.tolerance, atol=args.tolerance)
     if not lines:
         print(f"{args.a} and {args.b} are equivalent (tolerance {args.tolerance:g})")
         return EXIT_OK

@@ -2,18 +2,20 @@
 
     usdfacekey evaluate SOURCE TRUTH --train NAME,NAME,... [--markers M.json]
                         [--variants mapped,transfer,...] [--regions authored|auto] [--count N]
-                        [--json OUT.json] [--preview DIR] [--curve]
+                        [--json | --json-file OUT.json] [--preview DIR] [--curve]
 """
 
 from __future__ import annotations
 
+import json
 import os
+import sys
 
 from ..engine.options import VARIANTS
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..names import parse_names
 from ..regions import DEFAULT_SEGMENTER, SEGMENTERS
-from .common import progress, write_json
+from .common import add_cache_options, cache_choice, check_json_output, clean_json, note, progress, write_json
 
 
 def add_parser(subparsers):
@@ -31,9 +33,15 @@ def add_parser(subparsers):
     e.add_argument("--count", type=int, default=None, metavar="N", help="clusters for --regions auto")
     e.add_argument("--algorithm", choices=tuple(SEGMENTERS), default=None,
                    help=f"segmentation for --regions auto (default {DEFAULT_SEGMENTER})")
-    e.add_argument("--region-primvar", metavar="NAME")
-    e.add_argument("--cache", metavar="CORR.npz", help="correspondence cache to reuse/refresh (different topology)")
-    e.add_argument("--json", metavar="OUT.json", dest="json_out", help="write every figure as JSON")
+    e.add_argument("--region-primvar", metavar="NAME",
+                   help="truth's region primvar / GeomSubset family (default faceRegion)")
+    add_cache_options(e, "none")
+    e.add_argument("--json", nargs="?", const=True, default=None, metavar="FILE", dest="json",
+                   help="print every figure as JSON on stdout (the old spelling --json FILE writes FILE, "
+                        "like --json-file)")
+    e.add_argument("--json-file", metavar="FILE", help="write every figure as JSON to FILE")
+    e.add_argument("--force", action="store_true",
+                   help="replace an existing --json-file that is not a JSON report, or write through a link")
     e.add_argument("--preview", metavar="DIR", help="write PNG contact sheets and plots (needs matplotlib)")
     e.add_argument("--curve", action="store_true",
                    help="compute the learning curve (K = 0, 2, 4, 8, 16) even without --preview")
@@ -57,25 +65,34 @@ def run(args) -> int:
         preview_mod.require_matplotlib()
         os.makedirs(args.preview, exist_ok=True)
         preview = preview_mod
-    if args.json_out and os.path.isdir(args.json_out):
-        raise UsdFaceKeyError("--json must be a file, not a folder", file=args.json_out, code="output")
-    if args.json_out and not os.path.isdir(os.path.dirname(os.path.abspath(args.json_out))):
-        raise UsdFaceKeyError("folder of the JSON output does not exist", file=args.json_out, code="output")
+    json_out = args.json_file
+    if isinstance(args.json, str):
+        note("--json FILE is the old spelling of --json-file FILE (--json alone prints JSON on stdout)")
+        if json_out:
+            raise UsdFaceKeyError("give --json FILE or --json-file FILE, not both", code="usage")
+        json_out = args.json
+    inputs = [args.source, args.truth, args.markers]
+    if json_out:
+        if not os.path.isdir(os.path.dirname(os.path.abspath(json_out))):
+            raise UsdFaceKeyError("folder of the JSON output does not exist", file=json_out, code="output")
+        check_json_output(json_out, inputs, args.force)
+    cache = cache_choice(args, None) or None
     diag = Diagnostics(echo=progress)
     report, pair, predictions = evaluate_files(
         args.source, args.truth, args.train, markers=args.markers, variants=args.variants,
         auto_regions=args.regions == "auto", region_count=args.count, progress=progress,
         region_algorithm=args.algorithm,
-        region_primvar=args.region_primvar, diagnostics=diag, cache_path=args.cache)
+        region_primvar=args.region_primvar, diagnostics=diag, cache_path=cache)
     if args.curve or preview is not None:
         report["curve"] = learning_curve(pair, report["training"], progress=progress)
-    print(format_table(report))
+    out = sys.stderr if args.json is True else sys.stdout     # stdout holds only the JSON then
+    print(format_table(report), file=out)
     if "curve" in report:
         c = report["curve"]
         print(f"\nlearning curve (mean RMS mm on {len(c['held_out'])} shapes outside the first "
-              f"{max(c['counts'])} of the fixed order; 0 = plain transfer):")
-        print("  K      " + " ".join(f"{k:>7d}" for k in c["counts"]))
-        print("  mapped " + " ".join(f"{v:7.3f}" for v in c["rms"]))
+              f"{max(c['counts'])} of the fixed order; 0 = plain transfer):", file=out)
+        print("  K      " + " ".join(f"{k:>7d}" for k in c["counts"]), file=out)
+        print("  mapped " + " ".join(f"{v:7.3f}" for v in c["rms"]), file=out)
     if preview is not None:
         sheets = parse_names(args.sheets) if args.sheets else None
         bad = [n for n in (sheets or []) if n not in report["held_out"]]
@@ -85,7 +102,10 @@ def run(args) -> int:
                                                 max_sheets=args.max_sheets, progress=progress, sheets=sheets)
         report["preview"] = {"folder": args.preview, "files": written}
         progress(f"wrote {len(written)} PNG files to {args.preview}")
-    if args.json_out:
-        write_json(args.json_out, report)
-        progress(f"wrote {args.json_out}")
+    report["warnings"] = len(diag.warnings)
+    if json_out:
+        write_json(json_out, report, inputs, args.force)
+        progress(f"wrote {json_out}")
+    if args.json is True:
+        print(json.dumps(clean_json(report), indent=1, sort_keys=True))
     return 0

@@ -9,7 +9,15 @@ from ..engine.options import GENERATE_METHODS
 from ..errors import EXIT_OK, Diagnostics
 from ..names import parse_names
 from . import view as review
-from .common import progress
+from .common import (
+    add_cache_options,
+    add_json_options,
+    add_output_options,
+    cache_choice,
+    check_json_output,
+    progress,
+    write_json,
+)
 
 
 def add_parser(subparsers):
@@ -25,8 +33,7 @@ def add_parser(subparsers):
     g.add_argument("--markers", metavar="MARKERS.json",
                    help="landmark pairs (different topology; default: facekey:marker* on the "
                         "target mesh)")
-    g.add_argument("--no-cache", action="store_true",
-                   help="compute the correspondence afresh and write no OUT.facekey-corr.npz")
+    add_cache_options(g, "OUT.facekey-corr.npz beside the output")
     g.add_argument("--region-primvar", metavar="NAME",
                    help="target's region primvar / GeomSubset family (default faceRegion)")
     g.add_argument("--mesh", metavar="PRIMPATH", help="target face mesh, if it has several")
@@ -38,12 +45,11 @@ def add_parser(subparsers):
     g.add_argument("--no-collision-guard", action="store_true",
                    help="whole characters: keep generated face vertices that go into the teeth or eyeballs "
                         "(only count them)")
-    g.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
-    g.add_argument("--force", action="store_true",
-                   help="replace an existing output that usdfacekey did not write, or write "
-                        "through a symbolic link at the output path")
-    g.add_argument("--no-payloads", action="store_true",
-                   help="open the inputs without loading their payloads (Usd.Stage.LoadNone)")
+    g.add_argument("--name-map", metavar="MAP.json",
+                   help='explicit {"source shape": "target shape"} pairs, before the name rule (exact, then '
+                        'exporter prefix and case ignored)')
+    add_json_options(g)
+    add_output_options(g)
     g.add_argument("--debug", action="store_true", help="show tracebacks")
     review.add_generate_option(g)
     return g
@@ -51,6 +57,9 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     # Deferred: the job loads pxr, numpy and scipy; the parser must not (start-up time).
+    from ..errors import UsdFaceKeyError
+    from ..files import remove_created
+    from ..jobs.cache import correspondence_cache_path
     from ..jobs.generate import run as run_job
     from ..usdio.safety import guard_output
     from ..usdio.validate import preflight
@@ -59,25 +68,38 @@ def run(args) -> int:
     from ..usdio.character import parse_roles
     shapes = parse_names(args.shapes) if args.shapes else None
     roles = parse_roles(args.role)
-    inputs = [args.source, args.target, args.markers, None if args.weights == "auto" else args.weights]
+    inputs = [args.source, args.target, args.markers, None if args.weights == "auto" else args.weights,
+              args.name_map]
     # Before any work: the output path, then the same validation as `usdfacekey check`.
     guard_output(args.output, inputs, force=args.force, existing=False)
     review.check_review_animation_path(args.review_animation, [args.output, *inputs])
+    cache = cache_choice(args, True)
+    if args.json_file:
+        check_json_output(args.json_file, inputs + [args.output], args.force)
     t_check = time.perf_counter()
     report = preflight(args.source, args.target, markers=args.markers, region_primvar=args.region_primvar,
                        source_mesh=args.source_mesh, target_mesh=args.mesh,
-                       load_payloads=not args.no_payloads, method=args.method, shapes=shapes, warn=progress)
+                       load_payloads=not args.no_payloads, method=args.method, shapes=shapes,
+                       name_map=args.name_map)
     source_stage, target_stage = report.stages
+    for w in report.warnings:      # one Diagnostics: every warning printed once and counted in the summary
+        diag.warn(w.message, w.file, w.prim, w.code)
     check_seconds = time.perf_counter() - t_check
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
     t = time.perf_counter()
     result = run_job(source_stage, target_stage, write_path, method=args.method, weights=args.weights,
                      markers=args.markers, region_primvar=args.region_primvar, target_mesh=args.mesh,
                      source_mesh=args.source_mesh, shapes=shapes, diagnostics=diag, progress=progress,
-                     cache=not args.no_cache, roles=roles, collision_guard=not args.no_collision_guard)
+                     cache=cache, name_map=args.name_map, roles=roles,
+                     collision_guard=not args.no_collision_guard)
     # Again just before writing: the output may have appeared meanwhile.
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
-    save_layer(result.layer, write_path)
+    try:
+        save_layer(result.layer, write_path)
+    except UsdFaceKeyError:
+        if cache is True:
+            remove_created(correspondence_cache_path(write_path))  # no orphan sidecar
+        raise
     s = result.summary
     s["output"] = args.output
     s["timings"]["write"] = round(time.perf_counter() - t - sum(s["timings"].values()), 3)
@@ -89,6 +111,8 @@ def run(args) -> int:
     if args.review_animation:
         s["review_animation"] = review.write_review_animation(args.output, args.review_animation,
                                                               mesh=args.mesh, inputs=inputs)
+    if args.json_file:
+        write_json(args.json_file, s, inputs + [args.output], args.force)
     if args.json:
         print(json.dumps(s, indent=2, sort_keys=True))
     else:

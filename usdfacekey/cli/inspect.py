@@ -11,6 +11,8 @@ def add_parser(subparsers):
     i = subparsers.add_parser("inspect", help="describe a character and what generate would do")
     i.add_argument("file", help="a character (.usd, .usda, .usdc), or a layer usdfacekey wrote")
     i.add_argument("--source", help="a source character: list training and generated shapes")
+    i.add_argument("--name-map", metavar="MAP.json",
+                   help='explicit {"source shape": "target shape"} pairs, before the name rule')
     i.add_argument("--mesh", metavar="PRIMPATH", help="face mesh, if the file has several")
     i.add_argument("--region-primvar", metavar="NAME",
                    help="region primvar / GeomSubset family (default faceRegion)")
@@ -21,7 +23,7 @@ def add_parser(subparsers):
     return i
 
 
-def describe(path, source=None, mesh=None, region_primvar=None, roles=None) -> dict:
+def describe(path, source=None, mesh=None, region_primvar=None, roles=None, name_map=None) -> dict:
     """What ``inspect`` prints, as a JSON-able dict."""
     # Deferred: reading loads pxr and numpy; the parser must not (start-up time).
     from ..jobs.contacts import contacts_summary
@@ -62,12 +64,17 @@ def describe(path, source=None, mesh=None, region_primvar=None, roles=None) -> d
     info["warnings"] = [str(w) for w in diag.warnings]
     info["contacts"] = contacts_summary(char, char.markers)   # issue 11: eyelid margins and lip lines
     if source:
-        names = set(char.shape_names)
+        from ..jobs.naming import name_match
+        match = name_match(src, char, name_map, diag)
+        info["warnings"] = [str(w) for w in diag.warnings]
         info["plan"] = {
             "source": source,
-            "training": [n for n in src.shape_names if n in names],
-            "would_generate": [n for n in src.shape_names if n not in names],
-            "target_only": [n for n in char.shape_names if n not in set(src.shape_names)],
+            "training": list(match.pairs),
+            "would_generate": [n for n in src.shape_names if n not in match.pairs],
+            "target_only": [n for n in char.shape_names if n not in set(match.pairs.values())],
+            "name_matches": match.to_dict()["pairs"],
+            "name_rule": "exact names, then the exporter prefix (up to the last '.', '|' or ':') and case "
+                         "ignored; --name-map pairs first",
             "same_topology": same_topology(src, char),
             "unit_scale": src.meters_per_unit / char.meters_per_unit,
         }
@@ -75,7 +82,7 @@ def describe(path, source=None, mesh=None, region_primvar=None, roles=None) -> d
 
 
 def run(args) -> int:
-    info = describe(args.file, args.source, args.mesh, args.region_primvar, args.role)
+    info = describe(args.file, args.source, args.mesh, args.region_primvar, args.role, args.name_map)
     if args.json:
         print(json.dumps(info, indent=2, sort_keys=True))
         return EXIT_OK
@@ -113,6 +120,10 @@ def run(args) -> int:
     if plan:
         print(f"  generate {plan['source']} -> this file would:")
         print(f"    train on {len(plan['training'])}: {', '.join(plan['training']) or '(none)'}")
+        for m in plan["name_matches"]:
+            if m["how"] != "exact":
+                print(f"      {m['source']} <- {m['target']} "
+                      f"({'--name-map' if m['how'] == 'map' else 'prefix and case ignored'})")
         print(f"    generate {len(plan['would_generate'])}: "
               f"{', '.join(plan['would_generate']) or '(none)'}")
         if plan["target_only"]:

@@ -13,6 +13,7 @@
     usdfacekey view LAYER [--compare L2 ...] [--truth T] [--source S] [-o review.html] [--usd R.usda]
     usdfacekey preview LAYER -o DIR [--shapes A,B,...] [--compare L2 ...] [--truth T]
     usdfacekey batch MANIFEST -o OUTDIR [--executor local|dask] [--scheduler tcp://HOST:PORT] [...]
+    usdfacekey plugin-path [--export]      # the folder for PXR_PLUGINPATH_NAME
 
 Exit codes (``usdfacekey.errors``): 0 success; 1 ``diff`` found differences,
 ``check`` found problems, ``batch`` had a failing target; 2 bad input or usage (one line on stderr naming
@@ -43,7 +44,7 @@ __all__ = ["main", "EXIT_OK", "EXIT_DIFFERENT", "EXIT_BAD_INPUT", "EXIT_INTERNAL
 #: Subcommand name -> module of this package (help order).
 SUBCOMMANDS = {"generate": "generate", "check": "check", "inspect": "inspect", "cat": "cat",
                "diff": "diff", "evaluate": "evaluate", "regions": "regions", "view": "view",
-               "preview": "preview", "batch": "batch"}
+               "preview": "preview", "batch": "batch", "plugin-path": "plugin_path"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -86,6 +87,24 @@ def _terminate_as_interrupt():
 
 def main(argv=None) -> int:
     """Entry point of the ``usdfacekey`` console script; returns the exit code."""
+    from .. import files
+    del files.COMMITTED[:], files.CREATED[:]     # outputs renamed into place by THIS command
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:       # before the subcommand runs (parsing, imports): nothing started
+        print("usdfacekey: interrupted; nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _interrupted_message() -> str:
+    from .. import files
+    if files.COMMITTED:
+        return (f"usdfacekey: interrupted after {', '.join(files.COMMITTED)} was written completely "
+                f"(renamed into place); anything after it was not done")
+    return "usdfacekey: interrupted; nothing was written (an existing output is left as it was)"
+
+
+def _main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as e:
@@ -106,18 +125,49 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
-        print("usdfacekey: interrupted; nothing was written (an existing output is left as it "
-              "was)", file=sys.stderr)
+        print(_interrupted_message(), file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         return EXIT_OK
+    except MemoryError:
+        if debug:
+            raise
+        print("usdfacekey: error: out of memory (see README \"Memory\"; fewer --shapes per run need less)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
     except Exception as e:  # noqa: BLE001 - the command line never shows a traceback
         if debug:
             raise
+        if type(e).__name__ == "ErrorException" and type(e).__module__.startswith("pxr"):
+            # USD refused data of an input it was reading (a damaged crate value, ...): bad input.
+            from ..usdio.stage import usd_detail
+            return _fail(f"USD could not read an input ({usd_detail(e)})")
         print(f"usdfacekey: internal error: {type(e).__name__}: {e} (run with --debug for the "
               f"traceback)", file=sys.stderr)
         return EXIT_INTERNAL
 
 
+def console() -> None:
+    """The console script: :func:`main`, then exit without being interrupted on the way out.
+
+    Once the command is done, SIGINT/SIGTERM are ignored: a signal while Python joins its
+    worker threads at exit would otherwise print "Exception ignored in threading._shutdown".
+    """
+    try:
+        rc = main()
+    except KeyboardInterrupt:       # pragma: no cover - between main's handlers
+        rc = EXIT_INTERRUPTED
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except (ValueError, OSError):  # pragma: no cover
+            pass
+    try:
+        sys.stdout.flush()
+    except (BrokenPipeError, OSError):
+        pass
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -311,7 +311,8 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     vertex_correspondence : sparse (n_t, n_s), optional
         Carries source offsets to target vertices (fixes translation).
     weights : "auto" or {shape: {region: {training shape: weight}}}
-        Shapes missing from the mapping get automatic weights.
+        Shapes missing from the mapping get automatic weights, and so do the regions a
+        shape's mapping does not name; ``{}`` for a shape is the plain transfer.
     options : MethodOptions, optional
         Default ``MethodOptions.default()``; ``MethodOptions.published()`` is the paper.
     solver : TransferSolver, optional
@@ -828,15 +829,19 @@ def _region_weights(weights, transfer, training_index, names, training_names, re
         raise ValueError(f"weights given for shapes the source lacks: {', '.join(unknown)}")
     out = np.zeros((k, r, n_train))
     # Training rows are 1 on themselves (below): their automatic weights are not computed.
+    # Automatic weights for every other expression not authored, and for the regions an authored
+    # mapping leaves out (an empty mapping {} is the plain transfer everywhere).
     trained = set(training_index)
-    automatic = [e for e, name in enumerate(names) if name not in authored and e not in trained]
+    automatic = [e for e, name in enumerate(names) if e not in trained and
+                 (name not in authored or (authored[name] and set(authored[name]) != set(region_names)))]
     if automatic:
         similarity = similarity if similarity is not None else ("offsets", transfer, None)
         out[automatic] = _automatic_weights(similarity, automatic, list(training_index), triangles,
                                             triangle_regions, r, point_count, bound)
     for e, name in enumerate(names):
         if name in authored:
-            out[e] = authored_region_weights(authored[name], region_names, training_names)
+            given = [i for i, region in enumerate(region_names) if region in authored[name]]
+            out[e, given] = authored_region_weights(authored[name], region_names, training_names)[given]
     for j, e in enumerate(training_index):
         out[e] = 0.0
         out[e, :, j] = 1.0

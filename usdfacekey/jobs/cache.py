@@ -7,11 +7,12 @@ unreadable, truncated or foreign is recomputed, since it is only a cache.
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numpy as np
 
 from ..engine.correspondence import Correspondence
+from ..files import commit, create_exclusive, remove_stale_temps
+from .cache_check import cache_problem
 
 #: Suffix of the correspondence cache written next to the output (``OUT.facekey-corr.npz``).
 CACHE_SUFFIX = ".facekey-corr.npz"
@@ -29,36 +30,83 @@ def cache_file(path, key) -> str:
     return os.path.join(path, f"{key}{CACHE_SUFFIX}") if os.path.isdir(path) else path
 
 
-def load_cached(path, key) -> Correspondence | None:
-    """The cached correspondence of ``key`` at ``path``, or None (absent, other key, unreadable)."""
-    if not path or not os.path.isfile(path):
+def load_cached(path, key, sizes=None, warn=None) -> Correspondence | None:
+    """The cached correspondence of ``key`` at ``path``, or None (absent, other key, unreadable).
+
+    ``sizes = (n_s, m_s, n_t, m_t)`` (points and triangles of source and target): the arrays
+    are checked against them (``cache_check.cache_problem``) before use; a cache whose key
+    matches but whose arrays do not pass is reported through ``warn(message)`` and recomputed.
+    """
+    # --- issue 16: a cache is input: checked, never trusted; only regular files are opened.
+    if path:
+        remove_stale_temps(path)        # of earlier runs killed while writing this cache
+    if not path or not os.path.isfile(path) or os.path.islink(path):
         return None
     try:
         with np.load(path, allow_pickle=False) as z:
             if "key" not in z.files or str(z["key"]) != key:
                 return None
-            return Correspondence.from_arrays({k: z[k] for k in z.files})
-    except Exception:   # unreadable, truncated or foreign: recompute (it is only a cache)
+            arrays = {k: z[k] for k in z.files}
+    except Exception:   # unreadable, truncated, foreign or pickled objects: recompute (it is only a cache)
         return None
+    problem = cache_problem(arrays, *sizes) if sizes is not None else None
+    if problem is None:
+        try:
+            return Correspondence.from_arrays(arrays)
+        except Exception as e:  # noqa: BLE001 - any inconsistency means "do not trust it"
+            problem = f"{type(e).__name__}"
+    if warn is not None:
+        warn(f"correspondence cache {path} matches the inputs' key but is damaged ({problem}); "
+             f"recomputing it")
+    return None
 
 
-def save_cache(path, corr: Correspondence) -> bool:
-    """Write ``corr`` atomically (temp file + rename); False when the folder is not writable."""
-    folder = os.path.dirname(os.path.abspath(path))
+def is_cache_file(path) -> bool:
+    """True when ``path`` looks like a cache usdfacekey wrote (an .npz with a ``key`` entry) or is
+    named like one (``*.facekey-corr.npz``, possibly damaged): only those may be replaced."""
+    if os.fspath(path).endswith(CACHE_SUFFIX):
+        return True
     try:
-        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".npz", dir=folder)
-        os.close(fd)
+        with np.load(path, allow_pickle=False) as z:
+            return "key" in z.files
+    except Exception:  # noqa: BLE001 - anything unreadable is not ours
+        return False
+
+
+def save_cache(path, corr: Correspondence, protected=(), warn=None) -> bool:
+    """Write ``corr`` atomically (exclusive temp file, fsync, rename); False when it was not written.
+
+    Not written (with a ``warn(message)``): a ``path`` among ``protected`` (real paths of the inputs
+    and their layers), a symbolic link or non-regular file there, or an existing file that is
+    not a usdfacekey cache; nor when the folder is not writable or the disk is full.
+    """
+    path = os.fspath(path)
+    real = os.path.realpath(path)
+    reason = None
+    if real in {os.path.realpath(p) for p in protected}:
+        reason = "it is one of the inputs"
+    elif os.path.islink(path):
+        reason = "a symbolic link is there"
+    elif os.path.lexists(path) and not os.path.isfile(path):
+        reason = "something other than a file is there"
+    elif os.path.isfile(path) and not is_cache_file(path):
+        reason = "a file that is not a usdfacekey cache is there"
+    if reason:
+        if warn is not None:
+            warn(f"correspondence cache not written to {path}: {reason}")
+        return False
+    remove_stale_temps(path)
+    try:
+        fd, tmp = create_exclusive(path)
     except OSError:   # e.g. a read-only folder: run without caching
         return False
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        np.savez(tmp, **corr.to_arrays())
-        os.replace(tmp, path)
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **corr.to_arrays())
+        commit(tmp, path)
     except OSError:
         return False
     finally:
-        if os.path.exists(tmp):
+        if os.path.lexists(tmp):
             os.remove(tmp)
     return True

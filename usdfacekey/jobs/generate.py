@@ -3,8 +3,10 @@
 ``run(source, target, output_path)`` returns the unsaved layer and a JSON-able
 summary; ``generate_file`` also saves it under the output rules of
 ``usdio.safety``. Inbetweens are passed to the engine as extra expressions
-named ``"<shape>@<inbetween>"`` (e.g. ``"jawOpen@half"``); an artist inbetween
-of the same name on a target training shape is a training sample too.
+named by the tuple ``(shape, inbetween)`` (:func:`expression_key`), which no
+shape name (a string) can equal, so a shape named ``"jawOpen@half"`` stays
+itself; an artist inbetween of the same name on a target training shape is a
+training sample too.
 """
 
 from __future__ import annotations
@@ -21,17 +23,24 @@ from ..engine.method import apply_fitted, fit_training, generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.transfer import TransferSolver
 from ..errors import Diagnostics, UsdFaceKeyError
+from ..files import remove_created
 from ..usdio.read import Character, file_sha256
 from ..usdio.safety import guard_output
 from ..usdio.weights import load_weights
 from ..usdio.write import GeneratedShape, author_layer, check_output_path, relative_asset_path, save_layer
 from .cache import correspondence_cache_path
 from .contacts import contacts_for, missing_message
+from .naming import as_source_names, name_match
 from .prepare import PreparedPair, read_pair, relate_pair
 from .secondary import generate_secondary
 
-#: Joins a shape name and an inbetween name into the engine's expression name.
-INBETWEEN_SEPARATOR = "@"
+
+# --- issue 16: inbetween expressions are keyed by tuples (a user's shape may be named "a@b").
+def expression_key(shape: str, inbetween: str) -> tuple:
+    """The engine's name of inbetween ``inbetween`` of ``shape``: ``(shape, inbetween)``, never a string,
+    so it cannot collide with any shape name."""
+    return (shape, inbetween)
+# --- end issue 16
 
 #: Working memory the engine may use per batch of expressions (bytes). The
 #: engine streams its gradients a few expressions at a time, but offsets, fold
@@ -81,7 +90,7 @@ class Expressions:
 
 def expressions_of(src: Character, name: str) -> list:
     """A shape's expression names: itself, then its inbetweens."""
-    return [name] + [f"{name}{INBETWEEN_SEPARATOR}{ib.name}" for ib in src.shape(name).inbetweens]
+    return [name] + [expression_key(name, ib.name) for ib in src.shape(name).inbetweens]
 
 
 def expression_batches(wanted, src, training_count, triangle_count, budget=None) -> list:
@@ -170,7 +179,7 @@ def collect_expressions(pair: PreparedPair, training, wanted) -> Expressions:
             # training samples only when the artist made the same inbetween.
             if name in target_names and ib.name not in artist:
                 continue
-            key = f"{name}{INBETWEEN_SEPARATOR}{ib.name}"
+            key = expression_key(name, ib.name)
             names.append(key)
             offsets.append(pair.to_target(ib.offsets))
             if ib.name in artist:
@@ -229,7 +238,7 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
                 {k: v for k, v in (getattr(result, "contacts", {}) or {}).items() if k in batch})
         used_weights = dict(getattr(result, "weights", {}) or {})
         for name in batch:
-            inbetweens = [(ib.name, ib.weight, offsets[index[f"{name}{INBETWEEN_SEPARATOR}{ib.name}"]].copy())
+            inbetweens = [(ib.name, ib.weight, offsets[index[expression_key(name, ib.name)]].copy())
                           for ib in src.shape(name).inbetweens]
             generated.append(GeneratedShape(name, offsets[index[name]].copy(), inbetweens, method,
                                             used_weights.get(name, {}) if method == "mapped" else {}))
@@ -306,7 +315,7 @@ def summary_of(pair: PreparedPair, generated, training, method, guards, timings,
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
         diagnostics=None, progress=None, engine=None, cache=True,
-        fade_uncovered=True, roles=None, collision_guard=True) -> GenerateResult:
+        fade_uncovered=True, roles=None, collision_guard=True, name_map=None) -> GenerateResult:
     """Read, generate, author; return the unsaved layer and a summary.
 
     Parameters
@@ -340,6 +349,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     collision_guard : bool
         Whole characters: push generated face vertices that newly enter the teeth or an
         eyeball back out (``jobs.secondary.guard_collisions``).
+    name_map : path to MAP.json or dict {source shape: target shape}, optional
+        Explicit pairs before the name-matching rule (``usdfacekey.names``).
     """
     say = progress or (lambda msg: None)
     diag = diagnostics if diagnostics is not None else Diagnostics()
@@ -348,14 +359,22 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     timings = {}
     t0 = time.perf_counter()
     _refuse_output_over_inputs(output_path, (source, target))
-    src, tgt = read_pair(source, target, source_mesh=source_mesh, target_mesh=target_mesh,
-                         region_primvar=region_primvar, diagnostics=diag, progress=say, roles=roles)
+    src, written_over = read_pair(source, target, source_mesh=source_mesh, target_mesh=target_mesh,
+                                  region_primvar=region_primvar, diagnostics=diag, progress=say, roles=roles)
     timings["read"] = time.perf_counter() - t0
+    # --- issue 16: the name-matching rule; planning and engine see matched shapes by source names,
+    # the writer (author_layer) the target as it is.
+    match = name_match(src, written_over, name_map, diag)
+    tgt = as_source_names(written_over, match)
+    # --- end issue 16
     training, wanted = plan_shapes(src, tgt, shapes, method, diag)
     weights_file = None
     if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
         weights_file = os.fspath(weights)
         weights = load_weights(weights_file, wanted, tgt.region_names, training)
+        if method == "transfer":      # issue 16: never ignored silently
+            diag.warn("the weights file is ignored by --method transfer (plain deformation transfer blends "
+                      "no training shapes)", weights_file, code="weights.ignored")
     cache_path = (correspondence_cache_path(output_path) if output_path else None) if cache is True \
         else (os.fspath(cache) if cache else None)
     pair = relate_pair(src, tgt, markers, cache_path, diag, say)
@@ -380,10 +399,14 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     t3 = time.perf_counter()
     provenance = provenance_of(pair, generated, training, method, weights, weights_file, output_path,
                                fade_uncovered)
+    if match.by_rule():                               # issue 16: the pairs the rule or the map made
+        provenance["nameMatches"] = match.by_rule()
+        if isinstance(name_map, (str, os.PathLike)):
+            provenance["inputs"]["nameMap"] = input_record(name_map, output_path)
     fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") else "usda"
     if secondary is not None:   # issue 14
         provenance["secondary"] = {p.mesh.path: [g.name for g in p.shapes] for p in secondary.parts if p.shapes}
-    layer = author_layer(tgt, generated, output_path, provenance, fmt,
+    layer = author_layer(written_over, generated, output_path, provenance, fmt,
                          secondary=secondary.by_mesh if secondary is not None else ())
     timings["author"] = time.perf_counter() - t3
     summary = summary_of(pair, generated, training, method, guards, timings, diag, output_path)
@@ -391,7 +414,8 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         summary["secondary"] = secondary.summary()
     summary["contacts"] = summary_in_mm(contact_report["pair"], contact_report.get("shapes", {}),
                                         tgt.meters_per_unit) if "pair" in contact_report else {"enabled": False}
-    return GenerateResult(layer, summary, list(diag.warnings), src, tgt)
+    summary["name_matches"] = {s: t for s, t in match.by_rule().items()}      # issue 16
+    return GenerateResult(layer, summary, list(diag.warnings), src, written_over)
 
 
 def generate_file(source, target, output_path, force=False, **kwargs) -> GenerateResult:
@@ -403,6 +427,7 @@ def generate_file(source, target, output_path, force=False, **kwargs) -> Generat
     ``output_path`` is followed only with ``force`` (see ``usdio.safety``).
     """
     t = time.perf_counter()
+    cache = kwargs.get("cache", True)
     paths = [p for p in (source, target, kwargs.get("markers")) if isinstance(p, (str, os.PathLike))]
     weights = kwargs.get("weights")
     if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
@@ -412,6 +437,11 @@ def generate_file(source, target, output_path, force=False, **kwargs) -> Generat
     result = run(source, target, write_path, **kwargs)
     write_path = guard_output(output_path, paths, [c.stage for c in (result.source, result.target) if c is not None],
                               force=force)
-    save_layer(result.layer, write_path)
+    try:
+        save_layer(result.layer, write_path)
+    except UsdFaceKeyError:       # issue 16: no orphan cache sidecar beside an output that was not written
+        if cache is True:
+            remove_created(correspondence_cache_path(write_path))
+        raise
     result.summary["timings"]["write"] = round(time.perf_counter() - t - sum(result.summary["timings"].values()), 3)
     return result

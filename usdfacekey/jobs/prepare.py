@@ -24,6 +24,7 @@ from ..engine.correspondence import (
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..usdio.markers import MarkerPairs, read_markers_json
 from ..usdio.read import Character, read_character
+from ..usdio.safety import input_layer_paths
 from .cache import cache_file, load_cached, save_cache
 
 
@@ -127,7 +128,7 @@ def choose_markers(markers, target: Character):
 
 
 def correspond(source: Character, target: Character, markers: MarkerPairs | None, cache_path=None,
-               say=None):
+               say=None, diagnostics: Diagnostics | None = None):
     """``(Correspondence or None, cached)``: identity (None) for the same topology, else
     marker-guided, reused from ``cache_path`` when its content key matches."""
     say = say or (lambda msg: None)
@@ -146,14 +147,21 @@ def correspond(source: Character, target: Character, markers: MarkerPairs | None
         src_pts, src_tris = source.points, source.mesh.triangles
         tgt_pts, tgt_tris = target.points, target.mesh.triangles
         key = content_key(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
+        # --- issue 16: the cache is checked against these meshes; never written over an input
         cache_path = cache_file(cache_path, key) if cache_path else None   # a folder: one file per key
-        corr = load_cached(cache_path, key) if cache_path else None
+        warn = (lambda msg: diagnostics.warn(msg, cache_path, code="correspondence.cache")) \
+            if diagnostics is not None else None
+        sizes = (len(src_pts), len(src_tris), len(tgt_pts), len(tgt_tris))
+        corr = load_cached(cache_path, key, sizes, warn) if cache_path else None
         if corr is not None:
             return corr, True
         say(f"computing the correspondence ({len(m)} markers)")
         fresh = compute_correspondence(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
         if cache_path:
-            save_cache(cache_path, fresh)
+            protected = input_layer_paths([source.file, target.file, markers.file],
+                                          [c.stage for c in (source, target) if c.stage is not None])
+            save_cache(cache_path, fresh, protected, warn)
+        # --- end issue 16
         # Round-trip through the stored form, so that a fresh and a cached run use
         # exactly the same arrays (byte-identical output either way).
         return Correspondence.from_arrays(fresh.to_arrays()), False
@@ -193,7 +201,7 @@ def relate_pair(src: Character, tgt: Character, markers=None, cache_path=None,
     diag = diagnostics if diagnostics is not None else Diagnostics()
     marker_pairs, origin = choose_markers(markers, tgt)
     t1 = time.perf_counter()
-    corr, cached = correspond(src, tgt, marker_pairs, cache_path, say)
+    corr, cached = correspond(src, tgt, marker_pairs, cache_path, say, diag)
     seconds = time.perf_counter() - t1
     if markers and corr is None:
         diag.warn("same topology: the markers are not needed and were ignored", marker_pairs.file,

@@ -15,10 +15,10 @@ import numpy as np
 from .. import __version__
 from ..engine.method import plain_transfer
 from ..engine.transfer import TransferSolver
-from ..errors import UsdFaceKeyError
 from ..regions import DEFAULT_COUNT, DEFAULT_SEGMENTER, segmenter
 from ..regions.segmentation import Segmentation
-from ..usdio.write import author_regions_layer, check_output_path, save_layer
+from ..usdio.safety import guard_output
+from ..usdio.write import author_regions_layer, save_layer
 from .generate import input_record
 from .prepare import PreparedPair, prepare_pair
 
@@ -45,26 +45,32 @@ def segment_pair(pair: PreparedPair, solver: TransferSolver | None = None, count
 
 
 def regions_file(source, target, output_path, markers=None, count=None, primvar="faceRegion",
-                 diagnostics=None, progress=None, cache_path=None, algorithm=DEFAULT_SEGMENTER) -> dict:
-    """Read, segment, write the regions layer atomically; returns a summary."""
-    check_output_path(output_path)
-    for p in (source, target):
-        if os.path.exists(p) and os.path.exists(output_path) and os.path.samefile(p, output_path):
-            raise UsdFaceKeyError("output path is an input file; choose another output",
-                                  file=output_path, code="output")
+                 diagnostics=None, progress=None, cache_path=None, algorithm=DEFAULT_SEGMENTER,
+                 force=False, target_mesh=None, source_mesh=None, load_payloads=True) -> dict:
+    """Read, segment, write the regions layer atomically; returns a summary.
+
+    The output follows ``generate``'s rules (``usdio.safety.guard_output``): never an input or a
+    layer the inputs use, a hand-made file or a symbolic link only with ``force``.
+    """
+    inputs = [p for p in (source, target, markers) if isinstance(p, (str, os.PathLike))]
+    guard_output(output_path, inputs, force=force, existing=False)
     pair = prepare_pair(source, target, markers=markers, cache_path=cache_path, diagnostics=diagnostics,
-                        progress=progress, read_target_regions=False)
+                        progress=progress, read_target_regions=False, target_mesh=target_mesh,
+                        source_mesh=source_mesh, load_payloads=load_payloads)
+    stages = [pair.source.stage, pair.target.stage]
+    write_path = guard_output(output_path, inputs, stages, force=force)
     if progress:
         progress(f"segmenting {pair.target.face_count} faces by {len(pair.source.shapes)} transferred shapes")
     seg = segment_pair(pair, None, count, algorithm)
-    inputs = {"source": input_record(pair.source, output_path, pair.source.content_hash),
-              "target": input_record(pair.target, output_path, pair.target.content_hash)}
-    if markers:
-        inputs["markers"] = input_record(markers, output_path)
+    records = {"source": input_record(pair.source, output_path, pair.source.content_hash),
+               "target": input_record(pair.target, output_path, pair.target.content_hash)}
+    if markers and isinstance(markers, (str, os.PathLike)):
+        records["markers"] = input_record(markers, output_path)
     provenance = {"tool": "usdfacekey", "version": __version__, "command": "regions",
-                  "count": seg.info["count"], "algorithm": algorithm, "primvar": primvar, "inputs": inputs,
+                  "count": seg.info["count"], "algorithm": algorithm, "primvar": primvar, "inputs": records,
                   "regions": list(seg.region_names)}
     layer = author_regions_layer(pair.target, seg.face_regions, seg.region_names, output_path, primvar, provenance)
-    save_layer(layer, output_path)
+    write_path = guard_output(output_path, inputs, stages, force=force)   # again: it may have appeared
+    save_layer(layer, write_path)
     return {"output": os.fspath(output_path), "regions": seg.counts(), "primvar": primvar,
             "faces": int(pair.target.face_count), "count": seg.info["count"]}

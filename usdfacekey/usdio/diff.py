@@ -11,10 +11,13 @@ relationship targets, metadata). Numbers compare with
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, Vt
 
 from ..errors import UsdFaceKeyError
+from .layerfiles import _regular, check_layer_files
 from .stage import tf_message
 
 #: Default tolerances of :func:`diff_files` (float32 storage is ~6e-8 relative).
@@ -29,6 +32,9 @@ _SKIP_PROP_FIELDS = {"default", "timeSamples", "targetPaths", "connectionPaths",
 
 
 def open_layer(path):
+    if not os.path.exists(path):
+        raise UsdFaceKeyError("file does not exist", file=path, code="file.missing")
+    _regular(path, "input")          # issue 16: never open a FIFO or a device
     try:
         layer = Sdf.Layer.FindOrOpen(path)
     except Tf.ErrorException as e:
@@ -41,6 +47,9 @@ def open_layer(path):
 
 def flattened_layer(path):
     """The composed stage of ``path`` flattened into one anonymous layer."""
+    if not os.path.exists(path):
+        raise UsdFaceKeyError("file does not exist", file=path, code="file.missing")
+    held = check_layer_files(path)   # issue 16: no FIFO/device layer  # noqa: F841
     try:
         stage = Usd.Stage.Open(path)
     except Tf.ErrorException as e:

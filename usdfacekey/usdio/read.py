@@ -22,6 +22,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from ..engine.mesh import MeshError, TriangleMesh
 from ..errors import Diagnostics, UsdFaceKeyError
+from .budget import bounded_reads
 from .character import read_secondary
 from .markers import MarkerPairs, read_marker_attributes
 from .stage import attribute_value, choose_mesh, open_stage, summarise
@@ -352,6 +353,7 @@ def _find_animation(mesh_prim):
     return None
 
 
+@bounded_reads   # issue 16: declared sizes bounded by the file size
 def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnostics=None,
                    role="input", read_regions=True, load_payloads=True, roles=None) -> Character:
     """Read the face character of a USD file or stage.
@@ -394,7 +396,7 @@ def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnosti
     else:
         mpu = DEFAULT_METERS_PER_UNIT
         diag.warn(f"stage has no metersPerUnit; assuming the UsdGeom default "
-                  f"{DEFAULT_METERS_PER_UNIT} (centimetres)", file, code="units")
+                  f"{DEFAULT_METERS_PER_UNIT} (centimetres)", file, code="units.missing_meters_per_unit")
 
     pts = attribute_value(mesh.GetPointsAttr())
     if pts is None or len(pts) == 0:

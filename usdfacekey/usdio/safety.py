@@ -27,7 +27,7 @@ from pxr import Sdf, Tf
 
 from ..errors import UsdFaceKeyError
 from .stage import captured_stderr_fd
-from .write import PROVENANCE_KEY, check_output_path
+from .write import PROVENANCE_KEY, check_output_path, layer_dependencies
 
 #: Value of ``customLayerData["usdfacekey"]["tool"]`` in layers the tool wrote.
 TOOL_NAME = "usdfacekey"
@@ -116,4 +116,20 @@ def guard_output(output, inputs=(), stages=(), force=False, existing=True) -> st
         raise UsdFaceKeyError("output file exists and was not written by usdfacekey (no usdfacekey "
                               "provenance in its customLayerData); refusing to replace it without "
                               "--force", file=output, code="output")
+    return write_path
+
+
+def guard_layer_output(layer, output, force=False) -> str:
+    """``guard_output`` for a layer about to be saved at ``output`` (the Python API's
+    ``pipeline.save_layer``): the layers it sublayers are its inputs (refused as the output,
+    even with ``force``), and they must exist relative to ``output`` (the relative sublayer
+    path was made for the ``output_path`` given to ``generate``)."""
+    output = os.fspath(output)
+    check_output_path(output)
+    deps, missing = layer_dependencies(layer, os.path.dirname(os.path.abspath(output)))
+    write_path = guard_output(output, sorted(deps), (), force=force)
+    if missing:
+        raise UsdFaceKeyError(f"the layer sublayers {missing[0]}, which does not exist relative to this "
+                              f"output; save it at the output_path given to generate (or pass that path "
+                              f"as output_path)", file=output, code="output")
     return write_path

@@ -6,7 +6,8 @@ import os
 
 from pxr import Plug
 
-#: The folder with the generated ``plugInfo.json`` and ``generatedSchema.usda``.
+#: The folder with the generated ``plugInfo.json`` and ``generatedSchema.usda``
+#: (``usdfacekey plugin-path`` prints it, for ``PXR_PLUGINPATH_NAME``).
 SCHEMA_FOLDER = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "schema")
 
 

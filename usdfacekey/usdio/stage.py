@@ -19,9 +19,13 @@ from dataclasses import dataclass, field
 from pxr import Tf, Usd, UsdGeom, UsdSkel
 
 from ..errors import UsdFaceKeyError
+from .budget import input_bytes, read_budget
+from .layerfiles import check_layer_files
 
 #: How many offending items a one-line message lists before "...".
 LIST_MAX = 10
+#: USD diagnostics kept from one stage open (bytes, lines): a huge broken layer prints megabytes.
+CAPTURE_MAX, CAPTURE_LINES = 1 << 20, 50
 
 
 def summarise(items, limit: int = LIST_MAX) -> str:
@@ -52,9 +56,12 @@ def captured_stderr_fd():
                 pass
             os.dup2(saved, 2)
             os.close(saved)
+            size = tmp.seek(0, 2)
             tmp.seek(0)
-            text = tmp.read().decode("utf-8", "replace")
-            lines.extend(ln.strip() for ln in text.splitlines() if ln.strip())
+            text = tmp.read(CAPTURE_MAX).decode("utf-8", "replace")   # issue 16: bounded
+            lines.extend(ln.strip() for ln in text.splitlines()[:CAPTURE_LINES] if ln.strip())
+            if size > CAPTURE_MAX:
+                lines.append(f"Warning: -- ({size - CAPTURE_MAX} more bytes of USD diagnostics not shown)")
 
 
 def usd_detail(text) -> str:
@@ -78,7 +85,15 @@ def usd_detail(text) -> str:
         if ln and ln not in messages:
             messages.append(ln)
     causes = [m for m in messages if not m.startswith("Failed to open layer")] or messages
-    return "; ".join(causes[:2]) if causes else "unreadable"
+    return "; ".join(_clip(c) for c in causes[:2]) if causes else "unreadable"
+
+
+#: Characters of a USD message quoted at most (a 300 MB line with a syntax error stays one short line).
+QUOTE_MAX = 300
+
+
+def _clip(text: str) -> str:
+    return text if len(text) <= QUOTE_MAX else text[:QUOTE_MAX] + f"... ({len(text)} characters)"
 
 
 def tf_message(error, path=None) -> str:
@@ -124,8 +139,10 @@ def open_stage(path_or_stage, role: str = "input", load_payloads: bool = True) -
     load = Usd.Stage.LoadAll if load_payloads else Usd.Stage.LoadNone
     stage, problem = None, None
     with captured_stderr_fd() as printed:
+        held = check_layer_files(path, role)   # issue 16: no FIFO/device layer is ever opened
         try:
-            stage = Usd.Stage.Open(path, load)
+            with read_budget(input_bytes(layer.realPath for layer in held), path):   # issue 16
+                stage = Usd.Stage.Open(path, load)
         except Tf.ErrorException as e:
             problem = usd_detail(e)
         except Exception as e:  # pragma: no cover - defensive: any binding error
@@ -149,9 +166,13 @@ def attribute_value(attr):
     """Attribute value at the default time, else its earliest sample (None when unauthored)."""
     if not attr:
         return None
-    value = attr.Get(Usd.TimeCode.Default())
-    if value is None and attr.GetNumTimeSamples():
-        value = attr.Get(Usd.TimeCode.EarliestTime())
+    try:
+        value = attr.Get(Usd.TimeCode.Default())
+        if value is None and attr.GetNumTimeSamples():
+            value = attr.Get(Usd.TimeCode.EarliestTime())
+    except Tf.ErrorException as e:      # issue 16: a damaged value is an input error, located
+        raise UsdFaceKeyError(f"cannot read {attr.GetName()} ({usd_detail(e)})", attr.GetStage().GetRootLayer()
+                              .realPath or None, str(attr.GetPrim().GetPath()), code="file.corrupt") from None
     return value
 
 

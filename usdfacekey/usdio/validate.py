@@ -32,9 +32,12 @@ from pxr import Sdf, UsdGeom, UsdSkel
 from ..engine.correspondence import MIN_MARKERS
 from ..engine.mesh import bounding_box_diagonal, degenerate_triangles, triangulate
 from ..errors import UsdFaceKeyError
+from ..names import check_name_map, match_names
+from .budget import bounded_reads
+from .jsonfile import load_json
 from .markers import has_marker_attributes, parse_markers_json
 from .read import DEFAULT_METERS_PER_UNIT
-from .stage import attribute_value, choose_mesh, open_stage
+from .stage import attribute_value, choose_mesh, open_stage, summarise
 
 #: Offsets longer than this many mesh bounding-box diagonals are absurd (an error).
 ABSURD_OFFSET_DIAGONALS = 10.0
@@ -251,7 +254,9 @@ def _check_mesh(prim, file, report, facts):
     if counts.min() < 0 or int(counts.sum()) != n_indices:
         report.error("mesh.topology", f"invalid topology: faceVertexCounts sums to "
                      f"{int(counts[counts > 0].sum())} but faceVertexIndices has {n_indices} entries"
-                     if counts.min() >= 0 else f"invalid topology: {reason}", file, path)
+                     if counts.min() >= 0 else
+                     f"invalid topology: faceVertexCounts holds negative counts (faces "
+                     f"{summarise(np.flatnonzero(counts < 0).tolist())})", file, path)
         return None
     indices = np.asarray(indices_v, dtype=np.int64)
     out = np.flatnonzero((indices < 0) | (indices >= n))
@@ -521,6 +526,7 @@ def _check_regions(prim, face_count, file, region_primvar, report):
                 f"'{region_primvar}'); the whole face is one region", file, path)
 
 
+@bounded_reads   # issue 16: declared sizes bounded by the file size
 def _check_asset(path_or_stage, region_primvar="faceRegion", mesh_path=None, load_payloads=True,
                  role="input", regions=True):
     report = Report()
@@ -648,7 +654,7 @@ def _has_authored_markers(asset) -> bool:
 
 
 def check_pair(source, target, markers=None, region_primvar="faceRegion", source_mesh=None,
-               target_mesh=None, load_payloads=True, method="mapped", shapes=None):
+               target_mesh=None, load_payloads=True, method="mapped", shapes=None, name_map=None):
     """Check a source/target pair; returns a :class:`Report`.
 
     Besides each asset's checks (the source's regions are not used and not
@@ -675,6 +681,9 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
         check_markers(markers, report, src.point_count if src.counts is not None else None,
                       tgt.point_count if tgt.counts is not None else None, src.file, tgt.file,
                       (src.mesh_path, tgt.mesh_path))
+    swapped = _markers_name_swapped(markers, src.file, tgt.file)
+    if swapped:
+        report.error("pair.swapped", swapped, os.fspath(markers))
     if src.counts is None or tgt.counts is None:
         return report
     same_topology = (src.point_count == tgt.point_count and np.array_equal(src.counts, tgt.counts)
@@ -694,16 +703,26 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
     elif markers is not None:
         report.info("pair.markers_unused", "same topology: the markers are not needed (identity "
                     "correspondence)", os.fspath(markers))
-    src_names, tgt_names = list(src.names), set(tgt.names)
-    training = [x for x in src_names if x in tgt_names]
-    wanted = [x for x in src_names if x not in tgt_names]
+    src_names = list(src.names)
+    # issue 16: the name-matching rule (usdfacekey.names): map, exact, then prefix/case ignored
+    match = match_names(src_names, list(tgt.names), _name_map(name_map, src_names, list(tgt.names), report))
+    training = list(match.pairs)
+    wanted = [x for x in src_names if x not in match.pairs]
+    for s, t in match.by_rule().items():
+        report.info("names.matched", f"source shape '{s}' is trained by target shape '{t}' "
+                    f"({'--name-map' if match.how[s] == 'map' else 'prefix and case ignored'})", tgt.file,
+                    tgt.mesh_path)
+    for key, ss, ts in match.ambiguous:
+        report.warning("names.ambiguous", f"shape names {', '.join(ss)} (source) and {', '.join(ts)} (target) "
+                       f"match only ignoring prefix and case, ambiguously; none is paired (use --name-map)",
+                       tgt.file, tgt.mesh_path)
     if shapes is not None:
         unknown = [s for s in shapes if s not in src_names]
         if unknown:
             report.error("pair.unknown_shapes", "--shapes names shapes the source does not have",
                          src.file, src.mesh_path, locate("shapes", unknown))
         wanted = [x for x in wanted if x in set(shapes)]
-    target_only = [x for x in tgt.names if x not in set(src_names)]
+    target_only = [x for x in tgt.names if x not in set(match.pairs.values())]
     report.facts.update({"training": training, "generated": wanted, "target_only": target_only})
     if not training:
         (report.error if method == "mapped" else report.info)(
@@ -717,6 +736,11 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
     if wanted:
         report.info("pair.generated", f"{len(wanted)} source shape(s) will be generated",
                     src.file, src.mesh_path, locate("shapes", wanted))
+    elif src_names and len(tgt.names) > len(match.pairs) and shapes is None:
+        # issue 16: the target has every source shape and more: almost surely SOURCE and TARGET swapped
+        report.error("pair.swapped", f"nothing to generate, and the target has {len(tgt.names) - len(match.pairs)} "
+                     f"shape(s) the source lacks: are SOURCE and TARGET swapped? (usage: generate SOURCE TARGET, "
+                     f"the source has the full shape set)", tgt.file, tgt.mesh_path)
     elif src_names:
         report.warning("pair.nothing_to_generate", "nothing to generate: the target already has "
                        "every source shape", tgt.file, tgt.mesh_path)
@@ -730,8 +754,42 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
     return report
 
 
+def _markers_name_swapped(markers, source_file, target_file) -> str | None:
+    """A message when MARKERS.json's "source"/"target" file names are the given target/source."""
+    if not isinstance(markers, (str, os.PathLike)) or not source_file or not target_file:
+        return None
+    try:
+        data = load_json(markers, "markers")
+    except UsdFaceKeyError:
+        return None
+    if not isinstance(data, dict) or not isinstance(data.get("source"), str) or not isinstance(data.get("target"), str):
+        return None
+    base = os.path.basename
+    named_s, named_t = base(data["source"]), base(data["target"])
+    if named_s != named_t and named_s == base(target_file) and named_t == base(source_file):
+        return (f"the markers file pairs source {data['source']} with target {data['target']}, but they were "
+                f"given the other way round: are SOURCE and TARGET swapped? (usage: generate SOURCE TARGET)")
+    return None
+
+
+def _name_map(name_map, source_names, target_names, report) -> dict:
+    """A --name-map MAP.json (or dict) checked against the pair; problems are errors of the report."""
+    if name_map is None:
+        return {}
+    path = os.fspath(name_map) if isinstance(name_map, (str, os.PathLike)) else None
+    try:
+        data = load_json(path, "names") if path else name_map
+    except UsdFaceKeyError as e:
+        report.error(e.code, e.message, e.file)
+        return {}
+    problems = check_name_map(data, source_names, target_names)
+    for p in problems:
+        report.error("names.map", p, path)
+    return {} if problems else dict(data)
+
+
 def preflight(source, target, markers=None, region_primvar=None, source_mesh=None,
-              target_mesh=None, load_payloads=True, method="mapped", shapes=None, warn=None):
+              target_mesh=None, load_payloads=True, method="mapped", shapes=None, warn=None, name_map=None):
     """Validate a generate job before any work.
 
     Returns
@@ -746,7 +804,7 @@ def preflight(source, target, markers=None, region_primvar=None, source_mesh=Non
     """
     report = check_pair(source, target, markers=markers, region_primvar=region_primvar or "faceRegion",
                         source_mesh=source_mesh, target_mesh=target_mesh,
-                        load_payloads=load_payloads, method=method, shapes=shapes)
+                        load_payloads=load_payloads, method=method, shapes=shapes, name_map=name_map)
     errors = report.errors
     if errors:
         first = errors[0]

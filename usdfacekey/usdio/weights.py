@@ -1,4 +1,11 @@
-"""WEIGHTS.json: hand-set region weights ``{shape: {region: {training shape: weight}}}``."""
+"""WEIGHTS.json: hand-set region weights ``{shape: {region: {training shape: weight}}}``.
+
+Policy (README "Region weights"): every weight is a number in [0, 1]
+(:data:`MAX_HAND_WEIGHT`, the bound of the automatic weights: larger weights
+extrapolate the mappings through their exponentials); anything else is a
+located error of the file. A shape's regions that the file does not name get
+automatic weights; a region named with ``{}`` gets no training (plain transfer).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +13,20 @@ import numpy as np
 
 from ..errors import UsdFaceKeyError
 from .jsonfile import load_json
+
+#: Largest hand weight (``engine.weights.DEFAULT_MAX_WEIGHT``, the clip of the automatic weights).
+MAX_HAND_WEIGHT = 1.0
+
+
+def _number(value):
+    """A JSON number as a float, or None (booleans, strings, integers too large for a float)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        value = float(value)
+    except OverflowError:
+        return None
+    return value if np.isfinite(value) else None
 
 
 def load_weights(path, shapes, regions, training):
@@ -36,8 +57,12 @@ def load_weights(path, shapes, regions, training):
                     raise UsdFaceKeyError(f"weights of '{shape}'/'{region}' use '{t}', which is not "
                                           f"a training shape ({', '.join(training) or 'none'})",
                                           file=path, code="weights.format")
-                if not isinstance(w, (int, float)) or isinstance(w, bool) or not np.isfinite(w):
-                    raise UsdFaceKeyError(f"weight of '{shape}'/'{region}'/'{t}' is not a number",
+                value = _number(w)
+                if value is None:
+                    raise UsdFaceKeyError(f"weight of '{shape}'/'{region}'/'{t}' is not a finite number",
                                           file=path, code="weights.format")
-                out[shape][region][t] = float(w)
+                if not 0 <= value <= MAX_HAND_WEIGHT:
+                    raise UsdFaceKeyError(f"weight of '{shape}'/'{region}'/'{t}' is {value:g}; weights must be "
+                                          f"between 0 and {MAX_HAND_WEIGHT:g}", file=path, code="weights.range")
+                out[shape][region][t] = value
     return out

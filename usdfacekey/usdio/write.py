@@ -27,9 +27,9 @@ and renames it into place, so nothing partial is ever left.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +37,7 @@ from pxr import Sdf, Tf, Usd, UsdUtils, Vt
 
 from ..engine.mesh import bounding_box_diagonal
 from ..errors import UsdFaceKeyError
+from ..files import commit, create_exclusive, no_space, remove_stale_temps
 
 #: A point is kept in a generated BlendShape's sparse ``pointIndices`` when
 #: the length of its offset (or of any of its inbetweens' offsets) exceeds
@@ -97,6 +98,22 @@ def _unique_child_name(existing, wanted):
     return f"{name}_generated{k}"
 
 
+def _inbetween_property_names(names) -> list:
+    """Property names (after ``inbetweens:``) for inbetween ``names``: a valid namespaced name is kept
+    as it is (``x:y`` stays ``x:y``), others are made valid; distinct inbetweens never share one."""
+    out, used = [], set()
+    for name in names:
+        valid = Sdf.Path.IsValidNamespacedIdentifier(name)
+        candidate = name if valid else ":".join(Tf.MakeValidIdentifier(p) for p in str(name).split(":") if p) \
+            or Tf.MakeValidIdentifier(str(name))
+        base, k = candidate, 1
+        while candidate in used:
+            candidate, k = f"{base}_{k}", k + 1
+        used.add(candidate)
+        out.append(candidate)
+    return out
+
+
 def _sparse(offsets, inbetweens, threshold):
     lengths = np.linalg.norm(offsets, axis=1)
     keep = lengths > threshold
@@ -111,12 +128,15 @@ def _vec3f_array(a):
 
 def over_chain(layer, path):
     """Create ``over`` specs down to ``path`` (the namespace of the sublayered asset)."""
-    spec = layer.GetPrimAtPath(path)
-    if spec:
-        return spec
-    parent = path.GetParentPath()
-    parent_spec = layer.pseudoRoot if parent == Sdf.Path.absoluteRootPath else over_chain(layer, parent)
-    return Sdf.PrimSpec(parent_spec, path.name, Sdf.SpecifierOver)
+    # Iterative: a mesh nested thousands of prims deep must not exhaust Python's recursion limit.
+    missing = []
+    while path != Sdf.Path.absoluteRootPath and not layer.GetPrimAtPath(path):
+        missing.append(path)
+        path = path.GetParentPath()
+    spec = layer.pseudoRoot if path == Sdf.Path.absoluteRootPath else layer.GetPrimAtPath(path)
+    for p in reversed(missing):
+        spec = Sdf.PrimSpec(spec, p.name, Sdf.SpecifierOver)
+    return spec
 
 
 def _attr(prim_spec, name, type_name, value, variability=Sdf.VariabilityUniform, custom=False):
@@ -224,8 +244,9 @@ def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, s
         _attr(bs, "offsets", Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(offsets[keep]))
         _attr(bs, "pointIndices", Sdf.ValueTypeNames.IntArray,
               Vt.IntArray.FromNumpy(keep.astype(np.int32)))
-        for ib_name, weight, ib_off in inbetweens:
-            spec = _attr(bs, f"inbetweens:{Tf.MakeValidIdentifier(ib_name)}",
+        for ib_name, weight, ib_off in zip(_inbetween_property_names([n for n, _, _ in inbetweens]),
+                                           [w for _, w, _ in inbetweens], [o for _, _, o in inbetweens]):
+            spec = _attr(bs, f"inbetweens:{ib_name}",
                          Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(ib_off[keep]), custom=False)
             spec.SetInfo("weight", float(weight))
         _attr(bs, "facekey:sourceShape", Sdf.ValueTypeNames.Token, shape.name)
@@ -329,31 +350,86 @@ def check_output_path(path):
         raise UsdFaceKeyError("output folder is not writable", file=path, code="output")
 
 
+def layer_dependencies(layer, anchor_dir):
+    """Real paths of what ``layer`` (e.g. an anonymous layer from ``author_layer``) sublayers,
+    references or pays load, resolved against ``anchor_dir`` (the folder it will be saved in),
+    and the ones of those that do not exist: ``(paths, missing)``."""
+    paths, missing = set(), []
+    for asset in list(layer.subLayerPaths) + list(layer.GetCompositionAssetDependencies()):
+        if not asset or asset.startswith("anon:"):
+            continue
+        full = asset if os.path.isabs(asset) else os.path.join(anchor_dir, asset)
+        paths.add(os.path.realpath(os.path.abspath(full)))
+        if not os.path.exists(full) and asset not in missing:
+            missing.append(asset)
+    return paths, missing
+
+
 def save_layer(layer, path):
-    """Write ``layer`` to ``path`` atomically (temporary file in the same folder, then rename).
+    """Write ``layer`` to ``path`` atomically and durably (``usdfacekey.files``: an exclusive
+    temporary file in the same folder, fsync, rename, fsync of the folder).
 
     The format follows the extension (.usda, .usdc or .usd = crate). On any
-    failure the temporary file is removed and an existing ``path`` is left as it was.
+    failure the temporary file is removed and an existing ``path`` is left as it
+    was; temporary files of earlier runs killed while writing this output are
+    removed first. This is the low-level writer: it applies no output rules
+    (``usdfacekey.pipeline.save_layer`` and the jobs do, through ``usdio.safety``).
     """
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    ext = os.path.splitext(path)[1].lower()
     check_output_path(path)
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=ext, dir=folder)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
+    deps, _ = layer_dependencies(layer, folder)
+    if os.path.realpath(os.path.abspath(path)) in deps:
+        raise UsdFaceKeyError("output path is a layer this layer sublayers (an input); refusing to "
+                              "overwrite it, choose another output", file=path, code="output")
+    remove_stale_temps(path)
     try:
-        os.chmod(tmp, 0o666 & ~umask)
-        if not layer.Export(tmp):
-            raise UsdFaceKeyError("could not write the output layer", file=path, code="output")
-        os.replace(tmp, path)
+        fd, tmp = create_exclusive(path)
+        os.close(fd)
+    except OSError as e:
+        raise _write_error(path, e) from None
+    try:
+        if not _export(layer, tmp):
+            raise UsdFaceKeyError("could not write the output layer" + (
+                " (no space left on device)" if no_space(folder=folder) else ""), file=path, code="output")
+        commit(tmp, path)
     except Tf.ErrorException as e:
-        raise UsdFaceKeyError(f"could not write the output layer ({str(e).strip().splitlines()[-1]})",
+        if no_space(folder=folder):
+            raise _write_error(path, OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))) from None
+        raise UsdFaceKeyError(f"could not write the output layer ({_last_line(e)})",
                               file=path, code="output") from None
     except OSError as e:
-        raise UsdFaceKeyError(f"could not write the output layer ({e.strerror})", file=path,
-                              code="output") from None
+        raise _write_error(path, e) from None
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        _remove_temp(tmp)
+
+
+def _export(layer, path) -> bool:
+    """``layer.Export(path)`` (one place, so that tests can stand in a full disk)."""
+    return layer.Export(path)
+
+
+def _last_line(error) -> str:
+    lines = str(error).strip().splitlines()
+    return lines[-1][:300] if lines else type(error).__name__
+
+
+def _write_error(path, error: OSError) -> UsdFaceKeyError:
+    reason = "no space left on device" if no_space(error) else (error.strerror or str(error))
+    return UsdFaceKeyError(f"could not write the output layer ({reason})", file=path, code="output")
+
+
+def _remove_temp(tmp):
+    """Remove our temporary file and the one USD's exporter made beside it (``<stem>.XXXXXX``)."""
+    stem = os.path.splitext(os.path.basename(tmp))[0]
+    folder = os.path.dirname(tmp)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        names = []
+    for name in names:
+        if name == os.path.basename(tmp) or (name.startswith(stem + ".") and len(name) == len(stem) + 7):
+            try:
+                os.unlink(os.path.join(folder, name))
+            except OSError:
+                pass

@@ -1,0 +1,183 @@
+"""Atomic, durable writes and their temporary files (pure Python: no pxr, no numpy).
+
+Every file usdfacekey writes (output layers, the correspondence cache, JSON
+reports) goes to a temporary file in the destination folder, created
+exclusively (``O_CREAT | O_EXCL | O_NOFOLLOW``: never an existing file, never
+through a planted symbolic link), is flushed to disk (``fsync``), renamed over
+the destination, and the folder is synced after the rename, so that neither a
+crash nor a power loss leaves a partial or empty output.
+
+Temporary names carry the writer's process id, ``.OUT.tmp<pid>-<random><ext>``
+(USD's own exporter then adds ``.<6 chars>`` to the stem while it writes): a run
+killed with SIGKILL leaves such files behind, and the next write to the same
+output removes those whose process is gone (:func:`remove_stale_temps`), and
+the ``.OUT.<8 chars><ext>`` names of older versions.
+
+:data:`COMMITTED` lists the outputs renamed into place by this process, so that
+an interrupt that arrives after a rename is not reported as "nothing written".
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import re
+import secrets
+import stat
+
+#: Outputs renamed into place by this process (absolute paths, in order), and those of
+#: them that did not exist before (so a failed job can remove a cache it created).
+COMMITTED: list = []
+CREATED: list = []
+
+
+def _pattern(path) -> re.Pattern:
+    base = re.escape(os.path.basename(path))
+    ext = re.escape(os.path.splitext(path)[1])
+    # ours: .OUT.tmp<pid>-<hex><ext>, USD's inner .OUT.tmp<pid>-<hex>.XXXXXX;
+    # older versions: .OUT.<8 mkstemp chars><ext> and .OUT.<8>.XXXXXX
+    return re.compile(rf"^\.{base}\.(?:tmp(?P<pid>\d+)-[0-9a-f]+|[A-Za-z0-9_]{{8}})(?:{ext}|\.[A-Za-z0-9_]{{6}})$")
+
+
+def temp_name(path) -> str:
+    """A fresh temporary path beside ``path`` (``.OUT.tmp<pid>-<random><ext>``)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    ext = os.path.splitext(path)[1]
+    return os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}-{secrets.token_hex(4)}{ext}")
+
+
+def create_exclusive(path) -> tuple:
+    """``(fd, temp path)``: a new temporary file beside ``path``, created with O_EXCL | O_NOFOLLOW
+    (mode 0666 minus the umask, like any new file)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(16):
+        tmp = temp_name(path)
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:       # a planted file or link at that name: pick another
+            continue
+    raise FileExistsError(errno.EEXIST, "could not create a temporary file", path)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:       # someone else's process
+        return True
+    return True
+
+
+def remove_stale_temps(path) -> list:
+    """Remove temporary files of earlier writes to ``path`` whose writer is gone; returns them.
+
+    Only regular files owned by this user with the names above are touched
+    (never a symbolic link or anything else planted at such a name).
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    pattern = _pattern(path)
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        m = pattern.match(name)
+        if not m or (m.group("pid") and _alive(int(m.group("pid")))):
+            continue
+        full = os.path.join(folder, name)
+        try:
+            st = os.lstat(full)
+            if stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid():
+                os.unlink(full)
+                removed.append(full)
+        except OSError:
+            pass
+    return removed
+
+
+def fsync_path(path, directory=False):
+    """``fsync`` a file (or a folder, for a rename in it); best effort where unsupported."""
+    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def commit(tmp, path):
+    """Rename the complete ``tmp`` over ``path`` durably: fsync the file, rename, fsync the folder.
+
+    Signals are held from the rename until :data:`COMMITTED` records it, so an
+    interrupt is reported against the right state.
+    """
+    fsync_path(tmp)
+    import signal
+    held = (signal.SIGINT, signal.SIGTERM)
+    masked = False
+    try:
+        signal.pthread_sigmask(signal.SIG_BLOCK, held)
+        masked = True
+    except (AttributeError, ValueError, OSError):
+        pass
+    existed = os.path.lexists(path)
+    try:
+        os.replace(tmp, path)
+        COMMITTED.append(os.path.abspath(path))
+        if not existed:
+            CREATED.append(os.path.abspath(path))
+    finally:
+        if masked:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+    fsync_path(os.path.dirname(os.path.abspath(path)), directory=True)
+
+
+def remove_created(path) -> bool:
+    """Remove ``path`` if this process created it (e.g. the correspondence cache of a job whose
+    output could not be written: no orphan sidecar); True when removed."""
+    path = os.path.abspath(os.fspath(path))
+    if path not in CREATED:
+        return False
+    CREATED.remove(path)
+    if path in COMMITTED:
+        COMMITTED.remove(path)
+    try:
+        os.unlink(path)
+    except OSError:
+        return False
+    return True
+
+
+def no_space(error: BaseException | None = None, folder=None) -> bool:
+    """True when ``error`` is ENOSPC/EDQUOT, or ``folder``'s file system has (almost) no room left."""
+    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, getattr(errno, "EDQUOT", -1)):
+        return True
+    if folder:
+        try:
+            st = os.statvfs(folder)
+            return st.f_bavail * st.f_frsize < (1 << 20)
+        except OSError:
+            return False
+    return False
+
+
+def write_bytes_atomic(path, data: bytes):
+    """Write ``data`` at ``path`` through an exclusive temporary file and :func:`commit`."""
+    remove_stale_temps(path)
+    fd, tmp = create_exclusive(path)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        commit(tmp, path)
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
