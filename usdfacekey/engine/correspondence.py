@@ -50,6 +50,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from .alignment import Similarity, fit_similarity
 from .gradients import triangle_frames
@@ -222,7 +224,6 @@ class SurfaceQuery:
         self.triangles = np.asarray(triangles, dtype=np.int64)
         self.normals = triangle_normals(self.points, self.triangles)
         self.k = int(min(k, len(self.triangles)))
-        from scipy.spatial import cKDTree  # deferred: only different topologies need it (start-up time)
         self._tree = cKDTree(triangle_centroids(self.points, self.triangles))
 
     def query(self, queries: np.ndarray, query_normals: np.ndarray | None = None,
@@ -601,7 +602,6 @@ def triangle_correspondence(deformed_source: np.ndarray, source_triangles: np.nd
     # into them distorts them; there the rows stay empty (and ``vertex_fade`` keeps them still).
     allowed = None
     if len(bverts) and loop.max() > 0:
-        from scipy.spatial import cKDTree  # deferred (start-up time)
         _, nearest = cKDTree(ds[bverts]).query(t_cen)
         allowed = loop[nearest] == 0
     weights = fade_beyond_footprint(weights, covered, tp, ttris, params.fade_band * h, allowed)
@@ -638,7 +638,6 @@ def fade_beyond_footprint(weights: sp.csr_matrix, covered: np.ndarray, target_po
     m_t = len(target_triangles)
     if band <= 0 or not covered.any() or covered.all():
         return weights
-    from scipy.sparse.csgraph import dijkstra  # deferred (start-up time)
     dist, _, nearest = dijkstra(_triangle_graph(target_points, target_triangles), directed=False,
                                 indices=np.flatnonzero(covered), limit=band,
                                 min_only=True, return_predecessors=True)
@@ -670,7 +669,6 @@ def vertex_fade(covered_vertices: np.ndarray, target_points: np.ndarray, target_
     e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
     length = np.linalg.norm(p[e[:, 0]] - p[e[:, 1]], axis=1) + 1e-12
     graph = _min_edge_graph(e, length, len(p))
-    from scipy.sparse.csgraph import dijkstra  # deferred (start-up time)
     dist = dijkstra(graph, directed=False, indices=np.flatnonzero(covered), limit=band, min_only=True)
     return _smooth_fade(dist / band)
 

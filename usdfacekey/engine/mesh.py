@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from . import tolerances
 from .parallel import map_threads
@@ -228,7 +229,6 @@ def vertex_components(triangles: np.ndarray, point_count: int):
     edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
     graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])),
                           shape=(point_count, point_count))
-    from scipy.sparse.csgraph import connected_components  # deferred (start-up time)
     count, labels = connected_components(graph, directed=False)
     return int(count), labels.astype(np.int64)
 
