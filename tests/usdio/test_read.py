@@ -155,7 +155,7 @@ def test_warnings_no_regions_no_units_normal_offsets(tmp_path):
     diag = Diagnostics()
     c = read_character(edited(tmp_path, edit), region_primvar="nothing", diagnostics=diag)
     codes = sorted(w.code for w in diag.warnings)
-    assert codes == ["blendshape.normal_offsets_ignored", "regions.none", "units"]
+    assert codes == ["blendshape.normal_offsets_ignored", "regions.none", "units.missing_meters_per_unit"]
     assert c.meters_per_unit == 0.01 and c.region_names == ["face"]
 
 

@@ -27,7 +27,7 @@ def add_parser(subparsers):
                    help="the source character (default: the one the layer's provenance records)")
     p.add_argument("--mesh", metavar="PRIMPATH", help="face mesh, if the layer has several")
     p.add_argument("--no-overview", action="store_true", help="no overview_*.png grids")
-    p.add_argument("--debug", action="store_true")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
     return p
 
 

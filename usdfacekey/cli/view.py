@@ -36,7 +36,7 @@ def add_parser(subparsers):
                    help="also write a review animation layer (every generated shape in turn) here")
     v.add_argument("--frames-per-shape", type=int, default=None, metavar="F",
                    help="frames per shape of the review animation (even, default 6)")
-    v.add_argument("--debug", action="store_true")
+    v.add_argument("--debug", action="store_true", help="show tracebacks")
     return v
 
 
