@@ -59,3 +59,19 @@ def test_transfer_warns_that_it_ignores_weights(tmp_path):
     result = pipeline.run(src, tgt, str(tmp_path / "o.usda"), method="transfer", weights=str(w), diagnostics=diag)
     assert [x.code for x in diag.warnings] == ["weights.ignored"]
     assert result.summary["warnings"] == 1
+
+
+def test_authored_normals_on_the_target_are_a_warning(tmp_path):
+    """Generated shapes carry no normalOffsets: a target with authored normals is told so (issue 16)."""
+    from pxr import Usd, Vt
+    src, tgt = make_corpus.write_valid_pair(tmp_path)
+    quiet = pipeline.run(src, tgt, str(tmp_path / "a.usda"), diagnostics=Diagnostics())
+    assert "mesh.authored_normals" not in [w.code for w in quiet.warnings]
+    stage = Usd.Stage.Open(tgt)
+    mesh = make_corpus._mesh(stage)
+    mesh.CreateNormalsAttr(Vt.Vec3fArray([(0, 0, 1)] * len(mesh.GetPointsAttr().Get())))
+    stage.GetRootLayer().Save()
+    diag = Diagnostics()
+    result = pipeline.run(src, tgt, str(tmp_path / "b.usda"), diagnostics=diag)
+    assert [w.code for w in diag.warnings].count("mesh.authored_normals") == 1
+    assert result.summary["warnings"] == len(diag.warnings)

@@ -24,6 +24,7 @@ from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.transfer import TransferSolver
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..files import remove_created
+from ..usdio.normals import authored_normals
 from ..usdio.read import Character, file_sha256
 from ..usdio.safety import guard_output
 from ..usdio.weights import load_weights
@@ -368,6 +369,12 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     tgt = as_source_names(written_over, match)
     # --- end issue 16
     training, wanted = plan_shapes(src, tgt, shapes, method, diag)
+    normals = authored_normals(written_over.stage, written_over.mesh_path) if wanted else None   # issue 16
+    if normals:
+        diag.warn(f"the target mesh has authored {normals}; generated shapes carry no normalOffsets, so a "
+                  f"renderer using the authored normals shades them with the rest normals (remove the "
+                  f"authored normals to have them recomputed)", written_over.file, written_over.mesh_path,
+                  code="mesh.authored_normals")
     weights_file = None
     if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
         weights_file = os.fspath(weights)
