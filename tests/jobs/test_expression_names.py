@@ -100,3 +100,20 @@ def test_inbetweens_differing_only_by_colon_and_underscore(tmp_path):
     ibs = sorted(ib.GetAttr().GetName() for ib in bs.GetInbetweens())
     assert ibs == ["inbetweens:x:y", "inbetweens:x_y"]
     assert os.path.getsize(out) > 0
+
+
+def test_work_scales_with_the_shapes_asked_for(tmp_path):
+    """--shapes naming one of many source shapes: the engine sees the training shapes and that one."""
+    names = make_corpus.SOURCE_SHAPES + [f"extra{i}" for i in range(300)]
+    src = make_corpus.write_face(str(tmp_path / "src.usda"), "Source", names=names)
+    tgt = make_corpus.write_face(str(tmp_path / "tgt.usda"), "Target", names=make_corpus.TRAINING, gain=1.3)
+    seen = []
+
+    def spy(*args, **kwargs):
+        from usdfacekey.engine.method import generate_shapes
+        seen.append(list(args[5]))
+        return generate_shapes(*args, **kwargs)
+
+    result = pipeline.run(src, tgt, str(tmp_path / "o.usda"), shapes=["blink"], engine=spy)
+    assert result.summary["generated"] == ["blink"]
+    assert seen == [list(make_corpus.TRAINING) + ["blink"]]
