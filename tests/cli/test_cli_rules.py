@@ -164,3 +164,21 @@ def test_api_save_layer_never_over_an_input(pair):
     with pytest.raises(UsdFaceKeyError, match="sublayers"):
         save_layer(layer, str(folder / "tgt.usda"))              # even the low-level writer
     assert tgt.read_bytes() == before
+
+
+def test_shared_cache_folder_serves_every_output(tmp_path, capfd):
+    """--cache-dir DIR (and --cache DIR): one cache per content key, reused by a second output."""
+    src, tgt, markers = make_corpus.write_topology_pair(tmp_path)
+    (tmp_path / "caches").mkdir()
+    base = ["generate", "src.usda", "tgt.usda", "--markers", "m.json", "--json"]
+    rc, out, err = _run(tmp_path, base + ["-o", "a.usda", "--cache-dir", "caches"], capfd)
+    assert rc == 0, err
+    assert json.loads(out)["correspondence"]["cached"] is False
+    assert len(os.listdir(tmp_path / "caches")) == 1 and not (tmp_path / "a.facekey-corr.npz").exists()
+    rc, out, err = _run(tmp_path, base + ["-o", "b.usda", "--cache", "caches"], capfd)
+    assert rc == 0, err
+    assert json.loads(out)["correspondence"]["cached"] is True
+    rc, _, err = _run(tmp_path, base + ["-o", "c.usda", "--cache-dir", "nope"], capfd)
+    assert rc == 2 and "cache folder does not exist" in err
+    rc, _, err = _run(tmp_path, base + ["-o", "c.usda", "--no-cache", "--cache", "caches"], capfd)
+    assert rc == 2 and "--no-cache" in err
