@@ -114,3 +114,15 @@ def test_cache_never_replaces_an_input_or_an_unrelated_file(topo, tmp_path):
                            diagnostics=diag)
     assert refined.read_bytes() == before
     assert any("not written" in str(w) for w in diag.warnings)
+
+
+def test_unrelated_file_at_the_sidecar_name_is_left_alone(topo, tmp_path):
+    folder, src, refined, markers, out, first, arrays, _ = topo
+    o = tmp_path / "k.usda"
+    sidecar = tmp_path / ("k" + pipeline.CACHE_SUFFIX)
+    sidecar.write_bytes(b"someone's notes, not a cache")
+    diag = Diagnostics()
+    result = pipeline.generate_file(src, refined, o, markers=markers, diagnostics=diag)
+    assert result.summary["correspondence"]["cached"] is False
+    assert sidecar.read_bytes() == b"someone's notes, not a cache"
+    assert any("not a usdfacekey cache" in str(w) for w in diag.warnings)

@@ -62,10 +62,8 @@ def load_cached(path, key, sizes=None, warn=None) -> Correspondence | None:
 
 
 def is_cache_file(path) -> bool:
-    """True when ``path`` looks like a cache usdfacekey wrote (an .npz with a ``key`` entry) or is
-    named like one (``*.facekey-corr.npz``, possibly damaged): only those may be replaced."""
-    if os.fspath(path).endswith(CACHE_SUFFIX):
-        return True
+    """True when ``path`` is a cache usdfacekey wrote (an .npz with a ``key`` entry, its arrays
+    possibly damaged): only those may be replaced; any other file of that name is left alone."""
     try:
         with np.load(path, allow_pickle=False) as z:
             return "key" in z.files
