@@ -46,6 +46,7 @@ TAMPERS = {
     "shape_lies": ("vertices_shape", lambda v: v + 3),
     "fade_inf": ("vertex_fade", lambda v: np.where(np.arange(len(v)) == 0, np.inf, v)),
     "scale_zero": ("similarity_scale", lambda v: np.array(0.0)),
+    "rotation_not_orthonormal": ("similarity_rotation", lambda v: v * 3.0),
     "stats_not_json": ("stats_json", lambda v: np.array("{oops")),
 }
 

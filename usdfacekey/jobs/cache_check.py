@@ -79,6 +79,9 @@ def cache_problem(arrays: dict, source_points: int, source_triangles: int, targe
             return f"'{name}' holds NaN or infinite values"
     if not float(arrays["similarity_scale"]) > 0:
         return "similarity scale is not positive"
+    rotation = np.asarray(arrays["similarity_rotation"], dtype=np.float64)
+    if np.abs(rotation.T @ rotation - np.eye(3)).max() > 1e-6:
+        return "similarity rotation is not a rotation"
     fade = arrays["vertex_fade"]
     if np.any(fade < 0) or np.any(fade > 1):
         return "vertex_fade is outside [0, 1]"
