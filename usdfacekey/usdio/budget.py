@@ -6,7 +6,8 @@ count is patched to 2^31 makes USD allocate gigabytes (16 GB measured for a
 and read, :func:`read_budget` caps the process's address space
 (``RLIMIT_AS``) at what it uses now plus
 
-    max(READ_BUDGET_MIN, READ_BUDGET_PER_BYTE * bytes of the input's layer files)
+    max(READ_BUDGET_MIN + READ_BUDGET_PER_CORE * cores,
+        READ_BUDGET_PER_BYTE * bytes of the input's layer files)
 
 so such an allocation fails at once (USD reports the layer or the value as
 corrupt; a ``MemoryError`` becomes a located input error). Real inputs stay far
@@ -23,8 +24,11 @@ from contextlib import contextmanager
 
 from ..errors import UsdFaceKeyError
 
-#: Smallest budget of one read (bytes of address space beyond what the process uses).
+#: Smallest budget of one read (bytes of address space beyond what the process uses) ...
 READ_BUDGET_MIN = 4 << 30
+#: ... plus this much per core: USD's worker threads each reserve a stack and a malloc arena
+#: (64 MB of address space) when they first run, which the cap must not refuse.
+READ_BUDGET_PER_CORE = 96 << 20
 #: Budget per byte of the input's layer files (above the crate's largest compression ratio).
 READ_BUDGET_PER_BYTE = 300
 
@@ -60,7 +64,8 @@ def read_budget(size_bytes: int, file=None):
     used = _address_space() if resource is not None else None
     old = None
     if used is not None:
-        want = used + max(READ_BUDGET_MIN, READ_BUDGET_PER_BYTE * int(size_bytes))
+        floor = READ_BUDGET_MIN + READ_BUDGET_PER_CORE * (os.cpu_count() or 1)
+        want = used + max(floor, READ_BUDGET_PER_BYTE * int(size_bytes))
         try:
             old = resource.getrlimit(resource.RLIMIT_AS)
             soft, hard = old
