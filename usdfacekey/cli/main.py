@@ -74,6 +74,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Subcommands that never load USD.
+LIGHT_COMMANDS = ("plugin-path",)
+
+
+def _import_usd_quietly():
+    """Import pxr with SIGINT/SIGTERM held: USD's C++ module loader catches an exception raised
+    inside it (a KeyboardInterrupt from a signal), prints a traceback and goes on half-loaded.
+    A signal that came meanwhile is delivered right after, as a clean interrupt."""
+    held = (signal.SIGINT, signal.SIGTERM)
+    try:
+        signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - no signal masks here
+        held = ()
+    try:
+        for name in ("pxr.Tf", "pxr.Gf", "pxr.Vt", "pxr.Sdf", "pxr.Usd", "pxr.UsdGeom", "pxr.UsdSkel",
+                     "usdfacekey.usdio"):
+            import_module(name)
+    except ImportError:   # pxr missing: the subcommand says so
+        pass
+    finally:
+        if held:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+
+
 def _terminate_as_interrupt():
     """SIGTERM unwinds like Ctrl-C, so that temporary files are removed on the way out."""
     def handler(signum, frame):
@@ -117,6 +141,8 @@ def _main(argv=None) -> int:
         return _fail(str(e))
     _terminate_as_interrupt()
     try:
+        if args.command not in LIGHT_COMMANDS:
+            _import_usd_quietly()
         return subcommand(args.command).run(args)
     except UsdFaceKeyError as e:
         if debug:
@@ -151,17 +177,22 @@ def console() -> None:
     """The console script: :func:`main`, then exit without being interrupted on the way out.
 
     Once the command is done, SIGINT/SIGTERM are ignored: a signal while Python joins its
-    worker threads at exit would otherwise print "Exception ignored in threading._shutdown".
+    worker threads at exit would otherwise print "Exception ignored in threading._shutdown",
+    and a signal that lands just after ``main`` returned does not change its exit code.
     """
+    rc, done = EXIT_INTERRUPTED, False
     try:
         rc = main()
-    except KeyboardInterrupt:       # pragma: no cover - between main's handlers
-        rc = EXIT_INTERRUPTED
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            signal.signal(sig, signal.SIG_IGN)
-        except (ValueError, OSError):  # pragma: no cover
-            pass
+        done = True
+    except KeyboardInterrupt:
+        if not done:
+            print(_interrupted_message(), file=sys.stderr)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                signal.signal(sig, signal.SIG_IGN)
+            except (ValueError, OSError, KeyboardInterrupt):  # pragma: no cover
+                pass
     try:
         sys.stdout.flush()
     except (BrokenPipeError, OSError):
