@@ -50,7 +50,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from .alignment import Similarity, fit_similarity
@@ -501,7 +501,6 @@ def boundary_loops(triangles: np.ndarray, point_count: int):
     local = np.searchsorted(vertices, edges)
     b = len(vertices)
     g = sp.coo_matrix((np.ones(len(edges)), (local[:, 0], local[:, 1])), shape=(b, b))
-    from scipy.sparse.csgraph import connected_components
     _, labels = connected_components(g, directed=False)
     sizes = np.bincount(labels)
     order = np.argsort(-sizes, kind="stable")              # longest first
