@@ -70,7 +70,7 @@ def test_repair_off_is_the_old_transfer():
     old = solver.solve(grads, reference_offsets=offsets, anchor_weights=solver.resting_vertices(grads))
     assert np.array_equal(off, old)
     res = generate_shapes(points, tri, points, tri, offsets, ["fold", "calm", "lift"], {"calm": offsets[1]},
-                          options=MethodOptions.transfer().with_(repair_flips=False))
+                          options=MethodOptions.transfer().with_(repair_flips=False, localize=False))
     assert np.array_equal(res.transfer, old)
 
 

@@ -89,8 +89,8 @@ def test_sample_whole_character(sample_out):
 
 
 def test_sample_face_is_the_face_only_result(sample_out, tmp_path):
-    """The teeth and eyes change nothing on the face when nothing collides."""
-    out, _ = sample_out
+    """The teeth and eyes change nothing on the face where nothing collides."""
+    out, result = sample_out
     face_only = run(str(SOURCE), str(TARGET), str(tmp_path / "face.usda"))
     whole = read_character(str(out))
     assert not face_only.target.secondary
@@ -98,8 +98,13 @@ def test_sample_face_is_the_face_only_result(sample_out, tmp_path):
     face_only.layer.Export(str(tmp_path / "face.usda"))
     face = read_character(str(tmp_path / "face.usda"))
     assert face.shape_names == whole.shape_names
+    # The collision guard may push a face vertex out of the teeth (issue 15's default:
+    # one vertex of mouthRight on the samples); every other shape is the face-only one.
+    pushed = result.summary["secondary"]["collisions"].get("guard_pushed_vertices", {})
+    assert sum(pushed.values()) <= 2
     for s in face.shapes:
-        assert np.array_equal(s.offsets, whole.shape(s.name).offsets)
+        if s.name not in pushed:
+            assert np.array_equal(s.offsets, whole.shape(s.name).offsets)
 
 
 def test_sample_output_is_deterministic(sample_out, tmp_path):

@@ -53,7 +53,8 @@ def test_registered_on_import():
     definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition("FaceKeyGeneratedAPI")
     assert definition is not None
     assert set(definition.GetPropertyNames()) == {"facekey:sourceShape", "facekey:method",
-                                                  "facekey:regionWeights"}
+                                                  "facekey:regionWeights", "facekey:confidence",
+                                                  "facekey:predictedRatio"}
     assert Usd.SchemaRegistry().FindAppliedAPIPrimDefinition("FaceKeySettingsAPI") is not None
 
 

@@ -46,7 +46,8 @@ def describe(path, source=None, mesh=None, region_primvar=None, roles=None, name
         "up_axis": str(char.stage.GetMetadata("upAxis")),
         "shapes": [{"name": s.name, "prim": s.prim_path,
                     "moving_points": int((abs(s.offsets).sum(axis=1) > 0).sum()),
-                    "inbetweens": [{"name": ib.name, "weight": ib.weight} for ib in s.inbetweens]}
+                    "inbetweens": [{"name": ib.name, "weight": ib.weight} for ib in s.inbetweens],
+                    **_confidence(char.stage, s.prim_path)}
                    for s in char.shapes],
         "regions": char.region_face_counts(), "region_source": char.region_source,
         "animation": char.animation_path,
@@ -81,6 +82,17 @@ def describe(path, source=None, mesh=None, region_primvar=None, roles=None, name
     return info
 
 
+def _confidence(stage, prim_path) -> dict:
+    """``facekey:confidence`` / ``facekey:predictedRatio`` of a generated BlendShape, if authored."""
+    prim = stage.GetPrimAtPath(prim_path)
+    label = prim.GetAttribute("facekey:confidence") if prim else None
+    if not label or not label.HasAuthoredValue():
+        return {}
+    ratio = prim.GetAttribute("facekey:predictedRatio")
+    value = ratio.Get() if ratio and ratio.HasAuthoredValue() else None
+    return {"confidence": str(label.Get()), "predicted_ratio": None if value is None else round(float(value), 4)}
+
+
 def run(args) -> int:
     info = describe(args.file, args.source, args.mesh, args.region_primvar, args.role, args.name_map)
     if args.json:
@@ -98,7 +110,10 @@ def run(args) -> int:
     for s in info["shapes"]:
         ib = (", inbetweens " + ", ".join(f"{x['name']}@{x['weight']:g}" for x in s["inbetweens"])
               if s["inbetweens"] else "")
-        print(f"    {s['name']:<22} {s['moving_points']:>6} moving points{ib}")
+        conf = (f", confidence {s['confidence']}" + (f" (predicted {s['predicted_ratio']:.2f}x transfer)"
+                                                     if s.get("predicted_ratio") is not None else "")
+                if "confidence" in s else "")
+        print(f"    {s['name']:<22} {s['moving_points']:>6} moving points{ib}{conf}")
     print(f"  regions   {len(info['regions'])} ({info['region_source']})")
     for name, count in info["regions"].items():
         print(f"    {name:<22} {count:>6} faces")

@@ -17,10 +17,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import contacts as contact_module
+from .confidence import labels as confidence_labels
+from .confidence import predicted_ratio, regional_shares
 from .flips import folded_triangles
 from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
 from .guards import DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
+from .locality import carried_offsets, localize, support_weights
 from .mappings import PolarMappings, mappings_from_components
 from .mesh import degenerate_triangles
 from .options import MethodOptions
@@ -28,11 +31,14 @@ from .parallel import map_threads, pipelined
 from .style import (
     DEFAULT_CONFIDENCE,
     fit_shrunk_style,
+    learn_style,
+    regional_shrinkage,
     shrinkage_from_evidence,
     smooth_vertex_field,
     vertex_laplacian,
     vertex_regions,
 )
+from .symmetry import find_symmetry, no_symmetry
 from .transfer import TransferSolver, components_on_target
 from .weights import (
     authored_region_weights,
@@ -94,6 +100,10 @@ class MethodResult:
         ``{shape: {feature: {source, before, after, samples}}}`` of the contact
         step (figures in target units; see ``contacts.carry_contacts``), and under
         ``"_missing"`` the features that could not be found and why.
+    confidence : dict of str -> dict
+        Per generated shape (``style="auto"``): ``predicted_ratio`` (its RMS error
+        against plain transfer's, predicted by the cross-validation), ``label``
+        ("better", "level", "worse") and ``fallback`` (True: it is plain transfer).
     """
 
     names: list
@@ -105,6 +115,7 @@ class MethodResult:
     learned: dict = field(default_factory=dict)
     change_kept: dict = field(default_factory=dict)
     contacts: dict = field(default_factory=dict)
+    confidence: dict = field(default_factory=dict)
 
 
 def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
@@ -338,6 +349,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                                       problem.source_offsets, correspondence, vertex_correspondence,
                                       repair_flips=options.repair_flips,
                                       counted=[name not in training_offsets for name in problem.names])
+    transfer = _localized(problem, transfer, options)
     fitted = fit_method(problem, transfer, solver, weights, options)
     return apply_method(fitted, problem, transfer, guards, contacts)
 
@@ -409,6 +421,7 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                                             problem.source_offsets[index], correspondence, vertex_correspondence,
                                             repair_flips=options.repair_flips,
                                             counted=np.zeros(len(index), dtype=bool))
+    transfer = _localized(problem, transfer, options)
     return fit_method(problem, transfer, solver, weights, options)
 
 
@@ -435,6 +448,7 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
         transfer[todo], guards = plain_transfer(fitted.solver, problem.source_points, problem.source_triangles,
                                                 problem.source_offsets[todo], correspondence,
                                                 vertex_correspondence, repair_flips=fitted.options.repair_flips)
+        transfer[todo] = _localized(problem, transfer[todo], fitted.options, todo)
     else:
         guards = {"degenerate_source_triangles": int(degenerate_triangles(problem.source_points,
                                                                           problem.source_triangles).sum()),
@@ -454,6 +468,7 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
         apply_contacts(result, problem, options, contacts)
         return result
     style = fitted.style.applied(transfer)
+    model = None
     result.learned.update(style.info)
     if style.info:
         guards["style_alpha_global"] = style.info["alpha_global"]
@@ -468,9 +483,24 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
                                                    problem.training_names)
                           for e, name in enumerate(problem.names)}
     result.offsets[problem.training_index] = problem.artist
+    apply_confidence(result, problem, style, model, options)
     apply_guards(result, problem, options)
     apply_contacts(result, problem, options, contacts)
+    if options.localize and len(problem.todo):   # issue 15: the generated shapes stay local
+        result.offsets[problem.todo] = _localized(problem, result.offsets[problem.todo], options, problem.todo)
     return result
+
+
+def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, rows=None) -> np.ndarray:
+    """``offsets`` (of the expressions ``rows``, default all) made local (``locality.py``; issue 15)."""
+    if not options.localize:
+        return offsets
+    rows = np.arange(len(problem.names)) if rows is None else np.asarray(rows)
+    if not len(rows):
+        return offsets
+    carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
+    support = support_weights(problem.target_points, np.linalg.norm(carried, axis=-1))
+    return localize(offsets, support, carried)
 
 # --- fit once, apply per batch (end: issue 13) -------------------------------------------------
 
@@ -479,17 +509,29 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
 class FittedStyle:
     """The learned style's effect: ``base`` (k, n_t, 3) the styled transfer of every
     expression, ``loo_base`` (K, n_t, 3) each training sample's styled transfer fitted
-    without it (the plain transfer when no style), ``info`` what was learned."""
+    without it (the plain transfer when no style), ``info`` what was learned.
+
+    Issue 15 (``style="auto"``): ``folds`` (index arrays into the training samples)
+    are the cross-validation's groups of similar shapes, left out together by the
+    blend's cross-validation too; ``consistent`` (n_t,) in [0, 1] is where the style
+    stage found a consistent style (None: everywhere), which is where the blend may
+    act; ``learned`` the ``style.LearnedStyle``; ``blend_gain`` the blend's per-sample
+    regional gains and residuals (``confidence.predicted_ratio``)."""
 
     base: np.ndarray
     loo_base: np.ndarray
     info: dict
     model: object = None
+    folds: list = None
+    consistent: np.ndarray | None = None
+    learned: object = None
+    blend_gain: tuple | None = None
 
     def applied(self, transfer: np.ndarray) -> FittedStyle:
         """The same style on the expressions of ``transfer`` (k, n_t, 3)."""
         base = transfer if self.model is None else self.model.apply(transfer)
-        return FittedStyle(base, self.loo_base, self.info, self.model)
+        return FittedStyle(base, self.loo_base, self.info, self.model, self.folds, self.consistent, self.learned,
+                           self.blend_gain)
 
 
 def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
@@ -501,6 +543,8 @@ def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
     train = problem.training_index
     if options.style == "none":
         return FittedStyle(transfer[train] if training_only else transfer, transfer[train], {})
+    if options.style == "auto":
+        return _fit_auto_style(problem, transfer, options, training_only)
     per_region = options.style_options.per_region
     groups = vertex_regions(problem.target_triangles, problem.triangle_regions, len(problem.target_points)) \
         if per_region else None
@@ -510,6 +554,31 @@ def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
                "alpha_regions": dict(zip(problem.region_names, info["alpha_groups"])) if per_region else {}}
     return FittedStyle(fitted.apply(transfer[train] if training_only else transfer), info["loo"], learned, fitted)
 
+
+
+# --- style stage (issue 15): style="auto" chooses a model per region by grouped,
+# --- scale-free cross-validation (style.learn_style).
+def _fit_auto_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
+                    training_only: bool = False) -> FittedStyle:
+    n = len(problem.target_points)
+    train = problem.training_index
+    groups = vertex_regions(problem.target_triangles, problem.triangle_regions, n)
+    laplacian = vertex_laplacian(problem.target_triangles, n)
+    symmetry = find_symmetry(problem.target_points, problem.target_triangles) if options.mirror \
+        else no_symmetry(n)
+    learned = learn_style(transfer[train], problem.artist, laplacian, groups, symmetry)
+    consistent = np.clip(learned.strength.sum(axis=0), 0.0, 1.0) > 0
+    consistent = np.clip(smooth_vertex_field(consistent.astype(np.float64), laplacian, 3), 0.0, 1.0)
+    names = problem.region_names
+    info = {"alpha_global": float(np.mean(learned.alpha_groups)) if len(learned.alpha_groups) else 0.0,
+            "alpha_regions": {names[g]: float(a) for g, a in enumerate(learned.alpha_groups) if g < len(names)},
+            "style_models": {names[g]: (learned.candidates[c].label if c >= 0 else "transfer")
+                             for g, c in enumerate(learned.choice) if g < len(names)},
+            "folds": [[problem.training_names[j] for j in fold] for fold in learned.folds],
+            "mirror_paired": symmetry.paired_fraction}
+    base = learned.apply(transfer[train] if training_only else transfer)
+    return FittedStyle(base, learned.loo, info, learned, learned.folds, consistent, learned)
+# --- end of the style stage
 
 @dataclass
 class FittedMappings:
@@ -648,6 +717,35 @@ def _batches(count: int, triangles: int = 0) -> list:
     return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
+# --- confidence (issue 15): predicted from the cross-validation, shapes predicted
+# --- worse than plain transfer are plain transfer (engine/confidence.py).
+def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle, model, options: MethodOptions):
+    """Per generated shape, the cross-validated prediction of its error against transfer, in place."""
+    learned = style.learned
+    todo = problem.todo
+    if learned is None or not len(todo):
+        return
+    n = len(problem.target_points)
+    groups = vertex_regions(problem.target_triangles, problem.triangle_regions, n)
+    count = learned.fold_gain.shape[1]
+    shares = regional_shares(result.transfer[todo], groups, count)
+    k_train = len(problem.training_index)
+    similarity = model.region_weights[todo][:, :count] if model is not None else np.zeros((len(todo), count, k_train))
+    blend_gain = style.blend_gain
+    ratios = predicted_ratio(shares, similarity, [(learned.fold_gain, learned.fold_residual), blend_gain])
+    tags = confidence_labels(ratios)
+    fallback = 0
+    for i, e in enumerate(todo):
+        back = options.confidence_fallback and tags[i] == "worse"
+        if back:
+            result.offsets[e] = result.transfer[e]
+            fallback += 1
+        result.confidence[problem.names[e]] = {"predicted_ratio": float(ratios[i]), "label": tags[i],
+                                               "fallback": bool(back)}
+    result.guards["confidence_fallbacks"] = fallback
+# --- end of confidence
+
+
 def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions):
     """Per-shape change gate and flip guard on the generated (non-training) shapes, in place.
 
@@ -666,9 +764,12 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions)
         result.guards["gated_shapes"] = int(np.sum(factors < 1.0))
         result.change_kept = dict(zip([result.names[e] for e in todo], factors.tolist()))
     if options.guard_flips:
+        # The learned per-region fields (style="auto") fold lip margins the gain did not:
+        # they get the guard's full rounds on the same topology too.
+        rounds = ACROSS_TOPOLOGY_FLIP_ITERATIONS if problem.across_topologies or options.style == "auto" \
+            else DEFAULT_FLIP_ITERATIONS
         offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
-                                            iterations=ACROSS_TOPOLOGY_FLIP_ITERATIONS
-                                            if problem.across_topologies else DEFAULT_FLIP_ITERATIONS)
+                                            iterations=rounds)
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
@@ -739,6 +840,12 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     transfer fitted without j, or the plain transfer); the change it makes is
     scored against the artist's sample per region. Returns the per-vertex
     shrinkage ``(n_t,)`` in [0, 1] and its global value.
+
+    With ``style="auto"`` (``style.folds`` set) the samples of j's fold (similar
+    shapes, e.g. mouthFunnel / mouthPucker) are left out with it, each sample is
+    scored scale-free and every region gets its own shrinkage (no pooling,
+    ``style.regional_shrinkage``), and the blend acts only where the style
+    stage found a consistent style (``style.consistent``).
     """
     points, triangles, triangle_regions = problem.target_points, problem.target_triangles, problem.triangle_regions
     training_index, artist, loo_base = problem.training_index, problem.artist, style.loo_base
@@ -747,13 +854,19 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     vertex_groups = vertex_regions(triangles, triangle_regions, len(points))
     k = len(training_index)
     count = int(vertex_groups.max()) + 1
-    num, den = np.zeros(count), np.zeros(count)
+    grouped = style.folds is not None
+    fold_of = np.arange(k)
+    if grouped:
+        for f, members in enumerate(style.folds):
+            fold_of[members] = f
+    num, den = np.zeros((k, count)), np.zeros((k, count))
     fold_num, fold_scale = np.zeros(k), np.zeros(k)
-    if k >= 2:
+    if k >= 2 and len(np.unique(fold_of)) >= 2:
         loo_grads = model.gradients_of(problem, loo_base)
+
         def blend_fold(j):
             """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
-            others = [i for i in range(k) if i != j]
+            others = [i for i in range(k) if fold_of[i] != fold_of[j]]
             w = _automatic_weights(model.similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points),
                                    options.weight_bound)  # (1, R, K-1)
@@ -766,17 +879,31 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
             if not np.all(np.isfinite(q)):
                 return
             delta, target = q - loo_base[j], artist[j] - loo_base[j]
-            fold = np.bincount(vertex_groups, weights=np.sum(delta * target, axis=1), minlength=count)
-            fold_num[j] = fold.sum()
+            num[j] = np.bincount(vertex_groups, weights=np.sum(delta * target, axis=1), minlength=count)
+            fold_num[j] = num[j].sum()
             fold_scale[j] = np.sum(target * target)
-            num[:] += fold
-            den[:] += np.bincount(vertex_groups, weights=np.sum(delta * delta, axis=1), minlength=count)
+            den[j] = np.bincount(vertex_groups, weights=np.sum(delta * delta, axis=1), minlength=count)
         # The next fold is blended while this one is solved; folds are scored in order.
         pipelined(blend_fold, score_fold, range(k))
-    beta_groups, beta_global, _ = shrinkage_from_evidence(num, den, 1.0, fold_num, DEFAULT_CONFIDENCE,
-                                                                 fold_scale)
     laplacian = vertex_laplacian(triangles, len(points))
+    if grouped:
+        inv = np.where(fold_scale > 0, 1.0 / np.maximum(fold_scale, 1e-300), 0.0)[:, None]
+        beta_groups = regional_shrinkage(num * inv, den * inv, style.folds)
+        beta_global = float(np.mean(beta_groups))
+    else:
+        beta_groups, beta_global, _ = shrinkage_from_evidence(num.sum(axis=0), den.sum(axis=0), 1.0, fold_num,
+                                                              DEFAULT_CONFIDENCE, fold_scale)
     beta = np.clip(smooth_vertex_field(beta_groups[vertex_groups], laplacian, 3), 0.0, 1.0)
+    if style.consistent is not None:
+        beta = beta * style.consistent
+    # Per sample and region, the fraction of its residual the applied blend removed (confidence).
+    applied = np.bincount(vertex_groups, beta, count) / np.maximum(np.bincount(vertex_groups, minlength=count), 1)
+    residual = np.zeros((k, count))
+    for j in range(k):
+        residual[j] = np.bincount(vertex_groups, np.sum((artist[j] - loo_base[j]) ** 2, axis=1), count)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gain = np.where(residual > 0, (2.0 * applied * num - applied ** 2 * den) / residual, 0.0)
+    style.blend_gain = (gain, residual)
     return beta, beta_global
 
 

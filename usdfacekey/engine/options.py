@@ -18,7 +18,7 @@ METHODS = ("mapped", "transfer", "styled")
 #: The methods ``generate`` offers (``styled`` is an evaluation variant).
 GENERATE_METHODS = ("mapped", "transfer")
 #: Learned per-vertex style models (``style.py``).
-STYLES = ("none", "gain", "linear", "affine")
+STYLES = ("none", "gain", "linear", "affine", "onesided", "auto")
 #: What automatic region weights compare (``weights.py``).
 WEIGHT_MODELS = ("auto", "log", "source", "auto-r2")
 #: How weights are bounded (``weights.bound_weights``).
@@ -54,7 +54,9 @@ class MethodOptions:
     ----------
     method : one of METHODS
     style : one of STYLES
-        Learned per-vertex style field applied to the plain transfer.
+        Learned per-vertex style field applied to the plain transfer; ``"auto"`` (the
+        default) chooses gain / linear / one-sided (/ mirror) per region by grouped
+        cross-validation (``style.learn_style``).
     style_options : StyleOptions
     weight_model : one of WEIGHT_MODELS
     weight_bound : one of WEIGHT_BOUNDS
@@ -75,10 +77,19 @@ class MethodOptions:
         crosses and the source does not), soft positional constraints in the final
         solve make the target close the same way. Off in the ``transfer`` and
         ``published`` presets (the baselines).
+    localize : bool
+        Every generated shape moves only where its source shape moves (through the
+        correspondence) plus a smooth falloff; tiny offsets are exactly 0 (``locality.py``).
+    confidence_fallback : bool
+        Generated shapes whose cross-validated confidence predicts them worse than
+        plain transfer are plain transfer (``confidence.py``).
+    mirror : bool
+        ``style="auto"``: let the style learned on one side teach the other through
+        the target's own mirror symmetry (``symmetry.find_symmetry``).
     """
 
     method: str = "mapped"
-    style: str = "gain"
+    style: str = "auto"
     style_options: StyleOptions = field(default_factory=StyleOptions)
     weight_model: str = "auto-r2"
     weight_bound: str = "clip"
@@ -89,6 +100,9 @@ class MethodOptions:
     guard_flips: bool = True
     repair_flips: bool = True
     contacts: bool = True
+    mirror: bool = True
+    localize: bool = True
+    confidence_fallback: bool = True
 
     def __post_init__(self):
         for name, allowed in (("method", METHODS), ("style", STYLES), ("weight_model", WEIGHT_MODELS),
@@ -126,7 +140,7 @@ class MethodOptions:
         """The published method exactly: Sumner transfer, NNLS weights on hard regions, slerp, no extras."""
         return cls(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False,
                    change_floor=0.0, guard_flips=False, repair_flips=False, rotation_blend="slerp",
-                   contacts=False)
+                   contacts=False, localize=False, confidence_fallback=False)
 
 
 #: ``generate --method NAME`` -> options.
@@ -149,6 +163,9 @@ VARIANTS = {
     "styled-gain": MethodOptions(method="styled", style="gain"),
     "styled-linear": MethodOptions(method="styled", style="linear"),
     "styled-affine": MethodOptions(method="styled", style="affine"),
+    "styled-onesided": MethodOptions(method="styled", style="onesided"),
+    "styled-auto": MethodOptions(method="styled", style="auto"),
+    "gain+mapped": MethodOptions(style="gain"),
     "gain+published": MethodOptions(style="gain", weight_model="auto", blend_shrink=False),
     "affine+mapped": MethodOptions(style="affine"),
 }

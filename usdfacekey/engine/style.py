@@ -10,6 +10,12 @@ apply to any expression:
     a per-vertex scalar gain g(v):  pred_E(v) = g(v) D_E(v);
 ``"linear"``
     a per-vertex 3x3 map A(v):  pred_E(v) = A(v) D_E(v);
+``"onesided"``
+    a per-vertex 3x6 map on the motion split by sign along each axis of the
+    symmetry frame, ``[max(D, 0), max(-D, 0)]``: motion along and against
+    each direction gets its own linear response (a jaw that drops further than
+    it closes, corners that pull down as they move); pulled toward the
+    identity ``[I, -I]``, so one-sidedness appears only where the data asks;
 ``"affine"``
     a per-vertex 3x4 map on the features [D_E(v), |D_E(v)|]: a linear map
     plus a motion-proportional displacement along a learned direction (e.g.
@@ -34,6 +40,16 @@ character whose artist differences are not consistent across expressions the
 left-out predictions do not help and alpha goes to 0: the result falls back to
 plain transfer. Training shapes are never changed by any of this (the caller
 keeps the artist's).
+
+``style="auto"`` (the default, ``learn_style``) goes further: every region
+chooses among ``CANDIDATES`` (gain, linear, one-sided, one-sided with the
+mirror coupling), each pulled toward a map shared by its region
+(``regional_maps``), by cross-validation folds that leave similar shapes out
+together (``similarity_folds``), scored scale-free per left-out shape and
+chosen per region without pooling toward a global value. The fields are solved
+matrix-free (``_solve_fields``). Offsets are taken in the frame of the
+target's mirror symmetry (``symmetry.find_symmetry``), where the mirror is
+``diag(-1, 1, 1)``.
 """
 
 from __future__ import annotations
@@ -44,9 +60,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .options import STYLES
-from .spd import factor_spd, solve_spd
+from .parallel import map_threads
 
-MODELS = tuple(s for s in STYLES if s != "none")
+#: The fitted field models (``"auto"`` chooses among ``CANDIDATES`` per region).
+MODELS = tuple(s for s in STYLES if s not in ("none", "auto"))
 
 #: Defaults (chosen by measurement, see benchmarks/bench_style.py and the report).
 DEFAULT_MODEL = "gain"
@@ -74,6 +91,8 @@ def features(offsets: np.ndarray, model: str) -> np.ndarray:
         return offsets
     if model == "affine":
         return np.concatenate([offsets, np.linalg.norm(offsets, axis=-1, keepdims=True)], axis=-1)
+    if model == "onesided":
+        return np.concatenate([np.maximum(offsets, 0.0), np.maximum(-offsets, 0.0)], axis=-1)
     raise ValueError(f"style model must be one of {MODELS}, got {model!r}")
 
 
@@ -102,9 +121,125 @@ class PointStyle:
         return transfer + self.alpha[:, None] * (self.raw(transfer) - transfer)
 
 
+def prior_map(model: str) -> np.ndarray:
+    """The identity map of a model's features, ``(3, f)`` (``gain``: ``(3, 3)``)."""
+    if model in ("gain", "linear"):
+        return np.eye(3)
+    if model == "affine":
+        return np.concatenate([np.eye(3), np.zeros((3, 1))], axis=1)
+    if model == "onesided":
+        return np.concatenate([np.eye(3), -np.eye(3)], axis=1)
+    raise ValueError(f"style model must be one of {MODELS}, got {model!r}")
+
+
+def mirror_feature_map(model: str) -> np.ndarray:
+    """``(f, f)`` signed permutation P with ``features(S d) = P features(d)``, S = diag(-1, 1, 1).
+
+    The mirror image of a map A at the twin is then ``S A P`` (P is its own inverse).
+    """
+    if model in ("gain", "linear"):
+        return np.diag([-1.0, 1.0, 1.0])
+    if model == "affine":
+        return np.diag([-1.0, 1.0, 1.0, 1.0])
+    if model == "onesided":
+        return np.eye(6)[[3, 1, 2, 0, 4, 5]]
+    raise ValueError(f"style model must be one of {MODELS}, got {model!r}")
+
+
+#: Relative residual at which the style fit's conjugate gradients stop (the fields are
+#: regularised and smooth: from 1e-7 to 1e-5 no figure of benchmarks/bench_families.py
+#: changes in its 4th decimal, and the fits take a third fewer iterations).
+FIELD_TOLERANCE = 1e-5
+
+
+def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness: float,
+                  laplacian: sp.spmatrix, twins: np.ndarray | None, mirror: float,
+                  feature_map: np.ndarray, signs: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
+    """Solve the style normal equations matrix-free with block-Jacobi conjugate gradients.
+
+    The system, per output column c (the rows of the maps),
+
+        (B + prior I + smoothness L (x) I + mirror E_c^T E_c) x_c = rhs_c,
+        (E_c x)(v) = x(v) - signs[c] P x(twin(v))   for vertices with a twin,
+
+    is solved for all columns at once (independent CG recursions). ``B`` is
+    block diagonal (one f x f Gram block per vertex). Cost per iteration: one
+    Laplacian product and one batch of f x f products, O(n f^2): a fit of the
+    3 x 6 one-sided field on 9,409 points takes tens of milliseconds where a
+    sparse factorization of its 56k unknowns took seconds.
+
+    Parameters
+    ----------
+    blocks : (n, f, f)
+    rhs : (n, f, c)
+    feature_map : (f, f) signed permutation P (symmetric)
+    signs : (c,) +-1, how the mirror acts on each output column
+    start : (n, f, c), optional first guess (a fold starts from the fit on every sample)
+
+    Returns
+    -------
+    (n, f, c)
+    """
+    n, f, c = rhs.shape
+    laplacian = sp.csr_matrix(laplacian)
+    coupled = twins is not None and mirror > 0 and bool(np.any(twins >= 0))
+    if coupled:
+        has = twins >= 0
+        # (n, n): row v picks twin(v) (empty rows where there is none); full arrays, no fancy indexing.
+        gather = sp.csr_matrix((np.ones(int(has.sum())), (np.flatnonzero(has), twins[has])), shape=(n, n))
+        scatter = gather.T.tocsr()
+        inbound = np.asarray(scatter.sum(axis=1)).ravel()
+        mask = has.astype(np.float64)[:, None, None]
+    # P is a signed permutation: applied by indexing.
+    order = np.argmax(np.abs(feature_map), axis=1)
+    sign = feature_map[np.arange(f), order][:, None]
+
+    def product(x):
+        y = np.matmul(blocks, x)
+        y += prior * x
+        y += smoothness * (laplacian @ x.reshape(n, f * c)).reshape(n, f, c)
+        if coupled:
+            mirrored = (gather @ x.reshape(n, f * c)).reshape(n, f, c)[:, order] * sign
+            e = (x - signs * mirrored) * mask                                    # (n, f, c)
+            y += mirror * e
+            back = (signs * e)[:, order] * sign          # P^T = P
+            y -= mirror * (scatter @ back.reshape(n, f * c)).reshape(n, f, c)
+        return y
+
+    diagonal = prior + smoothness * laplacian.diagonal()
+    if coupled:
+        diagonal = diagonal + mirror * (has + inbound)
+    precondition = np.linalg.inv(blocks + diagonal[:, None, None] * np.eye(f)[None])   # (n, f, f)
+    x = np.matmul(precondition, rhs) if start is None else np.array(start, dtype=np.float64)
+
+    def dots(a, b):                    # per column, without (n, f, c) temporaries
+        return np.einsum("ij,ij->j", a.reshape(-1, c), b.reshape(-1, c))
+
+    r = rhs - product(x)
+    z = np.matmul(precondition, r)
+    p = z.copy()
+    rz = dots(r, z)
+    stop = (FIELD_TOLERANCE ** 2) * np.maximum(dots(rhs, rhs), 1e-300)
+    for _ in range(20 * int(np.sqrt(n * f)) + 200):
+        if np.all(dots(r, r) <= stop):
+            break
+        q = product(p)
+        pq = dots(p, q)
+        step = np.where(pq > 0, rz / np.where(pq > 0, pq, 1.0), 0.0)
+        x += step * p
+        r -= step * q
+        z = np.matmul(precondition, r)
+        rz_new = dots(r, z)
+        p = z + np.where(rz > 0, rz_new / np.where(rz > 0, rz, 1.0), 0.0) * p
+        rz = rz_new
+    return x
+
+
 def fit_point_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix,
                     model: str = DEFAULT_MODEL, smoothness: float = DEFAULT_SMOOTHNESS,
-                    prior: float = DEFAULT_PRIOR, sample_weights: np.ndarray | None = None) -> PointStyle:
+                    prior: float = DEFAULT_PRIOR, sample_weights: np.ndarray | None = None,
+                    twins: np.ndarray | None = None, mirror: float = 0.0,
+                    start: PointStyle | None = None, toward: np.ndarray | None = None) -> PointStyle:
     """Fit a per-vertex style field to training samples.
 
     Parameters
@@ -112,40 +247,90 @@ def fit_point_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spma
     transfer : (K, n, 3) plain transfers of the training expressions
     artist : (K, n, 3) the artist's offsets of the same expressions
     laplacian : (n, n) from ``vertex_laplacian``
-    model : "gain", "linear" or "affine"
+    model : "gain", "linear", "affine" or "onesided"
     smoothness : lambda (unit-free, relative to the mean training motion)
     prior : mu, pull toward the identity map (unit-free)
     sample_weights : (K,), optional; 0 drops a sample (used by cross-validation)
+    twins : (n,) int, optional
+        Mirror twin of every vertex (-1: none), offsets given in the symmetry
+        frame (``symmetry.Symmetry``: the mirror is ``diag(-1, 1, 1)``).
+    mirror : float
+        Weight (unit-free, like ``prior``) of ``sum_v |A(v) - S A(twin) P|^2``:
+        a map learned on one side is the prior of its mirror image on the other
+        side; where both sides have data, the data decides (asymmetry is kept).
+    start : PointStyle, optional
+        A fit of the same model to start the iterative solve from (same result, fewer iterations).
+    toward : (n, 3, f), optional
+        What ``prior`` pulls each vertex's map toward (default the identity map;
+        ``regional_maps`` gives the region's shared map).
     """
     transfer = np.asarray(transfer, dtype=np.float64)
     artist = np.asarray(artist, dtype=np.float64)
     k, n = transfer.shape[:2]
     w = np.ones(k) if sample_weights is None else np.asarray(sample_weights, dtype=np.float64)
-    phi = features(transfer, model)                                   # (K, n, f)
-    f = phi.shape[-1]
+    twins = None if twins is None else np.asarray(twins, dtype=np.int64)
+    scale = _scale(np.einsum("k,kni,kni->n", w, transfer, transfer))
     if model == "gain":
-        # Scalar field: data sum_M |D|^2 g^2 - 2 g D.T
-        data = np.einsum("k,kni,kni->n", w, transfer, transfer)
-        rhs_data = np.einsum("k,kni,kni->n", w, transfer, artist)
-        scale = _scale(data)
-        system = sp.diags(data / scale + prior) + smoothness * laplacian
-        g = solve_spd(system, rhs_data / scale + prior)
-        maps = g[:, None, None] * np.eye(3)[None]
+        # Scalar field: data sum_M |D|^2 g^2 - 2 g D.T (f = 1, one column).
+        blocks = np.einsum("k,kni,kni->n", w, transfer, transfer)[:, None, None] / scale
+        target = 1.0 if toward is None else np.trace(toward, axis1=1, axis2=2) / 3.0
+        rhs = (np.einsum("k,kni,kni->n", w, transfer, artist) / scale + prior * target)[:, None, None]
+        first = start.maps[:, 0, 0, None, None] if start is not None else \
+            None if toward is None else target[:, None, None]
+        g = _solve_fields(blocks, rhs, prior, smoothness, laplacian, twins, mirror, np.eye(1), np.ones(1), first)
+        maps = g[:, 0, 0, None, None] * np.eye(3)[None]
         return PointStyle(model, maps, np.ones(n))
-    gram = np.einsum("k,knf,kng->nfg", w, phi, phi)                   # (n, f, f)
-    cross = np.einsum("k,kni,knf->nif", w, artist, phi)               # (n, 3, f)
-    scale = _scale(np.trace(gram[:, :3, :3], axis1=1, axis2=2))
-    prior_map = np.zeros((3, f))
-    prior_map[:, :3] = np.eye(3)
-    # Unknowns ordered (vertex, feature); the same matrix serves the 3 output rows.
-    rows = (np.arange(n)[:, None, None] * f + np.arange(f)[None, :, None]).repeat(f, axis=2)
-    cols = (np.arange(n)[:, None, None] * f + np.arange(f)[None, None, :]).repeat(f, axis=1)
-    block = sp.csr_matrix(((gram / scale).ravel(), (rows.ravel(), cols.ravel())), shape=(n * f, n * f))
-    system = block + sp.identity(n * f) * prior + smoothness * sp.kron(laplacian, sp.identity(f))
-    rhs = (cross / scale + prior * prior_map[None]).transpose(0, 2, 1).reshape(n * f, 3)  # (n f, 3)
-    solution = factor_spd(system).solve(np.ascontiguousarray(rhs))
-    maps = solution.reshape(n, f, 3).transpose(0, 2, 1)
-    return PointStyle(model, maps, np.ones(n))
+    phi = features(transfer, model)                                   # (K, n, f)
+    weighted = np.ascontiguousarray((phi * (w / scale)[:, None, None]).transpose(1, 2, 0))   # (n, f, K)
+    gram = np.matmul(weighted, phi.transpose(1, 0, 2))                # (n, f, f)
+    cross = np.matmul(weighted, artist.transpose(1, 0, 2))            # (n, f, 3)
+    rhs = cross + prior * (prior_map(model).T[None] if toward is None else np.transpose(toward, (0, 2, 1)))
+    # The mirror S = diag(-1, 1, 1) flips the sign of the x row of a mirrored map.
+    solution = _solve_fields(gram, rhs, prior, smoothness, laplacian, twins, mirror, mirror_feature_map(model),
+                             np.array([-1.0, 1.0, 1.0]),
+                             start.maps.transpose(0, 2, 1) if start is not None else
+                             None if toward is None else np.transpose(toward, (0, 2, 1)))
+    return PointStyle(model, solution.transpose(0, 2, 1), np.ones(n))
+
+
+def regional_maps(transfer: np.ndarray, artist: np.ndarray, vertex_groups: np.ndarray, laplacian: sp.spmatrix,
+                  model: str, prior: float = DEFAULT_PRIOR, sample_weights: np.ndarray | None = None,
+                  rings: int = 3) -> np.ndarray:
+    """One map per region shared by all its vertices (ridge toward the identity), per vertex ``(n, 3, f)``.
+
+    ``min_B sum_{v in r} [ sum_M |B phi_M(v) - T_M(v)|^2 / s + prior |B - A0|^2 ]``: a region
+    whose few training shapes each move part of it learns one response for all of it (a
+    held-out shape moving elsewhere in the region gets it too). Smoothed over ``rings``
+    rings across region borders.
+    """
+    transfer = np.asarray(transfer, dtype=np.float64)
+    artist = np.asarray(artist, dtype=np.float64)
+    k, n = transfer.shape[:2]
+    w = np.ones(k) if sample_weights is None else np.asarray(sample_weights, dtype=np.float64)
+    groups = np.asarray(vertex_groups, dtype=np.int64)
+    count = int(groups.max()) + 1
+    scale = _scale(np.einsum("k,kni,kni->n", w, transfer, transfer))
+    identity = prior_map(model)
+    if model == "gain":
+        data = np.bincount(groups, np.einsum("k,kni,kni->n", w, transfer, transfer) / scale, count)
+        cross = np.bincount(groups, np.einsum("k,kni,kni->n", w, transfer, artist) / scale, count)
+        sizes = np.bincount(groups, minlength=count)
+        g = (cross + prior * sizes) / np.maximum(data + prior * sizes, 1e-300)
+        field = smooth_vertex_field(g[groups], laplacian, rings)
+        return field[:, None, None] * np.eye(3)[None]
+    phi = features(transfer, model)
+    f = phi.shape[-1]
+    weighted = np.ascontiguousarray((phi * (w / scale)[:, None, None]).transpose(1, 2, 0))   # (n, f, K)
+    gram = np.matmul(weighted, phi.transpose(1, 0, 2)).reshape(n, f * f)
+    cross = np.matmul(weighted, artist.transpose(1, 0, 2)).reshape(n, f * 3)
+    sizes = np.bincount(groups, minlength=count)
+    gram_r = np.stack([np.bincount(groups, gram[:, i], count) for i in range(f * f)], axis=1).reshape(count, f, f)
+    cross_r = np.stack([np.bincount(groups, cross[:, i], count) for i in range(f * 3)], axis=1).reshape(count, f, 3)
+    lhs = gram_r + prior * sizes[:, None, None] * np.eye(f)[None]
+    rhs = cross_r + prior * sizes[:, None, None] * identity.T[None]
+    maps = np.linalg.solve(lhs + 1e-12 * np.eye(f)[None], rhs).transpose(0, 2, 1)    # (G, 3, f)
+    field = maps[groups].reshape(n, 3 * f)
+    return smooth_vertex_field(field, laplacian, rings).reshape(n, 3, f)
 
 
 def _scale(per_vertex_energy: np.ndarray) -> float:
@@ -274,13 +459,14 @@ def fit_shrunk_style(transfer: np.ndarray, artist: np.ndarray, triangles: np.nda
 
 
 def smooth_vertex_field(values: np.ndarray, laplacian: sp.spmatrix, rings: int) -> np.ndarray:
-    """``rings`` steps of averaging each vertex with its edge neighbours."""
+    """``rings`` steps of averaging each vertex with its edge neighbours (``values`` (n,) or (n, d))."""
     values = np.asarray(values, dtype=np.float64)
     if rings <= 0:
         return values
     n = len(values)
     adjacency = sp.diags(laplacian.diagonal()) - laplacian + sp.identity(n)
     norm = 1.0 / np.asarray(adjacency.sum(axis=1)).ravel()
+    norm = norm.reshape((n,) + (1,) * (values.ndim - 1))
     for _ in range(rings):
         values = norm * (adjacency @ values)
     return values
@@ -293,3 +479,269 @@ def vertex_regions(triangles: np.ndarray, triangle_regions: np.ndarray, point_co
     r = int(regions.max()) + 1
     counts = np.bincount(tri.ravel() * r + np.repeat(regions, 3), minlength=point_count * r)
     return counts.reshape(point_count, r).argmax(axis=1).astype(np.int64)   # ties: the lowest region
+
+
+# ---------------------------------------------------------------------------
+# Cross-validated choice of the style model per region (style="auto").
+# ---------------------------------------------------------------------------
+
+#: Ridge weight of the regional maps (``regional_maps``) the per-vertex fields are pulled
+#: toward (per vertex, like ``prior``). Chosen on ict_stylized and makehuman_stylized
+#: (style alone, 8 training shapes: 0.2 -> 0.02 took the one-sided field from 0.68x to
+#: 0.55x of transfer on ict_stylized, the gain from 0.575x to 0.570x on makehuman_stylized);
+#: confirmed on makehuman_stiff and the real pair (benchmarks/bench_families.py).
+REGIONAL_PRIOR = 0.02
+
+#: Transfers of two training shapes whose cosine exceeds this are "similar": they
+#: are left out together (mouthFunnel / mouthPucker: 0.82-0.92 on the shared pairs,
+#: every other pair of the 8 training shapes below 0.15), so neither validates the other.
+SIMILAR_COSINE = 0.5
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One style model the cross-validation may choose (``fit_point_style`` arguments)."""
+
+    model: str
+    smoothness: float = DEFAULT_SMOOTHNESS
+    prior: float = DEFAULT_PRIOR
+    mirror: float = 0.0
+    regional: float | None = REGIONAL_PRIOR
+
+    @property
+    def label(self) -> str:
+        return self.model + ("+mirror" if self.mirror > 0 else "")
+
+    def fit(self, transfer, artist, laplacian, groups, weights=None, twins=None, start=None) -> PointStyle:
+        """The field fitted to the samples with ``weights`` (``regional``: pulled toward the region's shared map)."""
+        toward = None if self.regional is None else \
+            regional_maps(transfer, artist, groups, laplacian, self.model, self.regional, weights)
+        return fit_point_style(transfer, artist, laplacian, self.model, self.smoothness, self.prior, weights,
+                               twins, self.mirror, start=start, toward=toward)
+
+
+#: Pull of the candidates' per-vertex maps toward their regional map (their ``prior``).
+#: 0.2 -> 0.05 took the default from 0.524x to 0.515x on makehuman_stylized and 0.586x
+#: to 0.585x on ict_stylized (tuning); confirmed on makehuman_stiff (0.551x -> 0.541x)
+#: and the real pair (0.988x -> 0.980x, cosine up) (benchmarks/bench_families.py).
+CANDIDATE_PRIOR = 0.05
+
+#: What ``style="auto"`` chooses from, per region (the set and the mirror weight were
+#: chosen on makehuman_stylized and ict_stylized, confirmed on makehuman_stiff and the
+#: real pair; benchmarks/bench_families.py).
+CANDIDATES = (Candidate("gain", prior=CANDIDATE_PRIOR), Candidate("linear", prior=CANDIDATE_PRIOR),
+              Candidate("onesided", prior=CANDIDATE_PRIOR),
+              Candidate("onesided", prior=CANDIDATE_PRIOR, mirror=DEFAULT_PRIOR))
+
+
+def similarity_folds(transfer: np.ndarray, threshold: float = SIMILAR_COSINE,
+                     mirrored: np.ndarray | None = None) -> list:
+    """Cross-validation folds: groups of training shapes whose transfers are alike.
+
+    Parameters
+    ----------
+    transfer : (K, n, 3)
+    mirrored : (K, n, 3), optional
+        The transfers' mirror images: a shape also joins the fold of a shape its
+        mirror image resembles (``eyeBlinkLeft`` with ``eyeBlinkRight``), so a
+        mirror-aware model is not validated by a twin it was taught by.
+
+    Returns
+    -------
+    list of (k_f,) int arrays, the connected components of "cosine > threshold", in order.
+    """
+    flat = np.asarray(transfer, dtype=np.float64).reshape(len(transfer), -1)
+    norms = np.linalg.norm(flat, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cosine = (flat @ flat.T) / np.outer(norms, norms)
+    linked = np.nan_to_num(cosine) > threshold
+    if mirrored is not None:
+        other = np.asarray(mirrored, dtype=np.float64).reshape(len(flat), -1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            twin_cosine = (flat @ other.T) / np.outer(norms, np.linalg.norm(other, axis=1))
+        twin_cosine = np.nan_to_num(twin_cosine)
+        linked |= (twin_cosine > threshold) | (twin_cosine.T > threshold)
+    label = np.arange(len(flat))
+    for _ in range(len(flat)):       # K <= a few dozen: label propagation is enough
+        label = np.array([label[linked[i] | (np.arange(len(flat)) == i)].min() for i in range(len(flat))])
+    return [np.flatnonzero(label == value) for value in np.unique(label)]
+
+
+@dataclass
+class LearnedStyle:
+    """A per-region choice of style fields and their cross-validated strength.
+
+    Attributes
+    ----------
+    frame : (3, 3) rotation into the symmetry frame (rows: its axes)
+    candidates : list of Candidate
+    styles : list of PointStyle, each candidate fitted on every training sample (None if never used)
+    strength : (C, n) how much of each candidate's change is applied at every vertex
+    choice : (G,) int, the candidate of each region (-1: plain transfer)
+    alpha_groups : (G,) the strength chosen per region
+    fold_gain : (K, G) per training sample and region, the fraction of its squared
+        residual the chosen model removed when that sample's fold was left out
+        (scale-free; negative = the style made it worse)
+    fold_residual : (K, G) each sample's squared residual per region over its total
+    loo : (K, n, 3) every training sample's styled transfer fitted without its fold
+    folds : list of index arrays
+    """
+
+    frame: np.ndarray
+    candidates: list
+    styles: list
+    strength: np.ndarray
+    choice: np.ndarray
+    alpha_groups: np.ndarray
+    fold_gain: np.ndarray
+    loo: np.ndarray
+    folds: list
+    fold_residual: np.ndarray | None = None
+
+    def apply(self, transfer: np.ndarray) -> np.ndarray:
+        """Styled transfer ``D + sum_c s_c(v) (A_c phi(D) - D)``, ``(..., n, 3)``."""
+        transfer = np.asarray(transfer, dtype=np.float64)
+        out = transfer.copy()
+        local = transfer @ self.frame.T
+        for c, style in enumerate(self.styles):
+            if style is None or not np.any(self.strength[c]):
+                continue
+            out += self.strength[c][:, None] * ((style.raw(local) - local) @ self.frame)
+        return out
+
+
+def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix, vertex_groups: np.ndarray,
+                symmetry=None, candidates=CANDIDATES, confidence: float = DEFAULT_CONFIDENCE,
+                alpha_smoothing: int = 3, similar: float = SIMILAR_COSINE,
+                twin_folds: bool = True) -> LearnedStyle:
+    """Choose and shrink a style model per region by grouped cross-validation.
+
+    For every candidate and every fold (``similarity_folds``: similar shapes are
+    left out together) the candidate is refitted without the fold and predicts
+    the fold's samples. Each left-out sample j is scored scale-free: its
+    change ``c_j = P_j - D_j`` and residual ``r_j = T_j - D_j`` are divided by
+    ``|r_j|`` over the whole face, so every sample counts alike (a big jawOpen
+    cannot outvote seven small shapes). Per region g and candidate the best
+    strength ``alpha = sum_j <c_j, r_j>_g / sum_j |c_j|_g^2`` is lowered by
+    ``confidence`` null deviations of the fold gains (the downside deviation of
+    ``shrinkage_from_evidence``) and clipped to [0, 1]; the region takes the
+    candidate whose lowered alpha removes the most normalised residual, or
+    plain transfer when none removes any. No region is pulled toward a global
+    value: a region where the style is consistent keeps it even when another
+    region's folds lose.
+
+    Parameters
+    ----------
+    transfer, artist : (K, n, 3)
+    laplacian : (n, n)
+    vertex_groups : (n,) int, region of every vertex
+    symmetry : symmetry.Symmetry, optional (its frame and twins; default: no mirror, identity frame)
+    candidates : sequence of Candidate
+    """
+    transfer = np.asarray(transfer, dtype=np.float64)
+    artist = np.asarray(artist, dtype=np.float64)
+    k, n = transfer.shape[:2]
+    groups = np.asarray(vertex_groups, dtype=np.int64)
+    count = int(groups.max()) + 1 if n else 1
+    frame = np.eye(3) if symmetry is None else np.asarray(symmetry.frame, dtype=np.float64)
+    twins = None if symmetry is None else symmetry.twin
+    local_t, local_a = transfer @ frame.T, artist @ frame.T
+    mirrored = symmetry.mirror_offsets(transfer) if symmetry is not None and twin_folds else None
+    folds = similarity_folds(transfer, similar, mirrored) if k >= 2 else []
+    cands = list(candidates)
+    c_count = len(cands)
+    none = LearnedStyle(frame, cands, [None] * c_count, np.zeros((c_count, n)), -np.ones(count, dtype=np.int64),
+                        np.zeros(count), np.zeros((k, count)), transfer.copy(), folds, np.zeros((k, count)))
+    if len(folds) < 2:
+        return none
+    residual = local_a - local_t
+    scale = np.sum(residual ** 2, axis=(1, 2))
+    inv = np.where(scale > 0, 1.0 / np.maximum(scale, 1e-300), 0.0)
+    fold_of = np.zeros(k, dtype=np.int64)
+    for f, members in enumerate(folds):
+        fold_of[members] = f
+    num = np.zeros((c_count, k, count))
+    den = np.zeros((c_count, k, count))
+    loo = np.zeros((c_count, k, n, 3))
+    full = [None] * c_count
+
+    def fit_candidate(c):
+        """The candidate on every sample, then without each fold (started from the full fit)."""
+        cand = cands[c]
+        full[c] = cand.fit(local_t, local_a, laplacian, groups, None, twins)
+        for members in folds:
+            w = np.ones(k)
+            w[members] = 0.0
+            style = cand.fit(local_t, local_a, laplacian, groups, w, twins, start=full[c])
+            loo[c, members] = style.raw(local_t[members])
+    map_threads(fit_candidate, range(c_count))
+    for c in range(c_count):
+        delta = loo[c] - local_t
+        num[c] = inv[:, None] * np.stack([np.bincount(groups, np.sum(delta[j] * residual[j], axis=1), count)
+                                          for j in range(k)])
+        den[c] = inv[:, None] * np.stack([np.bincount(groups, np.sum(delta[j] ** 2, axis=1), count)
+                                          for j in range(k)])
+    # Per fold sums (the folds, not the samples, are the independent draws).
+    fold_num = np.stack([num[:, m].sum(axis=1) for m in folds], axis=1)       # (C, F, G)
+    alpha = np.zeros((c_count, count))
+    gain = np.zeros((c_count, count))
+    for c in range(c_count):
+        for g in range(count):
+            a = _lowered_alpha(fold_num[c, :, g], num[c, :, g].sum(), den[c, :, g].sum(), confidence)
+            alpha[c, g] = a
+            gain[c, g] = 2.0 * a * num[c, :, g].sum() - a * a * den[c, :, g].sum()
+    choice = np.where(gain.max(axis=0) > 0, gain.argmax(axis=0), -1)
+    alpha_groups = np.where(choice >= 0, alpha[np.maximum(choice, 0), np.arange(count)], 0.0)
+    strength = np.zeros((c_count, n))
+    for c in range(c_count):
+        on = np.where(choice == c, alpha_groups, 0.0)
+        if np.any(on):
+            strength[c] = np.clip(smooth_vertex_field(on[groups], laplacian, alpha_smoothing if count > 1 else 0),
+                                  0.0, 1.0)
+    styles = [full[c] if np.any(strength[c]) else None for c in range(c_count)]
+    styled_loo = transfer.copy()
+    for c in range(c_count):
+        if np.any(strength[c]):
+            styled_loo += strength[c][None, :, None] * ((loo[c] - local_t) @ frame)
+    sample_gain = np.zeros((k, count))
+    for g in range(count):
+        if choice[g] >= 0:
+            a = alpha_groups[g]
+            sample_gain[:, g] = 2.0 * a * num[choice[g], :, g] - a * a * den[choice[g], :, g]
+    # Per-sample gains relative to the sample's own residual in the region.
+    regional = np.stack([np.bincount(groups, np.sum(residual[j] ** 2, axis=1), count) for j in range(k)]) * inv[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fold_gain = np.where(regional > 0, sample_gain / regional, 0.0)
+    return LearnedStyle(frame, cands, styles, strength, choice, alpha_groups, fold_gain, styled_loo, folds,
+                        regional)
+
+
+def regional_shrinkage(num: np.ndarray, den: np.ndarray, folds, confidence: float = DEFAULT_CONFIDENCE) -> np.ndarray:
+    """Per-region strength in [0, 1] from scale-free per-sample cross-validation sums.
+
+    Parameters
+    ----------
+    num, den : (K, G) per left-out sample and region, ``<c, r>`` and ``|c|^2``
+        divided by the sample's squared residual (every sample counts alike)
+    folds : list of index arrays (the independent draws of the confidence bound)
+
+    Returns
+    -------
+    (G,) ``clip((sum num - confidence * downside deviation) / sum den, 0, 1)`` per region.
+    """
+    num = np.asarray(num, dtype=np.float64)
+    den = np.asarray(den, dtype=np.float64)
+    if len(folds) < 2:           # nothing to validate against: no strength
+        return np.zeros(num.shape[1])
+    fold_num = np.stack([num[m].sum(axis=0) for m in folds])          # (F, G)
+    return np.array([_lowered_alpha(fold_num[:, g], num[:, g].sum(), den[:, g].sum(), confidence)
+                     for g in range(num.shape[1])])
+
+
+def _lowered_alpha(fold_gains: np.ndarray, total_num: float, total_den: float, confidence: float) -> float:
+    """``clip(lowered num / den, 0, 1)`` with the downside-deviation bound of ``shrinkage_from_evidence``."""
+    if total_den <= 0 or total_num <= 0:
+        return 0.0
+    spread = float(np.sqrt(2.0 * np.sum(np.minimum(fold_gains, 0.0) ** 2)))
+    lowered = max(total_num - confidence * spread, 0.0)
+    return float(np.clip(lowered / total_den, 0.0, 1.0))

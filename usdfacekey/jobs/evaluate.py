@@ -205,7 +205,9 @@ def evaluate_pair(pair: Pair, train, variants=DEFAULT_VARIANTS, regions=None, pr
                                               for k, v in result.guards.items()},
                                    "contacts_corrected": sorted(
                                        n for n, entry in result.contacts.items() if not n.startswith("_")
-                                       and any(v["samples"] for v in entry.values()))}
+                                       and any(v["samples"] for v in entry.values())),
+                                   "confidence": {n: c for n, c in result.confidence.items() if n in held}}
+
     if pair.contacts is not None:
         say("contact checks")
         report_contacts = ev.contact_checks(pair.names, held, predictions, pair.truth_offsets(pair.names),

@@ -61,7 +61,7 @@ BYTES_PER_EXPRESSION_TRIANGLE = 440
 #: Guards that count generated shapes (or their triangles): summed over batches.
 #: The others describe the target or the training samples, the same in every batch.
 SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard",
-                 "flips_before_repair", "flip_repaired_triangles", "flips_remaining")
+                 "flips_before_repair", "flip_repaired_triangles", "flips_remaining", "confidence_fallbacks")
 
 
 @dataclass
@@ -238,11 +238,15 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
             contact_report.setdefault("shapes", {}).update(
                 {k: v for k, v in (getattr(result, "contacts", {}) or {}).items() if k in batch})
         used_weights = dict(getattr(result, "weights", {}) or {})
+        confidence = dict(getattr(result, "confidence", {}) or {})
         for name in batch:
             inbetweens = [(ib.name, ib.weight, offsets[index[expression_key(name, ib.name)]].copy())
                           for ib in src.shape(name).inbetweens]
+            c = confidence.get(name)
+            label = "none" if c is None else "fallback" if c["fallback"] else c["label"]
             generated.append(GeneratedShape(name, offsets[index[name]].copy(), inbetweens, method,
-                                            used_weights.get(name, {}) if method == "mapped" else {}))
+                                            used_weights.get(name, {}) if method == "mapped" else {},
+                                            label, None if c is None else c["predicted_ratio"]))
         del result, offsets
     return generated, guards
 
@@ -283,6 +287,8 @@ def provenance_of(pair: PreparedPair, generated, training, method, weights, weig
         "regionSource": tgt.region_source,
         "unitScale": float(pair.scale),
         "generated": [g.name for g in generated],
+        "confidence": {g.name: {"label": g.confidence, "predicted_ratio": g.predicted_ratio}
+                       for g in generated if g.confidence != "none"},
         "training": list(training),
     }
     if pair.corr is not None:
@@ -299,6 +305,8 @@ def summary_of(pair: PreparedPair, generated, training, method, guards, timings,
         "output": os.fspath(output_path) if output_path else None,
         "method": method,
         "generated": [g.name for g in generated],
+        "confidence": {g.name: {"label": g.confidence, "predicted_ratio": g.predicted_ratio}
+                       for g in generated if g.confidence != "none"},
         "training": list(training),
         "target_only": [n for n in tgt.shape_names if n not in set(src.shape_names)],
         "regions": tgt.region_face_counts(),

@@ -51,6 +51,8 @@ GENERATED_API = "FaceKeyGeneratedAPI"
 PROVENANCE_KEY = "usdfacekey"
 #: Decimal places of region weights in facekey:regionWeights (keeps output stable).
 WEIGHT_DIGITS = 6
+#: Decimal places of facekey:predictedRatio.
+CONFIDENCE_DIGITS = 4
 
 
 @dataclass
@@ -66,6 +68,10 @@ class GeneratedShape:
     inbetweens : list of (name, weight, (n, 3) offsets)
     method : str
     region_weights : dict {region: {training: weight}}
+    confidence : str
+        "none", "better", "level" or "fallback" (``engine.confidence``)
+    predicted_ratio : float or None
+        Predicted RMS error against plain transfer's.
     """
 
     name: str
@@ -73,6 +79,8 @@ class GeneratedShape:
     inbetweens: list = field(default_factory=list)
     method: str = "mapped"
     region_weights: dict = field(default_factory=dict)
+    confidence: str = "none"
+    predicted_ratio: float | None = None
 
 
 def relative_asset_path(path, anchor_dir):
@@ -253,6 +261,11 @@ def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, s
         _attr(bs, "facekey:method", Sdf.ValueTypeNames.Token, shape.method)
         _attr(bs, "facekey:regionWeights", Sdf.ValueTypeNames.String,
               region_weights_json(shape.region_weights))
+        if shape.confidence != "none":
+            _attr(bs, "facekey:confidence", Sdf.ValueTypeNames.Token, shape.confidence)
+        if shape.predicted_ratio is not None and np.isfinite(shape.predicted_ratio):
+            _attr(bs, "facekey:predictedRatio", Sdf.ValueTypeNames.Float,
+                  round(float(shape.predicted_ratio), CONFIDENCE_DIGITS))
         names.append(shape.name)
         targets.append(bs.path)
 

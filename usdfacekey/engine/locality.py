@@ -1,0 +1,99 @@
+"""Local shapes: a generated key shape moves only where its source shape moves.
+
+Deformation transfer solves one global least-squares system per shape, so a
+shape that moves only the left brow on the source moves every target point a
+little (on ICT -> MakeHuman a ``browDownLeft`` moved 3663 of 4282 points by
+more than 0.01 mm and the back of the head by up to 0.1 mm). Here each
+generated shape is multiplied by a weight that is 1 where the source shape
+moves (carried to the target through the correspondence), falls smoothly to 0
+over ``FALLOFF`` of the target's bounding-box diagonal (Euclidean distance, so
+the same on any mesh resolution), and is exactly 0 beyond; where it is 0 the
+shape follows the source's own (small) motion carried there, which is exactly
+0 where the source does not move at all. Then every point moving less than
+``DROP_FRACTION`` of the shape's own peak takes that carried value (0 for a
+still source), so the written offsets are sparse and the same inputs drop the
+same points.
+
+Constants: ``SUPPORT_FRACTION`` is the method's ``STATIC_FRACTION`` (what the
+source keeps still, 2% of the shape's peak, also pins the translation).
+``FALLOFF`` was chosen on the real pair (ict_source -> makehuman_head) and
+makehuman_stylized and confirmed on ict_stylized and makehuman_stiff
+(benchmarks/bench_families.py prints the rest-region error): the rest region
+error of transfer and default ends within 0.01 mm of the zero shape's there,
+and the RMS over all points changes by less than 1%.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .mesh import bounding_box_diagonal
+
+#: A target point "moves" in a shape when the source motion carried to it exceeds
+#: this fraction of the shape's largest carried motion.
+SUPPORT_FRACTION = 0.02
+#: Radius of the smooth falloff around the moving points, as a fraction of the bounding-box diagonal.
+FALLOFF = 0.05
+#: Points whose localized offset is below this fraction of the shape's peak offset are exactly 0.
+DROP_FRACTION = 1e-3
+
+
+def carried_offsets(source_offsets: np.ndarray, vertex_correspondence=None) -> np.ndarray:
+    """Each source shape's offsets carried to the target points, ``(k, n_t, 3)``.
+
+    ``source_offsets`` (k, n_s, 3), in the target's frame; ``vertex_correspondence``
+    sparse (n_t, n_s) or None for the same topology (the offsets themselves).
+    """
+    source_offsets = np.asarray(source_offsets, dtype=np.float64)
+    if vertex_correspondence is None:
+        return source_offsets
+    k, n_s = source_offsets.shape[:2]
+    flat = source_offsets.transpose(1, 0, 2).reshape(n_s, 3 * k)
+    return np.asarray(sp.csr_matrix(vertex_correspondence) @ flat).reshape(-1, k, 3).transpose(1, 0, 2)
+
+
+def carried_motion(source_offsets: np.ndarray, vertex_correspondence=None) -> np.ndarray:
+    """Length of each source shape's motion at every target point, ``(k, n_t)``."""
+    return np.linalg.norm(carried_offsets(source_offsets, vertex_correspondence), axis=-1)
+
+
+def support_weights(points: np.ndarray, motion: np.ndarray, fraction: float = SUPPORT_FRACTION,
+                    falloff: float = FALLOFF) -> np.ndarray:
+    """Per shape and point, 1 on the moving points, a smoothstep to 0 within the falloff radius, ``(k, n)``.
+
+    A shape that moves nothing gets weight 1 everywhere (nothing to localize against).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    motion = np.asarray(motion, dtype=np.float64)
+    radius = falloff * bounding_box_diagonal(points)
+    weights = np.ones(motion.shape)
+    for e, m in enumerate(motion):
+        peak = m.max() if m.size else 0.0
+        moving = m > fraction * peak
+        if peak <= 0 or not moving.any() or radius <= 0:
+            continue
+        distance, _ = cKDTree(points[moving]).query(points, distance_upper_bound=radius)
+        t = np.clip(1.0 - distance / radius, 0.0, 1.0)          # inf beyond the radius -> 0
+        weights[e] = t * t * (3.0 - 2.0 * t)
+    return weights
+
+
+def localize(offsets: np.ndarray, weights: np.ndarray, carried: np.ndarray | None = None,
+             drop: float = DROP_FRACTION) -> np.ndarray:
+    """Offsets that follow ``carried`` (the source's own motion there) where the weight is 0, ``(k, n, 3)``.
+
+    ``carried + w (offsets - carried)`` (``carried`` None: 0), then every point whose
+    result is below ``drop`` of the shape's peak takes the carried value: exactly 0
+    where the source does not move (sparse output), the source's own offset on the
+    source's own mesh (a mesh transferred onto itself stays exact).
+    """
+    offsets = np.asarray(offsets, dtype=np.float64)
+    base = np.zeros_like(offsets) if carried is None else np.asarray(carried, dtype=np.float64)
+    out = base + np.asarray(weights, dtype=np.float64)[..., None] * (offsets - base)
+    lengths = np.linalg.norm(out, axis=-1)
+    peak = lengths.max(axis=-1, keepdims=True) if lengths.size else lengths
+    small = lengths < drop * peak
+    out[small] = base[small]
+    return out
