@@ -27,7 +27,7 @@ import os
 
 import numpy as np
 
-from ..errors import UsdFaceKeyError
+from .pictures import require_matplotlib
 from .viewer import HEAT_COLORS
 
 #: Yaw (degrees) of each view about the up axis; -90 looks at the character's left (+x) side.
@@ -36,18 +36,6 @@ _KEY = np.array([-0.45, 0.55, 0.75]) / np.linalg.norm([-0.45, 0.55, 0.75])
 _FILL = np.array([0.7, 0.05, 0.45]) / np.linalg.norm([0.7, 0.05, 0.45])
 SKIN = np.array([0.80, 0.72, 0.66])
 BACKGROUND = "#1d2025"
-
-
-def require_matplotlib():
-    """matplotlib with the Agg backend, or a one-line error naming the extra."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg", force=True)
-        import matplotlib.pyplot  # noqa: F401
-    except ImportError:
-        raise UsdFaceKeyError("pictures need matplotlib, which is not installed "
-                              "(pip install 'usdfacekey[preview]')", code="dependency") from None
-    return matplotlib
 
 
 def rotation(view):

@@ -59,8 +59,22 @@ def role_from_name(name: str):
     return None
 
 
+class NamedShapes:
+    """Lookup of ``self.shapes`` (a list of ``Shape``) by name, for the characters' meshes."""
+
+    @property
+    def shape_names(self) -> list:
+        return [s.name for s in self.shapes]
+
+    def shape(self, name):
+        for s in self.shapes:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+
 @dataclass
-class SecondaryMesh:
+class SecondaryMesh(NamedShapes):
     """A bound mesh of the character other than the face.
 
     Attributes
@@ -90,16 +104,6 @@ class SecondaryMesh:
     @property
     def handling(self) -> str:
         return HANDLING.get(self.role, "untouched")
-
-    @property
-    def shape_names(self) -> list:
-        return [s.name for s in self.shapes]
-
-    def shape(self, name):
-        for s in self.shapes:
-            if s.name == name:
-                return s
-        raise KeyError(name)
 
     @property
     def point_count(self) -> int:

@@ -23,7 +23,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel
 from ..engine.mesh import MeshError, TriangleMesh
 from ..errors import Diagnostics, UsdFaceKeyError
 from .budget import bounded_reads
-from .character import read_secondary
+from .character import NamedShapes, read_secondary
 from .markers import MarkerPairs, read_marker_attributes
 from .stage import attribute_value, choose_mesh, open_stage, summarise
 
@@ -67,7 +67,7 @@ class Shape:
 
 
 @dataclass
-class Character:
+class Character(NamedShapes):
     """A face character read from a USD stage.
 
     Keeps a reference to its ``stage`` so that prims stay valid.
@@ -127,16 +127,6 @@ class Character:
     @property
     def face_count(self) -> int:
         return int(len(self.face_vertex_counts))
-
-    @property
-    def shape_names(self) -> list:
-        return [s.name for s in self.shapes]
-
-    def shape(self, name):
-        for s in self.shapes:
-            if s.name == name:
-                return s
-        raise KeyError(name)
 
     @property
     def triangle_regions(self) -> np.ndarray:
