@@ -321,6 +321,28 @@ def summary_of(pair: PreparedPair, generated, training, method, guards, timings,
     }
 
 
+def warn_authored_normals(target: Character, diag: Diagnostics):
+    """Generated shapes carry no normalOffsets: say so when the target mesh authors normals."""
+    normals = authored_normals(target.stage, target.mesh_path)
+    if normals:
+        diag.warn(f"the target mesh has authored {normals}; generated shapes carry no normalOffsets, so a "
+                  f"renderer using the authored normals shades them with the rest normals (remove the "
+                  f"authored normals to have them recomputed)", target.file, target.mesh_path,
+                  code="mesh.authored_normals")
+
+
+def load_hand_weights(weights, wanted, tgt: Character, training, method: str, diag: Diagnostics):
+    """``(weights, weights file or None)``: a WEIGHTS.json read and checked; never ignored silently."""
+    if not isinstance(weights, (str, os.PathLike)) or str(weights) == "auto":
+        return weights, None
+    weights_file = os.fspath(weights)
+    weights = load_weights(weights_file, wanted, tgt.region_names, training)
+    if method == "transfer":
+        diag.warn("the weights file is ignored by --method transfer (plain deformation transfer blends "
+                  "no training shapes)", weights_file, code="weights.ignored")
+    return weights, weights_file
+
+
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
         diagnostics=None, progress=None, engine=None, cache=True,
@@ -371,25 +393,14 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     src, written_over = read_pair(source, target, source_mesh=source_mesh, target_mesh=target_mesh,
                                   region_primvar=region_primvar, diagnostics=diag, progress=say, roles=roles)
     timings["read"] = time.perf_counter() - t0
-    # --- issue 16: the name-matching rule; planning and engine see matched shapes by source names,
+    # The name-matching rule: planning and engine see matched shapes by source names,
     # the writer (author_layer) the target as it is.
     match = name_match(src, written_over, name_map, diag)
     tgt = as_source_names(written_over, match)
-    # --- end issue 16
     training, wanted = plan_shapes(src, tgt, shapes, method, diag)
-    normals = authored_normals(written_over.stage, written_over.mesh_path) if wanted else None   # issue 16
-    if normals:
-        diag.warn(f"the target mesh has authored {normals}; generated shapes carry no normalOffsets, so a "
-                  f"renderer using the authored normals shades them with the rest normals (remove the "
-                  f"authored normals to have them recomputed)", written_over.file, written_over.mesh_path,
-                  code="mesh.authored_normals")
-    weights_file = None
-    if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
-        weights_file = os.fspath(weights)
-        weights = load_weights(weights_file, wanted, tgt.region_names, training)
-        if method == "transfer":      # issue 16: never ignored silently
-            diag.warn("the weights file is ignored by --method transfer (plain deformation transfer blends "
-                      "no training shapes)", weights_file, code="weights.ignored")
+    if wanted:
+        warn_authored_normals(written_over, diag)
+    weights, weights_file = load_hand_weights(weights, wanted, tgt, training, method, diag)
     cache_path = (correspondence_cache_path(output_path) if output_path else None) if cache is True \
         else (os.fspath(cache) if cache else None)
     pair = relate_pair(src, tgt, markers, cache_path, diag, say)
@@ -403,33 +414,31 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         generated, guards = generate_batches(pair, exprs, wanted, weights, method, engine, say, fade_uncovered,
                                              contact_report)
     timings["generate"] = time.perf_counter() - t2
-    # >>> whole character (issue 14): teeth, tongue, gums, eyes after the face
     secondary = None
-    if tgt.secondary:
+    if tgt.secondary:          # a whole character: teeth, tongue, gums, eyes after the face
         t_sec = time.perf_counter()
         secondary = generate_secondary(pair, generated, shapes, method, say, guard=collision_guard)
         timings["secondary"] = time.perf_counter() - t_sec
-    # <<< whole character
 
     t3 = time.perf_counter()
     provenance = provenance_of(pair, generated, training, method, weights, weights_file, output_path,
                                fade_uncovered)
-    if match.by_rule():                               # issue 16: the pairs the rule or the map made
+    if match.by_rule():                               # the pairs the rule or the map made
         provenance["nameMatches"] = match.by_rule()
         if isinstance(name_map, (str, os.PathLike)):
             provenance["inputs"]["nameMap"] = input_record(name_map, output_path)
-    fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") else "usda"
-    if secondary is not None:   # issue 14
+    if secondary is not None:
         provenance["secondary"] = {p.mesh.path: [g.name for g in p.shapes] for p in secondary.parts if p.shapes}
+    fmt = "usdc" if output_path and os.path.splitext(output_path)[1].lower() in (".usdc", ".usd") else "usda"
     layer = author_layer(written_over, generated, output_path, provenance, fmt,
                          secondary=secondary.by_mesh if secondary is not None else ())
     timings["author"] = time.perf_counter() - t3
     summary = summary_of(pair, generated, training, method, guards, timings, diag, output_path)
-    if secondary is not None:   # issue 14
+    if secondary is not None:
         summary["secondary"] = secondary.summary()
     summary["contacts"] = summary_in_mm(contact_report["pair"], contact_report.get("shapes", {}),
                                         tgt.meters_per_unit) if "pair" in contact_report else {"enabled": False}
-    summary["name_matches"] = {s: t for s, t in match.by_rule().items()}      # issue 16
+    summary["name_matches"] = dict(match.by_rule())
     return GenerateResult(layer, summary, list(diag.warnings), src, written_over)
 
 
