@@ -36,8 +36,11 @@ def contacts_for(source_char, target_char, source_points, marker_pairs=None, sam
 
 def missing_message(pair) -> str | None:
     """One line naming the features that could not be found (None when all were)."""
-    parts = [f"{feature} on the {side} ({reason})" for side, c in zip(("source", "target"), pair)
-             for feature, reason in c.problems.items()]
+    by_reason = {}      # one reason is said once, with every feature it holds for
+    for side, c in zip(("source", "target"), pair):
+        for feature, reason in c.problems.items():
+            by_reason.setdefault(reason, []).append(f"{feature} on the {side}")
+    parts = [f"{', '.join(features)} ({reason})" for reason, features in by_reason.items()]
     return ("contacts not carried over for: " + "; ".join(parts)) if parts else None
 
 
