@@ -39,8 +39,9 @@ DATA = (ROOT / ".." / "shared" / "data").resolve()
 
 from usdfacekey.jobs.evaluate import evaluate_pair, learning_curve, load_pair  # noqa: E402
 
-TRAIN = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel", "mouthPucker",
-         "mouthSmileLeft", "mouthSmileRight"]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from bench_evaluate import TRAIN  # noqa: E402  - the shared data's 8 training shapes, one list
+
 PAIRS = {
     "makehuman_stylized": ("makehuman_head.usdc", "makehuman_stylized.usdc", None, "tuning"),
     "ict_stylized": ("ict_source.usdc", "ict_stylized.usdc", None, "tuning"),
