@@ -66,17 +66,6 @@ def _snapshot(folder):
     return out
 
 
-def _run_inprocess(args, cwd, capfd):
-    old = os.getcwd()
-    os.chdir(cwd)
-    try:
-        rc = cli.main(list(args))
-    finally:
-        os.chdir(old)
-    captured = capfd.readouterr()
-    return rc, captured.err
-
-
 def _run_inprocess_out(args, cwd, capfd):
     old = os.getcwd()
     os.chdir(cwd)
@@ -86,6 +75,11 @@ def _run_inprocess_out(args, cwd, capfd):
         os.chdir(old)
     captured = capfd.readouterr()
     return rc, captured.err, captured.out
+
+
+def _run_inprocess(args, cwd, capfd):
+    rc, err, _ = _run_inprocess_out(args, cwd, capfd)
+    return rc, err
 
 
 def _check_recovery(case, folder, before, rc, err, out_text):
