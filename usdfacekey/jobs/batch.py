@@ -23,6 +23,7 @@ data, so that the report is the same whichever executor ran it.
 
 from __future__ import annotations
 
+import glob as globbing
 import json
 import os
 import tempfile
@@ -32,6 +33,15 @@ from dataclasses import dataclass, field
 
 from .. import __version__
 from ..errors import Diagnostics, UsdFaceKeyError
+from ..usdio.character import parse_roles
+from ..usdio.provenance import read_provenance
+from ..usdio.read import file_sha256, read_character
+from ..usdio.safety import guard_output
+from ..usdio.stage import open_stage
+from ..usdio.validate import preflight
+from ..usdio.write import save_layer
+from .executors import run_tasks
+from .generate import run as run_job
 from .manifest import Manifest, TargetSpec
 
 #: The report's file name in OUTDIR.
@@ -84,9 +94,6 @@ _SOURCES_LOCK = threading.Lock()
 
 def _source(task: TargetTask):
     """The source stage and Character of this process, read once (the source-only work)."""
-    from ..usdio.character import parse_roles
-    from ..usdio.read import read_character
-    from ..usdio.stage import open_stage
     key = (task.source, task.source_mesh, task.source_sha256, not task.spec.no_payloads, task.spec.roles)
     with _SOURCES_LOCK:
         if key not in _SOURCES:
@@ -101,7 +108,6 @@ def _source(task: TargetTask):
 
 def input_hashes(task: TargetTask) -> dict:
     """sha256 of every input file of a target: ``{"source", "target"[, "markers"][, "weights"]}``."""
-    from ..usdio.read import file_sha256
     spec = task.spec
     out = {"source": task.source_sha256, "target": file_sha256(spec.path)}
     if spec.markers:
@@ -113,7 +119,6 @@ def input_hashes(task: TargetTask) -> dict:
 
 def up_to_date(output, hashes: dict, method: str) -> bool:
     """The output exists, usdfacekey wrote it, for ``method``, from inputs of these sha256."""
-    from ..usdio.provenance import read_provenance
     if not os.path.isfile(output):
         return False
     prov = read_provenance(output)
@@ -147,6 +152,11 @@ def _record(task: TargetTask, status: str, **extra) -> dict:
     return rec
 
 
+def lost_target(task: TargetTask, message: str) -> dict:
+    """The record of a target whose task never came back (e.g. its Dask worker died every retry)."""
+    return _record(task, "failed", error=message, code="internal")
+
+
 def run_target(task: TargetTask) -> dict:
     """Run one target as ``usdfacekey generate`` would; never raises for a bad input.
 
@@ -168,11 +178,6 @@ def run_target(task: TargetTask) -> dict:
 
 
 def _run_target(task: TargetTask, t0: float) -> dict:
-    from ..usdio.character import parse_roles
-    from ..usdio.safety import guard_output
-    from ..usdio.validate import preflight
-    from ..usdio.write import save_layer
-    from .generate import run as run_job
     spec, output = task.spec, task.output
     hashes = input_hashes(task)
     if not task.force and up_to_date(output, hashes, spec.method):
@@ -221,7 +226,6 @@ def _run_target(task: TargetTask, t0: float) -> dict:
 
 def plan(manifest: Manifest, outdir, cache_dir=None, force=False) -> list:
     """One :class:`TargetTask` per target of ``manifest`` (in manifest order)."""
-    from ..usdio.read import file_sha256
     outdir = os.path.abspath(os.fspath(outdir))
     if cache_dir is None:
         cache_dir = os.path.join(outdir, CACHE_FOLDER)
@@ -235,7 +239,6 @@ def plan(manifest: Manifest, outdir, cache_dir=None, force=False) -> list:
 def remove_stale_temporaries(tasks):
     """Temporary files of this batch's outputs that a killed worker left (``save_layer``'s
     ``.<name>.<ext>.*``); called when every task is over, so none is being written."""
-    import glob as globbing
     for task in tasks:
         name = task.spec.output_name()
         for tmp in globbing.glob(os.path.join(globbing.escape(task.outdir), f".{globbing.escape(name)}.*")):
@@ -305,7 +308,6 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
     ones a ``fail_fast`` stop left out as ``not_run``. The report is rewritten
     after every target, so an interrupted batch leaves a valid report of what finished.
     """
-    from .executors import run_tasks
     outdir = os.path.abspath(os.fspath(outdir))
     tasks = plan(manifest, outdir, cache_dir, force)
     prepare_outdir(outdir, tasks[0].cache_dir if tasks else None)
@@ -326,7 +328,7 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
             on_record(record, done, len(tasks))
         return fail_fast and record["status"] == "failed"
 
-    run_tasks(tasks, finished, executor=executor, scheduler=scheduler, workers=workers)
+    run_tasks(tasks, finished, run_target, lost_target, executor=executor, scheduler=scheduler, workers=workers)
     remove_stale_temporaries(tasks)
     report = make_report(manifest, records)
     write_report(report_path, report)

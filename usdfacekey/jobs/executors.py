@@ -1,6 +1,6 @@
 """Where ``batch``'s per-target tasks run: a local process pool or a Dask cluster.
 
-Both run the same :func:`usdfacekey.jobs.batch.run_target` on the same
+Both run the task function they are given (``jobs.batch`` passes :func:`~usdfacekey.jobs.batch.run_target`) on the same
 :class:`~usdfacekey.jobs.batch.TargetTask` values and hand each record back
 to ``finished(index, record)`` (which returns True to stop: ``--fail-fast``),
 so the report does not depend on the executor. No scheduling of our own
@@ -22,11 +22,16 @@ its cluster itself.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import uuid
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+from pxr import Usd, UsdGeom
+
 from ..errors import UsdFaceKeyError
+from ..usdio.stage import choose_mesh
+from .generate import BATCH_MEMORY_BYTES, BYTES_PER_EXPRESSION_TRIANGLE
 
 #: Executors of ``batch --executor``.
 EXECUTORS = ("local", "dask")
@@ -60,7 +65,6 @@ def available_bytes() -> int:
 def estimate_bytes(triangles: int, expressions: int = 64) -> int:
     """Peak memory of one target of ``triangles`` triangles (``jobs.generate``'s batch budget bounds
     the expressions' part: ``BYTES_PER_EXPRESSION_TRIANGLE`` per expression and triangle)."""
-    from .generate import BATCH_MEMORY_BYTES, BYTES_PER_EXPRESSION_TRIANGLE
     batches = min(BATCH_MEMORY_BYTES, triangles * BYTES_PER_EXPRESSION_TRIANGLE * expressions)
     return BASE_BYTES + triangles * BYTES_PER_TRIANGLE + batches
 
@@ -68,9 +72,7 @@ def estimate_bytes(triangles: int, expressions: int = 64) -> int:
 def target_triangles(task) -> int:
     """Triangles of a target's face mesh (counts only; 0 when unreadable: the task will say why)."""
     try:
-        from pxr import Usd, UsdGeom
         stage = Usd.Stage.Open(task.spec.path, Usd.Stage.LoadNone if task.spec.no_payloads else Usd.Stage.LoadAll)
-        from ..usdio.stage import choose_mesh
         prim = choose_mesh(stage, task.spec.path, task.spec.mesh)
         counts = UsdGeom.Mesh(prim).GetFaceVertexCountsAttr().Get()
         return int(sum(max(0, c - 2) for c in counts)) if counts else 0
@@ -90,14 +92,15 @@ def default_workers(count: int) -> int:
     return max(1, min(os.cpu_count() or 1, count))
 
 
-def run_tasks(tasks, finished, executor="local", scheduler=None, workers=None):
-    """Run ``tasks`` on ``executor``; ``finished(index, record) -> stop``."""
+def run_tasks(tasks, finished, run, lost, executor="local", scheduler=None, workers=None):
+    """Run ``run(task) -> record`` for every task on ``executor``; ``finished(index, record) -> stop``;
+    ``lost(task, message) -> record`` for a task that never came back."""
     if executor == "local":
-        return run_local(tasks, finished, workers)
+        return run_local(tasks, finished, run, workers)
     if executor == "dask":
         if not scheduler:
             raise UsdFaceKeyError("--executor dask needs --scheduler tcp://HOST:PORT", code="usage")
-        return run_dask(tasks, finished, scheduler)
+        return run_dask(tasks, finished, run, lost, scheduler)
     raise UsdFaceKeyError(f"unknown executor '{executor}' (use {' or '.join(EXECUTORS)})", code="usage")
 
 
@@ -106,16 +109,14 @@ def _worker_init(threads: int):
     os.environ["USDFACEKEY_THREADS"] = str(threads)
 
 
-def run_local(tasks, finished, workers=None):
+def run_local(tasks, finished, run, workers=None):
     """The tasks on a process pool of ``workers`` (default: the cores), inside the memory."""
-    from .batch import run_target
     workers = default_workers(len(tasks)) if workers is None else max(1, int(workers))
     if workers == 1 or len(tasks) <= 1:
         for task in tasks:
-            if finished(task.index, run_target(task)):
+            if finished(task.index, run(task)):
                 return
         return
-    import multiprocessing
     budget = MEMORY_SHARE * available_bytes()
     need = {t.index: estimate_bytes(target_triangles(t)) for t in tasks}
     threads = max(1, (os.cpu_count() or 1) // workers)
@@ -131,7 +132,7 @@ def run_local(tasks, finished, workers=None):
                 while pending and not stop and admits([need[t.index] for t in running.values()],
                                                       need[pending[0].index], budget, workers):
                     task = pending.pop(0)
-                    running[pool.submit(run_target, task)] = task
+                    running[pool.submit(run, task)] = task
                 done, _ = wait(list(running), return_when=FIRST_COMPLETED)
                 for fut in done:
                     task = running.pop(fut)
@@ -144,14 +145,13 @@ def run_local(tasks, finished, workers=None):
             raise
 
 
-def run_dask(tasks, finished, scheduler):
+def run_dask(tasks, finished, run, lost, scheduler):
     """The tasks as Dask tasks on the cluster of ``scheduler`` (``tcp://HOST:PORT`` or a ``Client``)."""
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
         raise UsdFaceKeyError("--executor dask needs dask.distributed (pip install 'usdfacekey[dask]')",
                               code="dependency") from None
-    from .batch import _record, run_target
     own = not isinstance(scheduler, Client)
     try:
         client = Client(scheduler, timeout="20s") if own else scheduler
@@ -159,8 +159,8 @@ def run_dask(tasks, finished, scheduler):
         raise UsdFaceKeyError(f"cannot reach the Dask scheduler ({e})", file=str(scheduler),
                               code="usage") from None
     try:
-        run = uuid.uuid4().hex[:12]
-        futures = {client.submit(run_target, task, key=f"usdfacekey-{run}-{task.index}", pure=False,
+        batch_id = uuid.uuid4().hex[:12]
+        futures = {client.submit(run, task, key=f"usdfacekey-{batch_id}-{task.index}", pure=False,
                                  retries=DASK_RETRIES): task for task in tasks}
         pending = set(futures)
         for fut in as_completed(list(futures)):
@@ -169,7 +169,7 @@ def run_dask(tasks, finished, scheduler):
             try:
                 record = fut.result()
             except Exception as e:  # noqa: BLE001 - e.g. KilledWorker after the retries: this target failed
-                record = _record(task, "failed", error=f"dask: {type(e).__name__}: {e}", code="internal")
+                record = lost(task, f"dask: {type(e).__name__}: {e}")
             if finished(task.index, record):
                 client.cancel(list(pending))
                 return
