@@ -7,6 +7,7 @@ one clear line and a validator (``usdfacekey check``) can collect them.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 #: Exit codes of the command line (and of every job that reports one).
@@ -96,7 +97,6 @@ class Diagnostics:
 
     @staticmethod
     def _key(code, file, prim_path):
-        import os
         return code, os.path.realpath(str(file)) if file else None, str(prim_path) if prim_path else None
 
     def warn(self, message, file=None, prim_path=None, code="internal"):

@@ -23,6 +23,7 @@ import errno
 import os
 import re
 import secrets
+import signal
 import stat
 
 #: Outputs renamed into place by this process (absolute paths, in order), and those of
@@ -121,7 +122,6 @@ def commit(tmp, path):
     interrupt is reported against the right state.
     """
     fsync_path(tmp)
-    import signal
     held = (signal.SIGINT, signal.SIGTERM)
     masked = False
     try:

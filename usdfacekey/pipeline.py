@@ -27,7 +27,9 @@ from .jobs.generate import GenerateResult, expression_key, generate_file, run
 from .jobs.prepare import PreparedPair, prepare_pair, same_topology
 from .usdio.markers import MarkerPairs
 from .usdio.markers import read_markers_json as load_markers
+from .usdio.safety import guard_layer_output
 from .usdio.weights import load_weights
+from .usdio.write import save_layer as write_layer
 
 __all__ = ["generate", "generate_file", "run", "save_layer", "GenerateResult", "load_weights",
            "load_markers", "MarkerPairs", "prepare_pair", "PreparedPair", "same_topology",
@@ -39,8 +41,6 @@ def save_layer(layer, path, force=False):
     (``usdio.safety``): never over a layer it sublayers (an input), never over a file
     usdfacekey did not write or through a symbolic link without ``force``, atomically
     (``usdio.write.save_layer``). Returns the path written."""
-    from .usdio.safety import guard_layer_output
-    from .usdio.write import save_layer as write_layer
     write_path = guard_layer_output(layer, path, force=force)
     write_layer(layer, write_path)
     return write_path

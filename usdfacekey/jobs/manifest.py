@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 from ..engine.options import GENERATE_METHODS
 from ..errors import UsdFaceKeyError
+from ..usdio.character import parse_roles
 
 #: Keys a target (or ``defaults``) may set, with their types.
 TARGET_KEYS = {"method": str, "weights": str, "markers": str, "mesh": str, "region_primvar": str,
@@ -193,7 +194,6 @@ def load_manifest(path) -> Manifest:
         if "shapes" in options:
             options["shapes"] = tuple(options["shapes"])
         if "roles" in options:
-            from ..usdio.character import parse_roles
             parse_roles(options["roles"])      # MESH=ROLE items, checked now
             options["roles"] = tuple(options["roles"])
         for name, file in files:

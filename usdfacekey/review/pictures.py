@@ -181,7 +181,7 @@ def write_report_previews(folder, report, pair, predictions, max_sheets=None, pr
     points, triangles = tru.points, tru.mesh.triangles
     held = report["held_out"]
     box = face_box(points, [tru.shape(n).offsets for n in pair.names])
-    from . import shaded
+    from . import shaded  # deferred: shaded imports this module's require_matplotlib
     boxes = shaded.focus_boxes(points * mm, {n: tru.shape(n).offsets * mm for n in pair.names})
     written = []
     sheets = list(held if sheets is None else sheets)

@@ -30,6 +30,7 @@ import base64
 import hashlib
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -276,5 +277,4 @@ def build_html(data: ReviewData) -> str:
         if page.count(key) != 1:
             raise RuntimeError(f"viewer.html must hold {key} exactly once")
     # one pass, so that nothing inserted is itself searched for placeholders
-    import re
     return re.sub("|".join(map(re.escape, parts)), lambda m: parts[m.group(0)], page)
