@@ -80,28 +80,81 @@ def test_interrupt_right_after_the_rename_says_it_was_written(tmp_path, capfd, m
     assert "usdfacekey" in (tmp_path / "out.usda").read_text()
 
 
+ENTRIES = {"main": ("-m", "usdfacekey.cli.main"), "package": ("-m", "usdfacekey.cli")}
+
+
+def _before_our_code(rc, err) -> bool:
+    """The signal came before usdfacekey's first line ran: Python was starting (site.py, the
+    editable install's finder) or runpy was still locating the module. Nothing of ours can act
+    then, and nothing has been read or written."""
+    if rc == -signal.SIGINT and not err:      # before Python installed its own SIGINT handler
+        return True
+    if "init_import_site" in err:
+        return True
+    return "Traceback" in err and str(REPO / "usdfacekey") not in err
+
+
+@pytest.mark.parametrize("entry", sorted(ENTRIES))
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signals_at_any_moment_print_no_traceback(tmp_path, sig):
+def test_signals_at_any_moment_exit_130_without_a_traceback(tmp_path, sig, entry):
+    """Both ``python -m`` entries, signals from the first milliseconds (the imports) to the write:
+    exit 130 with the interrupt line, or 0 if the run had finished; never a traceback, never
+    killed by the signal (exit -2/-15)."""
     make_corpus.write_valid_pair(tmp_path)
-    rng = random.Random(int(sig))
+    rng = random.Random(int(sig) * 7 + len(entry))
+    cmd = [sys.executable, *ENTRIES[entry], "generate", "src.usda", "tgt.usda", "-o", "out.usda"]
     for k in range(6):
         out = tmp_path / "out.usda"
         if out.exists():
             out.unlink()
-        proc = subprocess.Popen(_cmd(tmp_path), cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
+        proc = subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
-        time.sleep(rng.uniform(0.15, 2.5))
+        time.sleep(rng.uniform(0.03, 0.5) if k % 2 == 0 else rng.uniform(0.5, 2.5))
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
-        if "init_import_site" in err:    # Python itself was still starting (site.py): not our code yet
+        if _before_our_code(proc.returncode, err):
             continue
         assert "Traceback" not in err and "Exception ignored" not in err, err
+        assert proc.returncode in (0, 130), (proc.returncode, err)
         if out.exists():                 # the output appeared: never "nothing was written"
             assert "nothing was written" not in err, err
             assert "usdfacekey" in out.read_text()
         if proc.returncode == 130:
             assert "interrupted" in err
         assert _temps(tmp_path) == [], _temps(tmp_path)
+
+
+def test_interrupt_inside_code_run_from_a_string_still_exits_130(tmp_path):
+    """Under ``python -m``, a KeyboardInterrupt that surfaces inside ``exec``-of-text code (what
+    dataclasses and namedtuple run while a module imports) made CPython kill the process with
+    SIGINT at exit (-2) after the clean message, whatever exit code was given."""
+    make_corpus.write_valid_pair(tmp_path)
+    (tmp_path / "interrupted_in_exec.py").write_text(
+        "import usdfacekey.cli.main as m\n"
+        "def interrupted(argv=None):\n"
+        "    exec('raise KeyboardInterrupt', {})\n"
+        "m._main = interrupted\n"
+        "m.console()\n")
+    env = _env()
+    env["PYTHONPATH"] = str(tmp_path) + os.pathsep + env["PYTHONPATH"]
+    proc = subprocess.run([sys.executable, "-m", "interrupted_in_exec"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 130, (proc.returncode, proc.stderr)
+    assert "interrupted; nothing was written" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_console_module_holds_interrupts_until_console_runs(tmp_path):
+    """``usdfacekey.cli.entry`` (the console script) holds SIGINT from its first line: a SIGINT
+    sent before ``console()`` runs is delivered by it as a clean interrupt."""
+    code = ("import os, signal\n"
+            "from usdfacekey.cli.entry import console\n"
+            "os.kill(os.getpid(), signal.SIGINT)\n"     # held: nothing happens yet
+            "import sys; sys.argv = ['usdfacekey', '--help']\n"
+            "console()\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=_env(), capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 130, (proc.returncode, proc.stderr)
+    assert "interrupted" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_disk_full_is_reported_and_leaves_no_orphan_cache(tmp_path, capfd, monkeypatch):

@@ -1,5 +1,5 @@
 """``python -m usdfacekey.cli``: the same as the ``usdfacekey`` console script."""
 
-from .main import console
+from .entry import console
 
 console()

@@ -29,15 +29,32 @@ jobs (pxr, numpy, scipy), so that building the parser stays fast.
 
 from __future__ import annotations
 
-import argparse
 import signal
-import sys
-from importlib import import_module
 
-from .. import __version__
-from ..engine.parallel import thread_count
-from ..engine.solver_choice import requested_solver
-from ..errors import EXIT_BAD_INPUT, EXIT_DIFFERENT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK, UsdFaceKeyError
+#: The signals that interrupt a run (SIGTERM is made to unwind like Ctrl-C).
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+
+if __name__ == "__main__" and hasattr(signal, "pthread_sigmask"):
+    # python -m usdfacekey.cli.main: hold the interrupts before the imports below, so that a
+    # Ctrl-C during them waits for console() (a clean exit 130) instead of a traceback.
+    # (The console script holds them in usdfacekey.cli.entry, before importing this module.)
+    signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)
+
+import argparse  # noqa: E402 - after the hold, on purpose
+import sys  # noqa: E402
+from importlib import import_module  # noqa: E402
+
+from .. import __version__  # noqa: E402
+from ..engine.parallel import thread_count  # noqa: E402
+from ..engine.solver_choice import requested_solver  # noqa: E402
+from ..errors import (  # noqa: E402
+    EXIT_BAD_INPUT,
+    EXIT_DIFFERENT,
+    EXIT_INTERNAL,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    UsdFaceKeyError,
+)
 
 __all__ = ["main", "EXIT_OK", "EXIT_DIFFERENT", "EXIT_BAD_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
 
@@ -173,26 +190,49 @@ def _main(argv=None) -> int:
         return EXIT_INTERNAL
 
 
-def console() -> None:
-    """The console script: :func:`main`, then exit without being interrupted on the way out.
+def _release_interrupts():
+    """Deliver the interrupts held since the command's first line (a no-op if none were held)."""
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, INTERRUPTS)
 
-    Once the command is done, SIGINT/SIGTERM are ignored: a signal while Python joins its
-    worker threads at exit would otherwise print "Exception ignored in threading._shutdown",
-    and a signal that lands just after ``main`` returned does not change its exit code.
+
+def _reset_unhandled_interrupt_flag():
+    """Clear CPython's "unhandled KeyboardInterrupt" flag before the interpreter exits.
+
+    CPython sets that flag whenever code compiled from a string (``exec``/``eval`` of text:
+    dataclasses' and namedtuple's generated methods, USD's module loader) ends with a
+    KeyboardInterrupt, even one caught afterwards; under ``python -m`` the interpreter then
+    kills itself with SIGINT at exit (exit -2) whatever code ``sys.exit`` was given. The flag is
+    reset at the start of every evaluation of a string, so evaluating one does it.
+    """
+    eval("None")
+
+
+def console() -> None:
+    """The console script and ``python -m``: :func:`main`, then exit without being interrupted on the way out.
+
+    The interrupts, held since the first line, are released once SIGTERM unwinds like Ctrl-C, so
+    a signal during the imports is a clean interrupt. Once the command is done, SIGINT/SIGTERM are
+    ignored: a signal while Python joins its worker threads at exit would otherwise print
+    "Exception ignored in threading._shutdown", and a signal that lands just after ``main``
+    returned does not change its exit code.
     """
     rc, done = EXIT_INTERRUPTED, False
     try:
+        _terminate_as_interrupt()
+        _release_interrupts()
         rc = main()
         done = True
     except KeyboardInterrupt:
         if not done:
             print(_interrupted_message(), file=sys.stderr)
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in INTERRUPTS:
             try:
                 signal.signal(sig, signal.SIG_IGN)
             except (ValueError, OSError, KeyboardInterrupt):  # pragma: no cover
                 pass
+    _reset_unhandled_interrupt_flag()
     try:
         sys.stdout.flush()
     except (BrokenPipeError, OSError):
