@@ -33,7 +33,6 @@ from .cache import correspondence_cache_path
 from .contacts import contacts_for, missing_message
 from .naming import as_source_names, name_match
 from .prepare import PreparedPair, read_pair, relate_pair
-from .secondary import generate_secondary
 
 
 # --- issue 16: inbetween expressions are keyed by tuples (a user's shape may be named "a@b").
@@ -417,6 +416,9 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     secondary = None
     if tgt.secondary:          # a whole character: teeth, tongue, gums, eyes after the face
         t_sec = time.perf_counter()
+        # deferred: only whole characters have secondary meshes (saves the rigid/collision modules)
+        from .secondary import generate_secondary
+
         secondary = generate_secondary(pair, generated, shapes, method, say, guard=collision_guard)
         timings["secondary"] = time.perf_counter() - t_sec
 
