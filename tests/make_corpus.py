@@ -298,6 +298,7 @@ def describe(src, tgt):
 
 def build_corpus(root, use_samples=True):
     """Write every case under ``root``; return the list of :class:`Case`."""
+    import usdfacekey.usdio  # noqa: F401 - registers the FaceKey schemas before any stage is opened
     from pxr import Sdf, UsdGeom, Vt
     root = os.path.abspath(root)
     base = os.path.join(root, "_base")
@@ -796,6 +797,91 @@ def hardening_cases(case, root, info, crate_bytes, tgt_text):
          topo_args + ["--cache", "tgt.usda"],
          lambda d: [shutil.copy(os.path.join(base, f), os.path.join(d, f)) for f in ("src.usda", "tgt.usda", "m.json")],
          exit=0, stderr_has="not written")
+
+    # --- view, preview, evaluate --preview and batch follow generate's output rules too
+    T0 = info.tgt_names[0]
+    link = "victim.txt"
+
+    def planted(name):       # a symbolic link at a temporary name (a dead writer's pid)
+        return _all(_text(link, "precious"), lambda d: os.symlink(link, os.path.join(d, name)))
+
+    def linked(name):        # the output itself is a symbolic link to a precious file
+        def setup(d):
+            full = os.path.join(d, name)
+            os.makedirs(os.path.dirname(full), exist_ok=True)
+            _text(link, "precious")(d)
+            os.symlink(os.path.relpath(os.path.join(d, link), os.path.dirname(full)), full)
+        return setup
+
+    view = ["view", "tgt.usda", "-o", "r.html"]
+    case("view_page_handmade", "view -o over a hand-made page without --force", view,
+         _text("r.html", "<html>my notes</html>"), "--force", output="r.html", preexisting=True)
+    case("view_page_symlink", "view -o onto a symbolic link without --force", view, linked("r.html"),
+         "symbolic link", output="r.html", preexisting=True)
+    case("view_page_named_as_input", "view -o names a file also given as an input", view + ["--compare", "r.html"],
+         None, "one of the inputs", output="r.html")
+    case("view_page_temp_link", "a link planted at the page's temporary name: left, its target intact", view,
+         planted(f".r.html.tmp{dead}-cafe0000.html"), output="r.html", exit=0)
+    case("view_usd_onto_sublayer", "view --usd names the layer the viewed file sublayers",
+         ["view", "shell.usda", "-o", "r.html", "--usd", "tgt.usda"], _text("shell.usda", SHELL),
+         "one of the inputs", output="r.html")
+    case("view_usd_handmade", "view --usd over a hand-made layer without --force", view + ["--usd", "anim.usda"],
+         lambda d: _make_handmade(os.path.join(d, "anim.usda")), "--force", output="r.html")
+    case("view_usd_symlink", "view --usd onto a symbolic link without --force", view + ["--usd", "anim.usda"],
+         linked("anim.usda"), "symbolic link", output="r.html")
+    handmade_png = b"\x89PNG\r\n\x1a\nhand-drawn"
+    pre = ["preview", "tgt.usda", "-o", "pics"]
+    case("preview_png_handmade", "preview over a hand-made PNG without --force (nothing drawn)", pre,
+         lambda d: (os.makedirs(os.path.join(d, "pics")), write_bytes_setup(f"pics/sheet_{T0}.png", handmade_png)(d)),
+         "--force", output=f"pics/sheet_{T0}.png", preexisting=True)
+    case("preview_png_symlink", "preview onto a symbolic link in DIR without --force", pre,
+         linked("pics/overview_layer.png"), "symbolic link", output="pics/overview_layer.png", preexisting=True)
+    case("preview_dir_is_input", "preview -o names the target file", ["preview", "tgt.usda", "-o", "tgt.usda"],
+         None, "not a folder", output=None)
+    case("preview_temp_link", "a link planted at a picture's temporary name: left, its target intact", pre,
+         _all(lambda d: os.makedirs(os.path.join(d, "pics")), planted(f"pics/.sheet_{T0}.png.tmp{dead}-cafe0000.png")),
+         output=f"pics/sheet_{T0}.png", exit=0,
+         changes=["pics/overview_layer.png"] + [f"pics/sheet_{n}.png" for n in info.tgt_names])
+    ev = ["evaluate", "src.usda", "src.usda", "--train", ",".join(info.src_names[:2]), "--preview", "pics"]
+    case("evaluate_preview_handmade", "evaluate --preview over a hand-made PNG without --force", ev,
+         lambda d: (os.makedirs(os.path.join(d, "pics")), write_bytes_setup("pics/regions.png", handmade_png)(d)),
+         "--force", output="pics/regions.png", preexisting=True)
+    case("evaluate_preview_is_input", "evaluate --preview names the truth file", ev[:-1] + ["src.usda"], None,
+         "not a folder", output=None)
+
+    def manifest(targets, name="batch.json"):
+        return _text(name, json.dumps({"source": {"path": "src.usda"}, "targets": targets}))
+
+    one = manifest([{"path": "tgt.usda", "name": "a"}])
+    outd = lambda d: os.makedirs(os.path.join(d, "outd"), exist_ok=True)
+    bat = ["batch", "batch.json", "-o", "outd"]
+    case("batch_report_handmade", "batch over a hand-made OUTDIR/report.json without --force", bat,
+         _all(one, outd, _text("outd/report.json", '{"mine": 1}')),
+         "--force", output="outd/report.json", preexisting=True)
+    case("batch_report_symlink", "OUTDIR/report.json is a symbolic link", bat, _all(one, linked("outd/report.json")),
+         "symbolic link", output="outd/report.json", preexisting=True)
+    case("batch_report_is_input", "OUTDIR/report.json is the target's markers file", bat,
+         _all(manifest([{"path": "tgt.usda", "name": "a", "markers": "outd/report.json"}]),
+              outd, lambda d: _write_markers(os.path.join(d, "outd", "report.json"), [(0, 0), (1, 1), (2, 2), (3, 3)])),
+         "one of the inputs", output="outd/report.json", preexisting=True)
+    case("batch_report_temp_link", "a link planted at the report's temporary name", bat,
+         _all(one, outd, planted(f"outd/.report.json.tmp{dead}-cafe0000.json")),
+         output="outd/a.usda", exit=0, changes=["outd/report.json"])
+    case("batch_output_temp_link", "a link planted at a target output's temporary name", bat,
+         _all(one, outd, planted(f"outd/.a.usda.tmp{dead}-cafe0000.usda")),
+         output="outd/a.usda", exit=0, changes=["outd/report.json"])
+    # one target failing does not stop a batch: exit 1, that target's error in the report, its file untouched
+    case("batch_output_handmade", "a target's output is a hand-made layer (no --force)", bat,
+         _all(one, outd, lambda d: _make_handmade(os.path.join(d, "outd/a.usda"))),
+         "--force", output="outd/a.usda", preexisting=True, exit=1, changes=["outd/report.json"])
+    case("batch_output_symlink", "a target's output is a symbolic link (no --force)", bat,
+         _all(one, linked("outd/a.usda")), "symbolic link", output="outd/a.usda", preexisting=True, exit=1,
+         changes=["outd/report.json"])
+    case("batch_output_is_other_input", "a target's output is another target's input", bat,
+         _all(manifest([{"path": "outd/b.usda", "name": "a"}, {"path": "tgt.usda", "name": "b"}]),
+              outd, lambda d: (shutil.copy(os.path.join(d, "tgt.usda"), os.path.join(d, "outd", "b.usda")))),
+         "one of the inputs", output="outd/b.usda", preexisting=True, exit=1,
+         changes=["outd/report.json", "outd/a.usda"])
 
     # --- names colliding with internal separators
     case("shape_named_like_inbetween", "a shape named 'G@half' beside G's inbetween 'half'", None,

@@ -15,6 +15,10 @@ the ``.OUT.<8 chars><ext>`` names of older versions.
 
 :data:`COMMITTED` lists the outputs renamed into place by this process, so that
 an interrupt that arrives after a rename is not reported as "nothing written".
+
+:func:`guard_plain_output` holds the output rules of every writer for the files that
+are not USD layers (review pages, pictures, batch reports; USD layers go through
+``usdio.safety.guard_output``, which also knows the layers the inputs use).
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ import re
 import secrets
 import signal
 import stat
+
+from .errors import UsdFaceKeyError
 
 #: Outputs renamed into place by this process (absolute paths, in order), and those of
 #: them that did not exist before (so a failed job can remove a cache it created).
@@ -181,3 +187,61 @@ def write_bytes_atomic(path, data: bytes):
     finally:
         if os.path.lexists(tmp):
             os.unlink(tmp)
+
+
+def guard_plain_output(path, protected=(), force=False, ours=None, label="output") -> str:
+    """The output rules for a file that is not a USD layer; returns the path to write.
+
+    Refused (``UsdFaceKeyError``, code ``"output"``): a missing folder; a path among
+    ``protected`` (the inputs and the layers they use; even with ``force``); a folder or
+    another non-regular file there; a symbolic link, unless ``force`` (then its target is
+    written and the link kept); an existing file that ``ours(path)`` does not recognise
+    as written by usdfacekey, unless ``force``. ``label`` names the file in the messages.
+    """
+    path = os.fspath(path)
+    if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+        raise UsdFaceKeyError(f"the {label}'s folder does not exist", file=path, code="output")
+    guarded = {os.path.realpath(os.fspath(p)) for p in protected if p is not None}
+    if os.path.realpath(path) in guarded:
+        raise UsdFaceKeyError(f"{label} path is one of the inputs (or a layer they use); refusing to "
+                              f"overwrite an input, choose another output", file=path, code="output")
+    write_path = path
+    if os.path.islink(path):
+        if not force:
+            raise UsdFaceKeyError(f"{label} path is a symbolic link (to {os.readlink(path)}); refusing "
+                                  f"to write through it without --force", file=path, code="output")
+        write_path = os.path.realpath(path)
+        if not os.path.isdir(os.path.dirname(write_path)):
+            raise UsdFaceKeyError(f"the folder the {label}'s link points into does not exist",
+                                  file=path, code="output")
+    if os.path.lexists(write_path) and not os.path.isfile(write_path):
+        raise UsdFaceKeyError(f"{label} path exists and is not a regular file", file=path, code="output")
+    if os.path.isfile(write_path) and not force and ours is not None and not ours(write_path):
+        raise UsdFaceKeyError(f"{label} file exists and was not written by usdfacekey; refusing to "
+                              f"replace it without --force", file=path, code="output")
+    return write_path
+
+
+def file_starts_with(path, marker: bytes, limit: int = 1 << 16) -> bool:
+    """True when ``marker`` occurs in the first ``limit`` bytes of the regular file ``path``
+    (how the writers recognise their own pages and pictures)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except OSError:
+        return False
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return False
+        return marker in os.read(fd, limit)
+    finally:
+        os.close(fd)
+
+
+def write_output(path, data: bytes, label="output"):
+    """:func:`write_bytes_atomic` with a write failure as one ``UsdFaceKeyError`` line
+    (a full disk says "no space left on device")."""
+    try:
+        write_bytes_atomic(path, data)
+    except OSError as e:
+        reason = "no space left on device" if no_space(e) else (e.strerror or str(e))
+        raise UsdFaceKeyError(f"could not write the {label} ({reason})", file=path, code="output") from None

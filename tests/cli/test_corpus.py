@@ -95,6 +95,13 @@ def _check_recovery(case, folder, before, rc, err, out_text):
         from pxr import Sdf
         layer = Sdf.Layer.OpenAsAnonymous(os.path.join(folder, case.output))
         assert layer is not None and "usdfacekey" in dict(layer.customLayerData)
+    elif case.output and case.output.endswith(".html"):
+        from usdfacekey.cli.view import PAGE_MARKER
+        assert PAGE_MARKER in Path(folder, case.output).read_bytes()
+    elif case.output and case.output.endswith(".png"):
+        from usdfacekey.review.pictures import PNG_MARKER
+        data = Path(folder, case.output).read_bytes()
+        assert data.startswith(b"\x89PNG") and PNG_MARKER in data
     elif case.output:
         json.loads(Path(folder, case.output).read_text())
     for gone in case.gone:
@@ -107,6 +114,22 @@ def _check_recovery(case, folder, before, rc, err, out_text):
     stray = [f for f in os.listdir(out_dir) if f.startswith(".") and ".tmp" in f and not os.path.islink(
         os.path.join(out_dir, f)) and f not in case.gone]
     assert not stray, f"{name}: temporary files left: {stray}"
+
+
+def _check_failed_target(case, folder, before, rc, err, out_text):
+    """A batch whose target is refused: exit 1, the batch goes on, the refusal is that target's
+    error in the summary and the report, its file and every input untouched."""
+    name = case.name
+    assert rc == cli.EXIT_DIFFERENT, f"{name}: exit {rc}, stderr:\n{err[-3000:]}"
+    assert "Traceback" not in err and "internal error" not in err
+    assert case.expect.lower() in (out_text + err).lower(), f"{name}: no {case.expect!r} in:\n{out_text}\n{err}"
+    report = json.loads(Path(folder, "outd", "report.json").read_text())
+    failed = [r for r in report["targets"] if r["status"] == "failed"]
+    assert len(failed) == 1 and case.expect.lower() in failed[0]["error"].lower(), report["targets"]
+    assert failed[0]["output"] == os.path.basename(case.output)
+    after = _snapshot(folder)
+    changed = sorted(k for k in (set(before) | set(after)) - set(case.changes) if before.get(k) != after.get(k))
+    assert not changed, f"{name}: files changed: {changed}"
 
 
 def _run_subprocess(args, cwd, **kw):
@@ -147,6 +170,9 @@ def test_corpus_case(name, capfd):
         rc, err, out_text = _run_inprocess_out(case.args, folder, capfd)
     if case.exit == 0:
         _check_recovery(case, folder, before, rc, err, out_text)
+        return
+    if case.exit == 1:
+        _check_failed_target(case, folder, before, rc, err, out_text)
         return
     assert rc == cli.EXIT_BAD_INPUT, f"{name}: exit {rc}, stderr:\n{err}"
     assert "Traceback" not in err

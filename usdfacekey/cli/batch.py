@@ -26,7 +26,8 @@ def add_parser(subparsers):
                    help="correspondence cache folder shared by the targets and reruns (default "
                         "OUTDIR/.facekey-cache)")
     b.add_argument("--no-cache", action="store_true", help="compute every correspondence afresh, cache nothing")
-    b.add_argument("--force", action="store_true", help="redo targets whose output is up to date")
+    b.add_argument("--force", action="store_true", help="redo targets whose output is up to date, and replace "
+                   "outputs (or a report.json) usdfacekey did not write or that are symbolic links")
     b.add_argument("--fail-fast", action="store_true", help="stop at the first failing target")
     b.add_argument("--json", action="store_true",
                    help="machine-readable progress: one JSON object per finished target on stdout, then the report")

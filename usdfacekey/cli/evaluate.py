@@ -41,7 +41,8 @@ def add_parser(subparsers):
                         "like --json-file)")
     e.add_argument("--json-file", metavar="FILE", help="write every figure as JSON to FILE")
     e.add_argument("--force", action="store_true",
-                   help="replace an existing --json-file that is not a JSON report, or write through a link")
+                   help="replace an existing --json-file that is not a JSON report or a --preview picture "
+                        "usdfacekey did not write, or write through a link")
     e.add_argument("--preview", metavar="DIR", help="write PNG contact sheets and plots (needs matplotlib)")
     e.add_argument("--curve", action="store_true",
                    help="compute the learning curve (K = 0, 2, 4, 8, 16) even without --preview")
@@ -63,7 +64,13 @@ def run(args) -> int:
     if args.preview:
         from ..review import pictures as preview_mod  # deferred: matplotlib is optional
         preview_mod.require_matplotlib()
-        os.makedirs(args.preview, exist_ok=True)
+        if os.path.lexists(args.preview) and not os.path.isdir(args.preview):
+            raise UsdFaceKeyError("--preview exists and is not a folder", file=args.preview, code="output")
+        try:
+            os.makedirs(args.preview, exist_ok=True)
+        except OSError as e:
+            raise UsdFaceKeyError(f"cannot create the --preview folder ({e.strerror})", file=args.preview,
+                                  code="output") from None
         preview = preview_mod
     json_out = args.json_file
     if isinstance(args.json, str):
@@ -99,7 +106,8 @@ def run(args) -> int:
         if bad:
             raise UsdFaceKeyError(f"--sheets names shapes that are not held out: {', '.join(bad)}", code="usage")
         written = preview.write_report_previews(args.preview, report, pair, predictions,
-                                                max_sheets=args.max_sheets, progress=progress, sheets=sheets)
+                                                max_sheets=args.max_sheets, progress=progress, sheets=sheets,
+                                                protected=inputs, force=args.force)
         report["preview"] = {"folder": args.preview, "files": written}
         progress(f"wrote {len(written)} PNG files to {args.preview}")
     report["warnings"] = len(diag.warnings)

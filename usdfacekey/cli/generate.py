@@ -72,7 +72,7 @@ def run(args) -> int:
               args.name_map]
     # Before any work: the output path, then the same validation as `usdfacekey check`.
     guard_output(args.output, inputs, force=args.force, existing=False)
-    review.check_review_animation_path(args.review_animation, [args.output, *inputs])
+    review.check_review_animation_path(args.review_animation, [args.output, *inputs], args.force)
     cache = cache_choice(args, True)
     if args.json_file:
         check_json_output(args.json_file, inputs + [args.output], args.force)
@@ -86,6 +86,7 @@ def run(args) -> int:
         diag.warn(w.message, w.file, w.prim, w.code)
     check_seconds = time.perf_counter() - t_check
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
+    review.check_review_animation_path(args.review_animation, [args.output, *inputs], args.force, report.stages)
     t = time.perf_counter()
     result = run_job(source_stage, target_stage, write_path, method=args.method, weights=args.weights,
                      markers=args.markers, region_primvar=args.region_primvar, target_mesh=args.mesh,
@@ -110,7 +111,7 @@ def run(args) -> int:
     progress(f"wrote {args.output}")
     if args.review_animation:
         s["review_animation"] = review.write_review_animation(args.output, args.review_animation,
-                                                              mesh=args.mesh, inputs=inputs)
+                                                              mesh=args.mesh, inputs=inputs, force=args.force)
     if args.json_file:
         write_json(args.json_file, s, inputs + [args.output], args.force)
     if args.json:

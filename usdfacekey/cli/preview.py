@@ -27,6 +27,8 @@ def add_parser(subparsers):
                    help="the source character (default: the one the layer's provenance records)")
     p.add_argument("--mesh", metavar="PRIMPATH", help="face mesh, if the layer has several")
     p.add_argument("--no-overview", action="store_true", help="no overview_*.png grids")
+    p.add_argument("--force", action="store_true",
+                   help="replace PNG files usdfacekey did not write, or write through symbolic links in DIR")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     return p
 
@@ -52,9 +54,13 @@ def run(args) -> int:
     if missing:
         raise UsdFaceKeyError(f"no such shapes in the layer: {', '.join(missing)}", args.layer,
                               code="usage")
-    os.makedirs(folder, exist_ok=True)
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        raise UsdFaceKeyError(f"cannot create the folder ({e.strerror})", file=folder, code="output") from None
+    inputs = [p for p in (args.layer, *args.compare, args.truth, args.source) if p]
     written = shaded.write_review_pictures(folder, data, shapes, progress=_progress,
-                                             overview=not args.no_overview)
+                                           overview=not args.no_overview, protected=inputs, force=args.force)
     print(f"{folder}: {len(written)} PNG files ({', '.join(written[:4])}"
           f"{', ...' if len(written) > 4 else ''})")
     return 0

@@ -11,9 +11,12 @@ Bad input: one ``usdfacekey: error:`` line and exit 2, like every subcommand.
 from __future__ import annotations
 
 import os
-import tempfile
 
 from .common import progress as _progress
+
+#: What every page ``view`` writes carries in its head (review/assets/viewer.html): an existing
+#: file without it is not replaced without ``--force``.
+PAGE_MARKER = b'<meta name="generator" content="usdfacekey'
 
 
 def _names(text):
@@ -36,6 +39,9 @@ def add_parser(subparsers):
                    help="also write a review animation layer (every generated shape in turn) here")
     v.add_argument("--frames-per-shape", type=int, default=None, metavar="F",
                    help="frames per shape of the review animation (even, default 6)")
+    v.add_argument("--force", action="store_true",
+                   help="replace a page (or review layer) usdfacekey did not write, or write through a "
+                        "symbolic link at the output")
     v.add_argument("--debug", action="store_true", help="show tracebacks")
     return v
 
@@ -47,14 +53,15 @@ def add_generate_option(generate_parser):
                                       "steps through every generated shape (for usdview)")
 
 
-def check_review_animation_path(path, inputs):
-    """Before any work: the review animation's path is writable and is not an input."""
+def check_review_animation_path(path, inputs, force=False, stages=None):
+    """Before writing anything: the review animation's path is writable and is not an input. With
+    the input ``stages`` (open), also not a layer they use nor a file usdfacekey did not write."""
     from ..usdio.safety import guard_output
     if path:
-        guard_output(path, inputs, existing=False)
+        guard_output(path, inputs, stages or (), force=force, existing=stages is not None)
 
 
-def write_review_animation(layer_path, path, frames_per_shape=None, mesh=None, inputs=()):
+def write_review_animation(layer_path, path, frames_per_shape=None, mesh=None, inputs=(), force=False):
     """Author the review animation layer over ``layer_path`` at ``path``; returns its table."""
     from pxr import Usd
 
@@ -66,7 +73,7 @@ def write_review_animation(layer_path, path, frames_per_shape=None, mesh=None, i
         raise UsdFaceKeyError("the review animation must go to its own file, not the layer it "
                               "animates", file=path, code="output")
     stage = Usd.Stage.Open(os.fspath(layer_path))
-    write_path = guard_output(path, [*inputs, layer_path], [stage])
+    write_path = guard_output(path, [*inputs, layer_path], [stage], force=force)
     layer, table = review_animation_layer(layer_path, write_path,
                                           frames_per_shape or FRAMES_PER_SHAPE, mesh=mesh)
     save_layer(layer, write_path)
@@ -76,57 +83,45 @@ def write_review_animation(layer_path, path, frames_per_shape=None, mesh=None, i
     return table
 
 
-def _write_text(path, text):
+def _is_our_page(path) -> bool:
+    from ..files import file_starts_with
+    return file_starts_with(path, PAGE_MARKER)
+
+
+def page_path(path, inputs=(), force=False) -> str:
+    """The output rules for the review page (``files.guard_plain_output``): the path to write."""
     from ..errors import UsdFaceKeyError
-    folder = os.path.dirname(os.path.abspath(path))
-    if os.path.isdir(path):
-        raise UsdFaceKeyError("output is a directory", file=path, code="output")
-    if not os.path.isdir(folder):
-        raise UsdFaceKeyError("output folder does not exist", file=path, code="output")
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".html", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise UsdFaceKeyError(f"could not write the page ({e.strerror})", file=path,
-                              code="output") from None
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from ..files import guard_plain_output
+    if not path.lower().endswith((".html", ".htm")):
+        raise UsdFaceKeyError("output must end in .html", file=path, code="output")
+    return guard_plain_output(path, inputs, force=force, ours=_is_our_page, label="review page")
 
 
 def run(args) -> int:
     from ..errors import Diagnostics, UsdFaceKeyError
+    from ..files import write_output
     from ..review.viewer import build_html
     from ..usdio.review import review_data
     out = args.output
-    if not out.lower().endswith((".html", ".htm")):
-        raise UsdFaceKeyError("output must end in .html", file=out, code="output")
-    inputs = [args.layer, *args.compare, args.truth, args.source]
-    if any(p and os.path.realpath(os.path.abspath(p)) == os.path.realpath(os.path.abspath(out))
-           for p in inputs):
-        raise UsdFaceKeyError("output path is one of the inputs", file=out, code="output")
-    if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
-        raise UsdFaceKeyError("output folder does not exist", file=out, code="output")
+    inputs = [p for p in (args.layer, *args.compare, args.truth, args.source) if p]
     if args.frames_per_shape is not None and not args.usd:
         raise UsdFaceKeyError("--frames-per-shape needs --usd", code="usage")
+    page_path(out, inputs, args.force)            # before any work, and again before writing
     if args.usd:
-        check_review_animation_path(args.usd, [p for p in inputs if p])
+        from ..usdio.stage import open_stage
+        layer_stage = open_stage(args.layer, "layer").stage     # the layers it uses are inputs too
+        check_review_animation_path(args.usd, inputs, args.force, stages=[layer_stage])
     diag = Diagnostics(echo=_progress)
     data = review_data(args.layer, args.compare, truth=args.truth, source=args.source,
                        mesh=args.mesh, anchor=os.path.dirname(os.path.abspath(out)),
                        diagnostics=diag, progress=_progress, shapes=_names(args.shapes))
     html = build_html(data)
-    _write_text(out, html)
+    write_output(page_path(out, inputs, args.force), html.encode("utf-8"), "review page")
     shapes = len({s.name for p in data.panes for s in p.shapes})
     print(f"{out}: {shapes} shapes, {len(data.panes)} panes "
           f"({', '.join(p.key for p in data.panes)}), {len(html.encode()) / 1e6:.1f} MB; "
           f"open it in a browser")
     if args.usd:
         write_review_animation(args.layer, args.usd, args.frames_per_shape, mesh=args.mesh,
-                               inputs=[p for p in inputs if p])
+                               inputs=inputs, force=args.force)
     return 0

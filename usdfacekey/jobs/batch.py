@@ -23,16 +23,15 @@ data, so that the report is the same whichever executor ran it.
 
 from __future__ import annotations
 
-import glob as globbing
 import json
 import os
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 
 from .. import __version__
 from ..errors import Diagnostics, UsdFaceKeyError
+from ..files import guard_plain_output, remove_stale_temps, write_output
 from ..usdio.character import parse_roles
 from ..usdio.provenance import read_provenance
 from ..usdio.read import file_sha256, read_character
@@ -70,6 +69,8 @@ class TargetTask:
     cache_dir: str | None
     manifest_dir: str
     force: bool = False
+    #: Every input of the batch (the manifest, the source, each target's files): no output may be one.
+    protected: tuple = ()
 
     @property
     def output(self) -> str:
@@ -183,8 +184,8 @@ def _run_target(task: TargetTask, t0: float) -> dict:
     if not task.force and up_to_date(output, hashes, spec.method):
         return _record(task, "skipped", timings={"total": round(time.perf_counter() - t0, 3)})
     weights = spec.weights or "auto"
-    inputs = [task.source, spec.path, spec.markers, None if weights == "auto" else weights]
-    guard_output(output, inputs, existing=False)
+    inputs = [task.source, spec.path, spec.markers, None if weights == "auto" else weights, *task.protected]
+    guard_output(output, inputs, force=task.force, existing=False)
     src_stage, src_char, src_warnings = _source(task)
     check_warnings = []
     t_check = time.perf_counter()
@@ -196,7 +197,7 @@ def _run_target(task: TargetTask, t0: float) -> dict:
                        warn=check_warnings.append)
     check_seconds = time.perf_counter() - t_check
     target_stage = report.stages[1]
-    write_path = guard_output(output, inputs, report.stages)
+    write_path = guard_output(output, inputs, report.stages, force=task.force)
     diag = Diagnostics()
     diag.warnings.extend(src_warnings)
     result = run_job(src_char, target_stage, write_path, method=spec.method, weights=weights,
@@ -204,7 +205,7 @@ def _run_target(task: TargetTask, t0: float) -> dict:
                      source_mesh=task.source_mesh, shapes=list(spec.shapes) if spec.shapes is not None else None,
                      diagnostics=diag, cache=task.cache_dir or False, roles=parse_roles(spec.roles),
                      collision_guard=not spec.no_collision_guard)
-    write_path = guard_output(output, inputs, report.stages)
+    write_path = guard_output(output, inputs, report.stages, force=task.force)
     t_write = time.perf_counter()
     save_layer(result.layer, write_path)
     s = result.summary
@@ -232,20 +233,25 @@ def plan(manifest: Manifest, outdir, cache_dir=None, force=False) -> list:
     cache_dir = os.path.abspath(os.fspath(cache_dir)) if cache_dir else None
     sha = file_sha256(manifest.source)
     base = os.path.dirname(manifest.file)
-    return [TargetTask(i, spec, manifest.source, manifest.source_mesh, sha, outdir, cache_dir, base, force)
-            for i, spec in enumerate(manifest.targets)]
+    protected = manifest_inputs(manifest)
+    return [TargetTask(i, spec, manifest.source, manifest.source_mesh, sha, outdir, cache_dir, base, force,
+                       protected) for i, spec in enumerate(manifest.targets)]
+
+
+def manifest_inputs(manifest: Manifest) -> tuple:
+    """Every file the batch reads: the manifest, the source, each target's file, markers and weights."""
+    files = [manifest.file, manifest.source]
+    for spec in manifest.targets:
+        files += [spec.path, spec.markers, None if spec.weights in (None, "auto") else spec.weights]
+    return tuple(sorted({os.path.abspath(os.fspath(f)) for f in files if f}))
 
 
 def remove_stale_temporaries(tasks):
-    """Temporary files of this batch's outputs that a killed worker left (``save_layer``'s
-    ``.<name>.<ext>.*``); called when every task is over, so none is being written."""
+    """Temporary files of this batch's outputs that a killed worker left (``files.remove_stale_temps``:
+    only usdfacekey's own temporary names, regular files whose writer is gone; never a link or
+    anything else planted there); called when every task is over, so none is being written."""
     for task in tasks:
-        name = task.spec.output_name()
-        for tmp in globbing.glob(os.path.join(globbing.escape(task.outdir), f".{globbing.escape(name)}.*")):
-            try:
-                os.remove(tmp)
-            except OSError:
-                pass
+        remove_stale_temps(task.output)
 
 
 def prepare_outdir(outdir, cache_dir):
@@ -263,10 +269,10 @@ def prepare_outdir(outdir, cache_dir):
             raise UsdFaceKeyError("folder is not writable", file=folder, code="output")
 
 
-def _previous_results(report_path) -> dict:
+def _previous_results(path) -> dict:
     """``{name: record}`` of the targets an earlier run of this OUTDIR finished ("ok" or "skipped")."""
     try:
-        with open(report_path, encoding="utf-8") as f:
+        with open(path, encoding="utf-8") as f:
             old = json.load(f)
         return {r["name"]: r for r in old.get("targets", []) if r.get("status") in ("ok", "skipped")}
     except (OSError, ValueError, AttributeError, KeyError, TypeError):
@@ -282,21 +288,27 @@ def make_report(manifest: Manifest, records) -> dict:
             "targets": list(records), "counts": counts}
 
 
-def write_report(path, report: dict):
-    """Write the report atomically (temporary file in the same folder, then rename)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".report.", suffix=".json", dir=folder)
-    umask = os.umask(0)
-    os.umask(umask)
+def is_batch_report(path) -> bool:
+    """True when ``path`` is a report a batch wrote (a JSON object whose ``tool`` is usdfacekey)."""
     try:
-        os.chmod(tmp, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(report, f, indent=1, sort_keys=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        with open(path, "rb") as f:
+            data = json.loads(f.read(64 << 20))
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(data, dict) and data.get("tool") == "usdfacekey"
+
+
+def report_path(outdir, protected=(), force=False) -> str:
+    """OUTDIR/report.json under the output rules (``files.guard_plain_output``): never an input,
+    never through a link nor over a file that is not a batch report without ``force``."""
+    return guard_plain_output(os.path.join(outdir, REPORT_NAME), protected, force, ours=is_batch_report,
+                              label="batch report")
+
+
+def write_report(path, report: dict):
+    """Write the report atomically (``files.write_output``: exclusive temporary file, fsync, rename)."""
+    text = json.dumps(report, indent=1, sort_keys=True) + "\n"
+    write_output(path, text.encode("utf-8"), "batch report")
 
 
 def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, workers=None, cache_dir=None,
@@ -312,8 +324,8 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
     tasks = plan(manifest, outdir, cache_dir, force)
     prepare_outdir(outdir, tasks[0].cache_dir if tasks else None)
     records = [_record(t, "not_run") for t in tasks]
-    report_path = os.path.join(outdir, REPORT_NAME)
-    previous = _previous_results(report_path)
+    report_file = report_path(outdir, manifest_inputs(manifest), force)
+    previous = _previous_results(report_file)
     done = 0
 
     def finished(index, record):
@@ -323,7 +335,7 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
             # An up-to-date output keeps what its run reported (shapes, guards, flags).
             record = {**previous[record["name"]], "status": "skipped", "timings": record["timings"]}
         records[index] = record
-        write_report(report_path, make_report(manifest, records))
+        write_report(report_file, make_report(manifest, records))
         if on_record is not None:
             on_record(record, done, len(tasks))
         return fail_fast and record["status"] == "failed"
@@ -331,7 +343,7 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
     run_tasks(tasks, finished, run_target, lost_target, executor=executor, scheduler=scheduler, workers=workers)
     remove_stale_temporaries(tasks)
     report = make_report(manifest, records)
-    write_report(report_path, report)
+    write_report(report_file, report)
     failed = sum(1 for r in records if r["status"] in ("failed", "not_run"))
     return BatchResult(report, failed, records)
 

@@ -12,16 +12,27 @@ Shading is Lambertian from a light at the upper left front; colours are a
 value per vertex (displacement or error, mm) averaged per triangle. Here it
 draws the regions picture; the per-shape sheets of ``evaluate --preview`` are
 :func:`usdfacekey.review.shaded.evaluation_sheet` (deformed, shaded, several views).
+
+Every picture follows the output rules of every writer (:func:`picture_paths` before
+drawing, :func:`save_figure` to write): never over an input, never through a symbolic
+link nor over a PNG usdfacekey did not write (its ``Software`` text chunk says
+``usdfacekey``) without ``force``, through an exclusive temporary file renamed into place.
 """
 
 from __future__ import annotations
 
+import io
 import os
 
 import numpy as np
 
 from ..engine.mesh import triangle_cross
 from ..errors import UsdFaceKeyError
+from ..files import file_starts_with, guard_plain_output, write_output
+
+#: The PNG ``Software`` text chunk of usdfacekey's pictures, and how it reads in the file.
+SOFTWARE = "usdfacekey"
+PNG_MARKER = b"tEXtSoftware\x00" + SOFTWARE.encode()
 
 LIGHT = np.array([-0.35, 0.45, 1.0]) / np.linalg.norm([-0.35, 0.45, 1.0])
 
@@ -36,6 +47,31 @@ def require_matplotlib():
         raise UsdFaceKeyError("previews need matplotlib, which is not installed "
                               "(pip install 'usdfacekey[preview]')", code="dependency") from None
     return matplotlib
+
+
+def is_our_picture(path) -> bool:
+    """True when ``path`` is a PNG usdfacekey wrote (its text chunk names the tool)."""
+    return file_starts_with(path, PNG_MARKER)
+
+
+def picture_paths(folder, names, protected=(), force=False) -> dict:
+    """``{name: path to write}`` for the pictures ``names`` in ``folder``, under the output rules
+    (``files.guard_plain_output``), all checked before anything is drawn."""
+    return {n: guard_plain_output(os.path.join(folder, n), protected, force, ours=is_our_picture,
+                                  label="picture") for n in names}
+
+
+def save_figure(fig, path, dpi, **savefig):
+    """Render ``fig`` as PNG (with usdfacekey's text chunk) and write it atomically at ``path``;
+    closes the figure and returns ``path``."""
+    import matplotlib.pyplot as plt
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": SOFTWARE}, **savefig)
+    finally:
+        plt.close(fig)
+    write_output(path, buf.getvalue(), "picture")
+    return path
 
 
 def view_box(points, mask=None, margin=0.08):
@@ -123,9 +159,7 @@ def error_per_shape_plot(path, report, dpi=90):
     ax.legend(fontsize=6, loc="lower right")
     ax.set_title(f"{len(held)} held-out shapes, {len(report['training'])} training", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi)
 
 
 def _plain_log_ticks(axis):
@@ -154,9 +188,7 @@ def curve_plot(path, curve, dpi=90):
     ax.set_title(f"learning curve on {len(curve['held_out'])} shapes outside the first "
                  f"{max(curve['counts'])}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi)
 
 
 def regions_picture(path, points, triangles, triangle_regions, region_names, title=None, dpi=80, box=None):
@@ -167,25 +199,30 @@ def regions_picture(path, points, triangles, triangle_regions, region_names, tit
     fig, ax = plt.subplots(figsize=(3.2, 3.6), dpi=dpi)
     draw_mesh(ax, points, triangles, box=box, title=title, triangle_colors=colors)
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi)
 
 
-def write_report_previews(folder, report, pair, predictions, max_sheets=None, progress=None, sheets=None):
-    """Contact sheets per held-out shape, the per-shape error plot and the curve; returns file names."""
+def write_report_previews(folder, report, pair, predictions, max_sheets=None, progress=None, sheets=None,
+                          protected=(), force=False):
+    """Contact sheets per held-out shape, the per-shape error plot and the curve; returns file names.
+
+    Every file is checked against the output rules (:func:`picture_paths`: never an input in
+    ``protected``, a link or a hand-made PNG without ``force``) before anything is drawn.
+    """
     require_matplotlib()
     say = progress or (lambda msg: None)
     tru = pair.truth
     mm = 1000.0 * tru.meters_per_unit
     points, triangles = tru.points, tru.mesh.triangles
     held = report["held_out"]
+    sheets = list(held if sheets is None else sheets)
+    sheets = sheets if max_sheets is None else sheets[:max_sheets]
+    names = [f"sheet_{n}.png" for n in sheets] + ["error_per_shape.png"] + \
+        (["learning_curve.png"] if "curve" in report else []) + ["regions.png"]
+    paths = picture_paths(folder, names, protected, force)
     box = face_box(points, [tru.shape(n).offsets for n in pair.names])
     from . import shaded  # deferred: shaded imports this module's require_matplotlib
     boxes = shaded.focus_boxes(points * mm, {n: tru.shape(n).offsets * mm for n in pair.names})
-    written = []
-    sheets = list(held if sheets is None else sheets)
-    sheets = sheets if max_sheets is None else sheets[:max_sheets]
     say(f"drawing {len(sheets)} contact sheets")
     for name in sheets:
         i = pair.names.index(name)
@@ -194,17 +231,14 @@ def write_report_previews(folder, report, pair, predictions, max_sheets=None, pr
         mp = predictions["mapped"][i]
         m_tr = report["methods"]["transfer"]["shapes"][name]
         m_mp = report["methods"]["mapped"]["shapes"][name]
-        file = os.path.join(folder, f"sheet_{name}.png")
         # the shaded renderer of `usdfacekey preview`: deformed versions and truth, error maps
-        shaded.evaluation_sheet(file, name, points * mm, triangles,
-                                  [(f"transfer (RMS {m_tr['rms']:.2f} mm)", tr * mm),
-                                   (f"mapped (RMS {m_mp['rms']:.2f} mm)", mp * mm)],
-                                  truth * mm, boxes)
-        written.append(os.path.basename(file))
-    written.append(os.path.basename(error_per_shape_plot(os.path.join(folder, "error_per_shape.png"), report)))
+        shaded.evaluation_sheet(paths[f"sheet_{name}.png"], name, points * mm, triangles,
+                                [(f"transfer (RMS {m_tr['rms']:.2f} mm)", tr * mm),
+                                 (f"mapped (RMS {m_mp['rms']:.2f} mm)", mp * mm)],
+                                truth * mm, boxes)
+    error_per_shape_plot(paths["error_per_shape.png"], report)
     if "curve" in report:
-        written.append(os.path.basename(curve_plot(os.path.join(folder, "learning_curve.png"), report["curve"])))
-    written.append(os.path.basename(regions_picture(os.path.join(folder, "regions.png"), points, triangles,
-                                                    pair.triangle_regions, pair.region_names,
-                                                    title="regions (truth)", box=box)))
-    return written
+        curve_plot(paths["learning_curve.png"], report["curve"])
+    regions_picture(paths["regions.png"], points, triangles, pair.triangle_regions, pair.region_names,
+                    title="regions (truth)", box=box)
+    return names

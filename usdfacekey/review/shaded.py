@@ -23,11 +23,10 @@ points that the ``mouth*``/``jaw*`` (``eye*``) shapes move most.
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
-from .pictures import require_matplotlib
+from .pictures import picture_paths, require_matplotlib, save_figure
 from .viewer import HEAT_COLORS
 
 #: Yaw (degrees) of each view about the up axis; -90 looks at the character's left (+x) side.
@@ -215,11 +214,8 @@ def _figure(rows, cols, cell=(2.0, 2.0), dpi=80):
 
 
 def _save(fig, path, dpi, top=None):
-    import matplotlib.pyplot as plt
     fig.tight_layout(rect=(0, 0, 1, top) if top else None)
-    fig.savefig(path, dpi=dpi, facecolor=fig.get_facecolor())
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi, facecolor=fig.get_facecolor())
 
 
 def _fit(text, width=34):
@@ -318,11 +314,13 @@ def evaluation_sheet(path, shape, rest, triangles, predictions, truth, boxes, dp
                        dpi=dpi)
 
 
-def write_review_pictures(folder, data, shapes=None, progress=None, overview=True):
+def write_review_pictures(folder, data, shapes=None, progress=None, overview=True, protected=(), force=False):
     """The ``preview`` command's pictures of a :class:`~usdfacekey.review.viewer.ReviewData`.
 
     Writes ``overview_<pane>.png`` per target pane (all its shapes, front) and
-    ``sheet_<shape>.png`` per shape; returns the file names.
+    ``sheet_<shape>.png`` per shape; returns the file names. Every file is checked against
+    the output rules (``pictures.picture_paths``: never an input in ``protected``, a link or
+    a hand-made PNG without ``force``) before anything is drawn.
     """
     require_matplotlib()
     say = progress or (lambda msg: None)
@@ -331,7 +329,14 @@ def write_review_pictures(folder, data, shapes=None, progress=None, overview=Tru
     mesh = meshes[layer.mesh]
     by_pane = {p.key: {s.name: s for s in p.shapes} for p in data.panes}
     names = [s.name for s in layer.shapes] if shapes is None else list(shapes)
-    written = []
+    overviews = []
+    if overview:
+        for p in data.panes:
+            items = [(n, by_pane[p.key][n].offsets) for n in names if n in by_pane[p.key]]
+            if p.mesh == layer.mesh and items:
+                overviews.append((p, items))
+    files = [f"overview_{p.key}.png" for p, _ in overviews] + [f"sheet_{n}.png" for n in names]
+    paths = picture_paths(folder, files, protected, force)
     target_shapes = {n: s.offsets for n, s in by_pane[layer.key].items()}
     boxes = focus_boxes(mesh.points, target_shapes)
     source = next((p for p in data.panes if p.kind == "source"), None)
@@ -339,18 +344,10 @@ def write_review_pictures(folder, data, shapes=None, progress=None, overview=Tru
     if source is not None:
         src_mesh = meshes[source.mesh]
         src_boxes = focus_boxes(src_mesh.points, {s.name: s.offsets for s in source.shapes})
-    if overview:
-        for p in data.panes:
-            if p.mesh != layer.mesh:
-                continue
-            items = [(n, by_pane[p.key][n].offsets) for n in names if n in by_pane[p.key]]
-            if not items:
-                continue
-            say(f"drawing the overview of {p.label}")
-            file = os.path.join(folder, f"overview_{p.key}.png")
-            overview_sheet(file, f"{p.label} ({p.kind}): {len(items)} shapes at weight 1", mesh.points,
-                           mesh.triangles, items)
-            written.append(os.path.basename(file))
+    for p, items in overviews:
+        say(f"drawing the overview of {p.label}")
+        overview_sheet(paths[f"overview_{p.key}.png"], f"{p.label} ({p.kind}): {len(items)} shapes at weight 1",
+                       mesh.points, mesh.triangles, items)
     say(f"drawing {len(names)} shape sheets")
     truth = next((p for p in data.panes if p.kind == "truth" and p.mesh == layer.mesh), None)
     for name in names:
@@ -366,8 +363,6 @@ def write_review_pictures(folder, data, shapes=None, progress=None, overview=Tru
             s = by_pane[source.key].get(name)
             others.append((f"source {source.label}", sm.points, sm.triangles,
                            None if s is None else s.offsets, src_boxes))
-        file = os.path.join(folder, f"sheet_{name}.png")
-        shape_sheet(file, name, mesh.points, mesh.triangles, versions, boxes, truth=t,
+        shape_sheet(paths[f"sheet_{name}.png"], name, mesh.points, mesh.triangles, versions, boxes, truth=t,
                     other_meshes=others)
-        written.append(os.path.basename(file))
-    return written
+    return files
