@@ -298,8 +298,9 @@ def describe(src, tgt):
 
 def build_corpus(root, use_samples=True):
     """Write every case under ``root``; return the list of :class:`Case`."""
-    import usdfacekey.usdio  # noqa: F401 - registers the FaceKey schemas before any stage is opened
     from pxr import Sdf, UsdGeom, Vt
+
+    import usdfacekey.usdio  # noqa: F401 - registers the FaceKey schemas before any stage is opened
     root = os.path.abspath(root)
     base = os.path.join(root, "_base")
     src0, tgt0 = base_pair(base, use_samples)

@@ -62,14 +62,16 @@ def test_transfer_warns_that_it_ignores_weights(tmp_path):
 
 
 def test_authored_normals_on_the_target_are_a_warning(tmp_path):
-    """Generated shapes carry no normalOffsets: a target with authored normals is told so (issue 16)."""
+    """Normals UsdSkel cannot offset (faceVarying) leave the shapes without normalOffsets: a target
+    with them is told so, once (per-point normals get normalOffsets: tests/usdio/test_normal_offsets.py)."""
     from pxr import Usd, Vt
     src, tgt = make_corpus.write_valid_pair(tmp_path)
     quiet = pipeline.run(src, tgt, str(tmp_path / "a.usda"), diagnostics=Diagnostics())
     assert "mesh.authored_normals" not in [w.code for w in quiet.warnings]
     stage = Usd.Stage.Open(tgt)
     mesh = make_corpus._mesh(stage)
-    mesh.CreateNormalsAttr(Vt.Vec3fArray([(0, 0, 1)] * len(mesh.GetPointsAttr().Get())))
+    mesh.CreateNormalsAttr(Vt.Vec3fArray([(0, 0, 1)] * len(mesh.GetFaceVertexIndicesAttr().Get())))
+    mesh.SetNormalsInterpolation("faceVarying")
     stage.GetRootLayer().Save()
     diag = Diagnostics()
     result = pipeline.run(src, tgt, str(tmp_path / "b.usda"), diagnostics=diag)

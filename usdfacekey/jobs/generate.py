@@ -321,13 +321,14 @@ def summary_of(pair: PreparedPair, generated, training, method, guards, timings,
 
 
 def warn_authored_normals(target: Character, diag: Diagnostics):
-    """Generated shapes carry no normalOffsets: say so when the target mesh authors normals."""
+    """Generated shapes get normalOffsets for per-point authored normals (``usdio.write``); say so
+    when the target's authored normals are of a kind UsdSkel cannot offset (faceVarying, uniform)."""
     normals = authored_normals(target.stage, target.mesh_path)
-    if normals:
-        diag.warn(f"the target mesh has authored {normals}; generated shapes carry no normalOffsets, so a "
-                  f"renderer using the authored normals shades them with the rest normals (remove the "
-                  f"authored normals to have them recomputed)", target.file, target.mesh_path,
-                  code="mesh.authored_normals")
+    if normals is not None and normals.values is None:
+        diag.warn(f"the target mesh has authored {normals.attribute}: {normals.reason}; generated shapes "
+                  f"carry no normalOffsets, so a renderer using the authored normals shades them with the "
+                  f"rest normals (author vertex normals, or remove them to have them recomputed)",
+                  target.file, target.mesh_path, code="mesh.authored_normals")
 
 
 def load_hand_weights(weights, wanted, tgt: Character, training, method: str, diag: Diagnostics):

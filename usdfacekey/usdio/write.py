@@ -10,6 +10,10 @@ The output contract (tests hold it):
   inbetween's, is longer than :data:`SPARSE_OFFSET_THRESHOLD` times the
   mesh's bounding-box diagonal) and its inbetweens; the applied API schema
   ``FaceKeyGeneratedAPI`` records the source shape, method and region weights;
+- on a mesh with authored per-point normals (``vertex``/``varying``), ``normalOffsets``
+  for the shape and each inbetween (``engine.normals``: the authored normal turned as the
+  computed normal turns), over the same ``pointIndices`` (which then also hold the points
+  whose normal turns by more than :data:`NORMAL_OFFSET_THRESHOLD` though they do not move);
 - ``skel:blendShapes`` and ``skel:blendShapeTargets`` authored as FULL
   explicit lists (the target's order kept, new shapes appended) - never
   list-edited, so names and targets cannot mis-pair when the base changes;
@@ -33,17 +37,23 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdUtils, Vt
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, Vt
 
-from ..engine.mesh import bounding_box_diagonal
+from ..engine.mesh import bounding_box_diagonal, triangulate
+from ..engine.normals import normal_offsets, vertex_normals
 from ..errors import UsdFaceKeyError
 from ..files import commit, create_exclusive, no_space, remove_stale_temps
+from .normals import read_authored_normals
 
 #: A point is kept in a generated BlendShape's sparse ``pointIndices`` when
 #: the length of its offset (or of any of its inbetweens' offsets) exceeds
 #: this fraction of the target mesh's bounding-box diagonal (the convention
 #: of the shared data). Dropped offsets are below 1e-7 of the diagonal.
 SPARSE_OFFSET_THRESHOLD = 1e-7
+
+#: A point that does not move is still kept in ``pointIndices`` when its authored normal's offset
+#: is longer than this (normals are unit: about a 1e-6 radian turn, far below what shading shows).
+NORMAL_OFFSET_THRESHOLD = 1e-6
 
 #: Name of the applied API schema on every generated BlendShape.
 GENERATED_API = "FaceKeyGeneratedAPI"
@@ -225,6 +235,7 @@ def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, s
     diagonal = bounding_box_diagonal(points)
     threshold = SPARSE_OFFSET_THRESHOLD * diagonal
 
+    normals = _offsettable_normals(mesh_prim, points)
     children = {c.GetName() for c in mesh_prim.GetAllChildren()}
     names = [s.name for s in existing]
     targets = [Sdf.Path(s.prim_path) for s in existing]
@@ -249,14 +260,30 @@ def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, s
             raise UsdFaceKeyError(f"generated shape '{shape.name}' has non-finite region weights; "
                                   f"refusing to write it", target.file, str(bs.path), code="output")
         keep = _sparse(offsets, inbetweens, threshold)
+        turns = None
+        if normals is not None:      # (shape, inbetween, ...) normal offsets; moving normals kept too
+            triangles, authored, rest_normals = normals
+            turns = [normal_offsets(points, triangles, o, authored, rest_normals)
+                     for o in [offsets] + [o for _, _, o in inbetweens]]
+            turned = np.zeros(len(points), dtype=bool)
+            for t in turns:
+                turned |= np.linalg.norm(t, axis=1) > NORMAL_OFFSET_THRESHOLD
+            turned[keep] = True
+            keep = np.flatnonzero(turned)
         _attr(bs, "offsets", Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(offsets[keep]))
         _attr(bs, "pointIndices", Sdf.ValueTypeNames.IntArray,
               Vt.IntArray.FromNumpy(keep.astype(np.int32)))
-        for ib_name, weight, ib_off in zip(_inbetween_property_names([n for n, _, _ in inbetweens]),
-                                           [w for _, w, _ in inbetweens], [o for _, _, o in inbetweens]):
+        if turns is not None:
+            _attr(bs, "normalOffsets", Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(turns[0][keep]))
+        for k, (ib_name, weight, ib_off) in enumerate(zip(_inbetween_property_names([n for n, _, _ in inbetweens]),
+                                                          [w for _, w, _ in inbetweens],
+                                                          [o for _, _, o in inbetweens])):
             spec = _attr(bs, f"inbetweens:{ib_name}",
                          Sdf.ValueTypeNames.Vector3fArray, _vec3f_array(ib_off[keep]), custom=False)
             spec.SetInfo("weight", float(weight))
+            if turns is not None:
+                _attr(bs, f"inbetweens:{ib_name}:normalOffsets", Sdf.ValueTypeNames.Vector3fArray,
+                      _vec3f_array(turns[k + 1][keep]))
         _attr(bs, "facekey:sourceShape", Sdf.ValueTypeNames.Token, shape.name)
         _attr(bs, "facekey:method", Sdf.ValueTypeNames.Token, shape.method)
         _attr(bs, "facekey:regionWeights", Sdf.ValueTypeNames.String,
@@ -272,6 +299,19 @@ def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, s
     _attr(mesh_spec, "skel:blendShapes", Sdf.ValueTypeNames.TokenArray, Vt.TokenArray(names))
     rel = Sdf.RelationshipSpec(mesh_spec, "skel:blendShapeTargets", False, Sdf.VariabilityUniform)
     rel.targetPathList.explicitItems = targets
+
+
+def _offsettable_normals(mesh_prim, points):
+    """``(triangles (m, 3), authored normals (n, 3), rest computed normals (n, 3))`` of a mesh whose
+    authored normals UsdSkel can offset (per point), else None (none, or faceVarying/uniform:
+    the job warns about those)."""
+    authored = read_authored_normals(mesh_prim, len(points))
+    if authored is None or authored.values is None:
+        return None
+    mesh = UsdGeom.Mesh(mesh_prim)
+    triangles, _ = triangulate(mesh.GetFaceVertexCountsAttr().Get(), mesh.GetFaceVertexIndicesAttr().Get(),
+                               len(points), left_handed=mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded)
+    return triangles, authored.values, vertex_normals(points, triangles)
 
 
 def _finite_weights(weights):
