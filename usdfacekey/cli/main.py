@@ -10,8 +10,8 @@
     usdfacekey diff A B [--flatten] [--tolerance T]
     usdfacekey evaluate SOURCE TRUTH --train NAME,... [...]
     usdfacekey regions SOURCE TARGET -o OUT [...]
-    usdfacekey view LAYER [--compare L2 ...] [--truth T] [--source S] [-o review.html] [--usd R.usda]
-    usdfacekey preview LAYER -o DIR [--shapes A,B,...] [--compare L2 ...] [--truth T]
+    usdfacekey view LAYER [--compare L2 ...] [--truth T] [--source S] [-o review.html] [--usd R.usda] [--force]
+    usdfacekey preview LAYER -o DIR [--shapes A,B,...] [--compare L2 ...] [--truth T] [--force]
     usdfacekey batch MANIFEST -o OUTDIR [--executor local|dask] [--scheduler tcp://HOST:PORT] [...]
     usdfacekey plugin-path [--export]      # the folder for PXR_PLUGINPATH_NAME
 

@@ -1,7 +1,7 @@
 """``usdfacekey preview``: shaded contact sheets of the shapes.
 
     usdfacekey preview LAYER.usda -o DIR [--shapes A,B,...] [--compare OTHER.usda ...]
-                       [--truth TRUTH.usd] [--source SOURCE.usd] [--mesh PRIMPATH] [--no-overview]
+                       [--truth TRUTH.usd] [--source SOURCE.usd] [--mesh PRIMPATH] [--no-overview] [--force]
 
 Needs matplotlib (``pip install 'usdfacekey[preview]'``): without it, one
 ``usdfacekey: error:`` line and exit 2, before anything is read or written.

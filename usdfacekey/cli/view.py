@@ -2,7 +2,7 @@
 
     usdfacekey view LAYER.usda [--compare OTHER.usda ...] [--truth TRUTH.usd]
                     [--source SOURCE.usd] [-o review.html] [--shapes A,B,...] [--mesh PRIMPATH]
-                    [--usd REVIEW.usda [--frames-per-shape F]] [--debug]
+                    [--usd REVIEW.usda [--frames-per-shape F]] [--force] [--debug]
 
 Also here: ``generate --review-animation PATH`` (:func:`write_review_animation`).
 Bad input: one ``usdfacekey: error:`` line and exit 2, like every subcommand.
