@@ -143,6 +143,32 @@ def test_interrupt_inside_code_run_from_a_string_still_exits_130(tmp_path):
     assert "interrupted; nothing was written" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_a_signal_inside_the_heavy_imports_waits_for_them(tmp_path):
+    """The subcommand's PRELOAD (numpy, scipy, the jobs) is imported with interrupts held: a SIGINT
+    that lands inside it (where numpy's loader turned it into an ImportError, exit 3) lets the
+    import finish and is then a clean interrupt."""
+    make_corpus.write_valid_pair(tmp_path)
+    (tmp_path / "slow_preload.py").write_text(
+        "import os, signal, time\n"
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "time.sleep(0.05)\n"
+        "open('imported', 'w').write('whole')\n")
+    code = ("import sys\n"
+            "import usdfacekey.cli.cat as cat\n"
+            "cat.PRELOAD = ('slow_preload',)\n"
+            "from usdfacekey.cli.main import console\n"
+            "sys.argv = ['usdfacekey', 'cat', 'tgt.usda']\n"
+            "console()\n")
+    env = _env()
+    env["PYTHONPATH"] = str(tmp_path) + os.pathsep + env["PYTHONPATH"]
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 130, (proc.returncode, proc.stderr)
+    assert "interrupted" in proc.stderr and "Traceback" not in proc.stderr
+    assert (tmp_path / "imported").read_text() == "whole"
+    assert proc.stdout == ""            # cat never ran
+
+
 def test_the_console_module_holds_interrupts_until_console_runs(tmp_path):
     """``usdfacekey.cli.entry`` (the console script) holds SIGINT from its first line: a SIGINT
     sent before ``console()`` runs is delivered by it as a clean interrupt."""

@@ -12,6 +12,10 @@ from .common import progress
 EXECUTORS = ("local", "dask")
 
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.jobs.batch",)
+
+
 def add_parser(subparsers):
     b = subparsers.add_parser("batch", help="generate the key shapes of many targets from one source (a manifest)")
     b.add_argument("manifest", help="MANIFEST.toml or MANIFEST.json: the source, the targets and defaults")

@@ -6,6 +6,9 @@ import sys
 
 from ..errors import EXIT_OK
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.usdio.diff",)
+
 
 def add_parser(subparsers):
     c = subparsers.add_parser("cat", help="print a USD file as usda text (like usdcat)")

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 from ..engine.options import GENERATE_METHODS
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.usdio.validate",)
+
 
 def add_parser(subparsers):
     """Add the ``check`` subcommand to an argparse subparsers object."""

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from ..errors import EXIT_DIFFERENT, EXIT_OK
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.usdio.diff",)
+
 
 def add_parser(subparsers):
     d = subparsers.add_parser("diff", help="compare two USD files structurally (exit 1 if different)")

@@ -17,6 +17,9 @@ from ..names import parse_names
 from ..regions import DEFAULT_SEGMENTER, SEGMENTERS
 from .common import add_cache_options, cache_choice, check_json_output, clean_json, note, progress, write_json
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.jobs.evaluate",)
+
 
 def add_parser(subparsers):
     e = subparsers.add_parser("evaluate", help="leave-out evaluation against an artist's full shape set")

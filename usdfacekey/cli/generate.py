@@ -19,6 +19,9 @@ from .common import (
     write_json,
 )
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.jobs.generate", "usdfacekey.usdio.validate", "usdfacekey.usdio.safety", "usdfacekey.usdio.write")
+
 
 def add_parser(subparsers):
     g = subparsers.add_parser("generate", help="generate the target's missing key shapes into a new layer")

@@ -6,6 +6,9 @@ import json
 
 from ..errors import EXIT_OK, Diagnostics
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.jobs.contacts", "usdfacekey.jobs.prepare", "usdfacekey.usdio.read")
+
 
 def add_parser(subparsers):
     i = subparsers.add_parser("inspect", help="describe a character and what generate would do")

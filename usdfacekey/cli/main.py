@@ -95,24 +95,31 @@ def build_parser() -> argparse.ArgumentParser:
 LIGHT_COMMANDS = ("plugin-path",)
 
 
-def _import_usd_quietly():
-    """Import pxr with SIGINT/SIGTERM held: USD's C++ module loader catches an exception raised
-    inside it (a KeyboardInterrupt from a signal), prints a traceback and goes on half-loaded.
-    A signal that came meanwhile is delivered right after, as a clean interrupt."""
-    held = (signal.SIGINT, signal.SIGTERM)
+#: The USD stack every subcommand but the light ones loads first.
+USD_MODULES = ("pxr.Tf", "pxr.Gf", "pxr.Vt", "pxr.Sdf", "pxr.Usd", "pxr.UsdGeom", "pxr.UsdSkel", "usdfacekey.usdio")
+
+
+def _import_quietly(names):
+    """Import ``names`` with SIGINT/SIGTERM held. A signal that lands inside a compiled module's
+    import is not always a KeyboardInterrupt when it comes out: USD's C++ module loader catches
+    it, prints a traceback and goes on half-loaded; numpy's turns it into an ImportError (an
+    "internal error", exit 3). Held, it is delivered right after, as a clean interrupt. Threads
+    those modules start (OpenBLAS's, TBB's) keep the mask they were made with: they never take
+    the signal from the main thread."""
+    held = INTERRUPTS
     try:
-        signal.pthread_sigmask(signal.SIG_BLOCK, held)
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
     except (AttributeError, ValueError, OSError):  # pragma: no cover - no signal masks here
-        held = ()
+        held, old = (), None
     try:
-        for name in ("pxr.Tf", "pxr.Gf", "pxr.Vt", "pxr.Sdf", "pxr.Usd", "pxr.UsdGeom", "pxr.UsdSkel",
-                     "usdfacekey.usdio"):
-            import_module(name)
-    except ImportError:   # pxr missing: the subcommand says so
-        pass
+        for name in names:
+            try:
+                import_module(name)
+            except ImportError:   # a missing dependency: the subcommand says so
+                pass
     finally:
         if held:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, held)
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _terminate_as_interrupt():
@@ -158,9 +165,11 @@ def _main(argv=None) -> int:
         return _fail(str(e))
     _terminate_as_interrupt()
     try:
+        module = subcommand(args.command)
         if args.command not in LIGHT_COMMANDS:
-            _import_usd_quietly()
-        return subcommand(args.command).run(args)
+            # what the subcommand imports first (its PRELOAD: numpy, scipy, the jobs), under the same hold
+            _import_quietly(USD_MODULES + tuple(getattr(module, "PRELOAD", ())))
+        return module.run(args)
     except UsdFaceKeyError as e:
         if debug:
             raise

@@ -13,6 +13,9 @@ import os
 
 from .common import progress as _progress
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.usdio.review", "usdfacekey.review.shaded")
+
 
 def add_parser(subparsers):
     p = subparsers.add_parser("preview", help="write shaded contact sheets (PNG) of the shapes "

@@ -17,6 +17,9 @@ from .common import (
     write_json,
 )
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.jobs.regions",)
+
 
 def add_parser(subparsers):
     r = subparsers.add_parser("regions", help="segment the target's faces by how they move; new layer")

@@ -23,6 +23,10 @@ def _names(text):
     return [s.strip() for s in text.split(",") if s.strip()] if text else None
 
 
+#: Imported with interrupts held before ``run`` (``cli.main``): what ``run`` imports first.
+PRELOAD = ("usdfacekey.usdio.review", "usdfacekey.review.viewer")
+
+
 def add_parser(subparsers):
     v = subparsers.add_parser("view", help="write a self-contained HTML page to look at the shapes "
                               "(WebGL2, opens from disk)")
