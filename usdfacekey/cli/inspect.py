@@ -66,7 +66,7 @@ def describe(path, source=None, mesh=None, region_primvar=None, roles=None, name
                                                     "jaw" in char.region_names)}
                          for m in char.secondary]
     info["warnings"] = [str(w) for w in diag.warnings]
-    info["contacts"] = contacts_summary(char, char.markers)   # issue 11: eyelid margins and lip lines
+    info["contacts"] = contacts_summary(char, char.markers)   # eyelid margins and lip lines
     if source:
         from ..jobs.naming import name_match
         match = name_match(src, char, name_map, diag)
@@ -127,7 +127,7 @@ def run(args) -> int:
             print(f"    {m['mesh']:<30} {m['role'] or '(no role)':<11} ({m['role_origin']}) {m['points']:>6} points, "
                   f"{shapes}; {m['plan']}")
     print(f"  animation {info['animation'] or '(none)'}")
-    from ..jobs.contacts import format_contacts_summary  # issue 11
+    from ..jobs.contacts import format_contacts_summary
     for line in format_contacts_summary(info["contacts"]):
         print(f"  {line}")
     if info["generated_by_usdfacekey"]:

@@ -177,7 +177,7 @@ def summary(method: Evaluation, baseline: Evaluation | None = None) -> dict:
     return out
 
 
-# ----------------------------------------------------------------------------- contacts (issue 11)
+# ----------------------------------------------------------------------------- contacts
 
 #: The contact checks ``evaluate`` reports: single shapes and the source's combinations
 #: (a corrective on its base, blink with squint), with the feature each concerns.

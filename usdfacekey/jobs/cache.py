@@ -37,7 +37,7 @@ def load_cached(path, key, sizes=None, warn=None) -> Correspondence | None:
     are checked against them (``cache_check.cache_problem``) before use; a cache whose key
     matches but whose arrays do not pass is reported through ``warn(message)`` and recomputed.
     """
-    # --- issue 16: a cache is input: checked, never trusted; only regular files are opened.
+    # A cache is input: checked, never trusted; only regular files are opened.
     if path:
         remove_stale_temps(path)        # of earlier runs killed while writing this cache
     if not path or not os.path.isfile(path) or os.path.islink(path):

@@ -65,7 +65,7 @@ class Pair:
     prepared: PreparedPair | None = None
     _delta: object = None             # across topologies: generate's re-pinning shift (k, n_t, 3)
     _plain: object = None             # ... and the re-pinned plain transfers
-    contacts: object = None           # (source, target) engine.contacts.Contacts (issue 11)
+    contacts: object = None           # (source, target) engine.contacts.Contacts
 
     def truth_offsets(self, names):
         return np.stack([self.truth.shape(n).offsets for n in names]) if names else \
@@ -289,7 +289,7 @@ def evaluate_files(source, truth, train, markers=None, variants=DEFAULT_VARIANTS
     report["timings"]["evaluate"] = round(time.perf_counter() - t0, 3)
     if auto_regions:
         report["regions"]["used_by_methods"] = "automatic"
-    if pair.truth.secondary:   # >>> whole character (issue 14): teeth, tongue, eyes scored too
+    if pair.truth.secondary:   # whole character: teeth, tongue, eyes scored too
         report["secondary"] = score_secondary(pair, report, predictions)
     return report, pair, predictions
 

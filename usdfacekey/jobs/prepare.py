@@ -147,7 +147,7 @@ def correspond(source: Character, target: Character, markers: MarkerPairs | None
         src_pts, src_tris = source.points, source.mesh.triangles
         tgt_pts, tgt_tris = target.points, target.mesh.triangles
         key = content_key(src_pts, src_tris, tgt_pts, tgt_tris, m, params)
-        # --- issue 16: the cache is checked against these meshes; never written over an input
+        # the cache is checked against these meshes; never written over an input
         cache_path = cache_file(cache_path, key) if cache_path else None   # a folder: one file per key
         warn = (lambda msg: diagnostics.warn(msg, cache_path, code="correspondence.cache")) \
             if diagnostics is not None else None
@@ -161,7 +161,6 @@ def correspond(source: Character, target: Character, markers: MarkerPairs | None
             protected = input_layer_paths([source.file, target.file, markers.file],
                                           [c.stage for c in (source, target) if c.stage is not None])
             save_cache(cache_path, fresh, protected, warn)
-        # --- end issue 16
         # Round-trip through the stored form, so that a fresh and a cached run use
         # exactly the same arrays (byte-identical output either way).
         return Correspondence.from_arrays(fresh.to_arrays()), False

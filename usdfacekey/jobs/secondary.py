@@ -452,7 +452,7 @@ def _pull_back_where_still_inside(target, moved, parts, spheres, part_offsets, n
     """Pushed vertices still newly inside some part after every part's push (pushed out of one tooth
     row into the other, e.g. an upper lip corner that a sealed ``mouthClose`` brings between both
     rows) are pulled back toward their rest position, which is outside by definition, halving their
-    offset until they are out of every part (issue 11)."""
+    offset until they are out of every part."""
     tol, band = DEPTH_MM * unit, BAND_MM * unit
 
     def inside(points):

@@ -34,7 +34,7 @@ _SKIP_PROP_FIELDS = {"default", "timeSamples", "targetPaths", "connectionPaths",
 def open_layer(path):
     if not os.path.exists(path):
         raise UsdFaceKeyError("file does not exist", file=path, code="file.missing")
-    _regular(path, "input")          # issue 16: never open a FIFO or a device
+    _regular(path, "input")          # never open a FIFO or a device
     try:
         layer = Sdf.Layer.FindOrOpen(path)
     except Tf.ErrorException as e:
@@ -49,7 +49,7 @@ def flattened_layer(path):
     """The composed stage of ``path`` flattened into one anonymous layer."""
     if not os.path.exists(path):
         raise UsdFaceKeyError("file does not exist", file=path, code="file.missing")
-    held = check_layer_files(path)   # issue 16: no FIFO/device layer  # noqa: F841
+    held = check_layer_files(path)   # no FIFO/device layer  # noqa: F841
     try:
         stage = Usd.Stage.Open(path)
     except Tf.ErrorException as e:

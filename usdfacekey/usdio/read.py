@@ -343,7 +343,7 @@ def _find_animation(mesh_prim):
     return None
 
 
-@bounded_reads   # issue 16: declared sizes bounded by the file size
+@bounded_reads   # declared sizes bounded by the file size
 def read_character(path_or_stage, mesh_path=None, region_primvar=None, diagnostics=None,
                    role="input", read_regions=True, load_payloads=True, roles=None) -> Character:
     """Read the face character of a USD file or stage.

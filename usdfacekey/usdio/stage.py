@@ -58,7 +58,7 @@ def captured_stderr_fd():
             os.close(saved)
             size = tmp.seek(0, 2)
             tmp.seek(0)
-            text = tmp.read(CAPTURE_MAX).decode("utf-8", "replace")   # issue 16: bounded
+            text = tmp.read(CAPTURE_MAX).decode("utf-8", "replace")   # bounded
             lines.extend(ln.strip() for ln in text.splitlines()[:CAPTURE_LINES] if ln.strip())
             if size > CAPTURE_MAX:
                 lines.append(f"Warning: -- ({size - CAPTURE_MAX} more bytes of USD diagnostics not shown)")
@@ -139,9 +139,9 @@ def open_stage(path_or_stage, role: str = "input", load_payloads: bool = True) -
     load = Usd.Stage.LoadAll if load_payloads else Usd.Stage.LoadNone
     stage, problem = None, None
     with captured_stderr_fd() as printed:
-        held = check_layer_files(path, role)   # issue 16: no FIFO/device layer is ever opened
+        held = check_layer_files(path, role)   # no FIFO/device layer is ever opened
         try:
-            with read_budget(input_bytes(layer.realPath for layer in held), path):   # issue 16
+            with read_budget(input_bytes(layer.realPath for layer in held), path):   # sizes bounded by the files'
                 stage = Usd.Stage.Open(path, load)
         except Tf.ErrorException as e:
             problem = usd_detail(e)
@@ -170,7 +170,7 @@ def attribute_value(attr):
         value = attr.Get(Usd.TimeCode.Default())
         if value is None and attr.GetNumTimeSamples():
             value = attr.Get(Usd.TimeCode.EarliestTime())
-    except Tf.ErrorException as e:      # issue 16: a damaged value is an input error, located
+    except Tf.ErrorException as e:      # a damaged value is an input error, located
         raise UsdFaceKeyError(f"cannot read {attr.GetName()} ({usd_detail(e)})", attr.GetStage().GetRootLayer()
                               .realPath or None, str(attr.GetPrim().GetPath()), code="file.corrupt") from None
     return value

@@ -526,7 +526,7 @@ def _check_regions(prim, face_count, file, region_primvar, report):
                 f"'{region_primvar}'); the whole face is one region", file, path)
 
 
-@bounded_reads   # issue 16: declared sizes bounded by the file size
+@bounded_reads   # declared sizes bounded by the file size
 def _check_asset(path_or_stage, region_primvar="faceRegion", mesh_path=None, load_payloads=True,
                  role="input", regions=True):
     report = Report()
@@ -704,7 +704,7 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
         report.info("pair.markers_unused", "same topology: the markers are not needed (identity "
                     "correspondence)", os.fspath(markers))
     src_names = list(src.names)
-    # issue 16: the name-matching rule (usdfacekey.names): map, exact, then prefix/case ignored
+    # the name-matching rule (usdfacekey.names): map, exact, then prefix/case ignored
     match = match_names(src_names, list(tgt.names), _name_map(name_map, src_names, list(tgt.names), report))
     training = list(match.pairs)
     wanted = [x for x in src_names if x not in match.pairs]
@@ -737,7 +737,7 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
         report.info("pair.generated", f"{len(wanted)} source shape(s) will be generated",
                     src.file, src.mesh_path, locate("shapes", wanted))
     elif src_names and len(tgt.names) > len(match.pairs) and shapes is None:
-        # issue 16: the target has every source shape and more: almost surely SOURCE and TARGET swapped
+        # the target has every source shape and more: almost surely SOURCE and TARGET swapped
         report.error("pair.swapped", f"nothing to generate, and the target has {len(tgt.names) - len(match.pairs)} "
                      f"shape(s) the source lacks: are SOURCE and TARGET swapped? (usage: generate SOURCE TARGET, "
                      f"the source has the full shape set)", tgt.file, tgt.mesh_path)
