@@ -49,9 +49,19 @@ from .options import DEFAULT_CHANGE_FLOOR
 #: Rings over which the flip guard's fallback weight fades to 0.
 DEFAULT_FLIP_RINGS = 2
 DEFAULT_FLIP_ITERATIONS = 2
+#: Widening rounds (``flip_guard``'s ``widen``) of the learned per-region fields' guard: chosen
+#: on ict_stylized (jawLeft/Right and mouthLeft/Right kept 4-5 folds each after 8 halving
+#: rounds; 3-4 widening rounds cleared them), confirmed on makehuman_stylized, makehuman_stiff
+#: and the real pair (benchmarks/bench_families.py: flips no more than transfer's).
+DEFAULT_WIDEN_ROUNDS = 8
 #: Fractions of the full fallback tried in turn (the last, 1, always clears a triangle
 #: whose corners all get weight 1 unless the transfer flips it too).
 STEPS = (0.25, 0.5, 1.0)
+#: Finer fractions, for the guard of the learned per-region fields (``flip_guard``'s
+#: ``steps``): where the transfer is far from the artist, each coarse step gives up much of
+#: the style (ict_stylized mouthLeft, 0.49 mm from the artist's before the guard and 1.67 mm
+#: for its transfer: cleared at 0.62 mm with ``STEPS`` and widening, at 0.55 mm with these).
+FINE_STEPS = (0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 
 
 def change_gate(offsets: np.ndarray, transfer: np.ndarray, tau: float = DEFAULT_CHANGE_FLOOR):
@@ -88,7 +98,8 @@ def _vertex_adjacency(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
 
 
 def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray, transfer: np.ndarray,
-               rings: int = DEFAULT_FLIP_RINGS, iterations: int = DEFAULT_FLIP_ITERATIONS):
+               rings: int = DEFAULT_FLIP_RINGS, iterations: int = DEFAULT_FLIP_ITERATIONS, widen: int = 0,
+               steps=STEPS):
     """Blend shapes back toward the transfer where they flip triangles the transfer does not.
 
     Parameters
@@ -96,6 +107,13 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
     rest_points : (n, 3)
     triangles : (m, 3)
     offsets, transfer : (k, n, 3)
+    widen : int
+        Further rounds for the shapes that ``iterations`` rounds leave folded: round
+        i falls back over ``rings + i`` rings with a linear fade (``widened_spread``),
+        so a fold whose neighbours fold in turn as it is pulled back is cleared by a
+        wider, gentler blend instead of ring by ring (on ict_stylized jawLeft kept
+        5 folds after 8 halving rounds and was clear after 3 widening ones).
+    steps : increasing fractions of the fallback tried in turn, the last 1 (``STEPS``, ``FINE_STEPS``)
 
     Returns
     -------
@@ -131,7 +149,18 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
                 spread[grown & ~reached] = 0.5 ** ring
                 reached |= grown
             # The smallest step toward the transfer that clears the current triangles.
-            for step in STEPS:
+            for step in steps:
+                trial = np.maximum(weight, step * spread)
+                shape = offsets[e] + trial[:, None] * (transfer[e] - offsets[e])
+                now = flipped_triangles(rest_points, tri, shape) & ~base_flips[e]
+                if not np.any(now & bad):
+                    break
+            weight, bad = trial, now
+            if not bad.any():
+                break
+        for extra in range(widen if bad.any() else 0):
+            spread = widened_spread(adj, tri, bad, n, rings + extra + 1)
+            for step in steps:
                 trial = np.maximum(weight, step * spread)
                 shape = offsets[e] + trial[:, None] * (transfer[e] - offsets[e])
                 now = flipped_triangles(rest_points, tri, shape) & ~base_flips[e]
@@ -145,3 +174,17 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
             guarded[e] = shape
             after[e] = count
     return guarded, before, after
+
+
+def widened_spread(adjacency: sp.csr_matrix, triangles: np.ndarray, bad: np.ndarray, point_count: int,
+                   rings: int) -> np.ndarray:
+    """Per vertex ``(n,)``: 1 on the corners of the ``bad`` triangles, ``1 - r / (rings + 1)`` r rings
+    away, 0 beyond."""
+    reached = np.zeros(point_count, dtype=bool)
+    reached[triangles[bad].ravel()] = True
+    spread = reached.astype(np.float64)
+    for ring in range(1, rings + 1):
+        grown = (adjacency @ reached.astype(np.float64)) > 0
+        spread[grown & ~reached] = 1.0 - ring / (rings + 1.0)
+        reached |= grown
+    return spread

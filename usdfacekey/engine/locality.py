@@ -14,6 +14,11 @@ shape follows the source's own (small) motion carried there, which is exactly
 still source), so the written offsets are sparse and the same inputs drop the
 same points.
 
+Where the target's own training shapes keep a point still while their transfer
+moves it (``mobility``: the artist keeps the neck and scalp still while the
+source's shapes move them), every shape is pinned to 0 there as well: the
+source decides where a shape may move, the target's artist where it does not.
+
 Constants: ``SUPPORT_FRACTION`` is the method's ``STATIC_FRACTION`` (what the
 source keeps still, 2% of the shape's peak, also pins the translation).
 ``FALLOFF`` was chosen on the real pair (ict_source -> makehuman_head) and
@@ -30,6 +35,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .mesh import bounding_box_diagonal
+from .style import smooth_vertex_field
 
 #: A target point "moves" in a shape when the source motion carried to it exceeds
 #: this fraction of the shape's largest carried motion.
@@ -38,6 +44,18 @@ SUPPORT_FRACTION = 0.02
 FALLOFF = 0.05
 #: Points whose localized offset is below this fraction of the shape's peak offset are exactly 0.
 DROP_FRACTION = 1e-3
+#: ``mobility``: a point is still in the target's hands when every training shape of the
+#: artist moves it by at most this fraction of that shape's peak. Chosen on the real pair
+#: (ict_source -> makehuman_head: MakeHuman's artist keeps neck and scalp still where ICT's
+#: shapes move them; with 0.001 / 0.003 / 0.01 the plain transfer's rest-region error fell
+#: 0.094 -> 0.063 / 0.058 / 0.048 mm, its all-points RMS 0.837 -> 0.832 / 0.832 / 0.830 mm and
+#: its cosine rose 0.717 -> 0.720 / 0.720 / 0.721); confirmed on the three stylized families,
+#: whose artists move wherever the transfer does (benchmarks/bench_families.py). A softer
+#: rule (damping by the artist-to-transfer motion ratio) was rejected there: it also damped
+#: eyeball points the blinks do not move, and the eye-look shapes lost 0.08 of cosine.
+STILL_FRACTION = 0.01
+#: Rings of neighbour averaging of the mobility (no step at the border of a still part).
+MOBILITY_RINGS = 3
 
 
 def carried_offsets(source_offsets: np.ndarray, vertex_correspondence=None) -> np.ndarray:
@@ -78,6 +96,30 @@ def support_weights(points: np.ndarray, motion: np.ndarray, fraction: float = SU
         t = np.clip(1.0 - distance / radius, 0.0, 1.0)          # inf beyond the radius -> 0
         weights[e] = t * t * (3.0 - 2.0 * t)
     return weights
+
+
+def mobility(training_transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix,
+             still: float = STILL_FRACTION, moving: float = SUPPORT_FRACTION,
+             rings: int = MOBILITY_RINGS) -> np.ndarray:
+    """Per point, 0 where the target's training shapes say it stays still, else 1, ``(n,)``.
+
+    A point is pinned when the artist keeps it still in every training shape
+    (``artist`` ``(K, n, 3)``: at most ``still`` of each shape's peak) while their
+    plain transfer (``training_transfer`` ``(K, n, 3)``) moves it in at least one
+    (more than ``moving`` of that shape's peak): the evidence says the target does
+    not move there, whatever the source does. Averaged over ``rings`` rings.
+    Scale-free (fractions of each shape's own peak).
+    """
+    transfer = np.linalg.norm(np.asarray(training_transfer, dtype=np.float64), axis=-1)    # (K, n)
+    target = np.linalg.norm(np.asarray(artist, dtype=np.float64), axis=-1)
+    if not transfer.size:
+        return np.ones(transfer.shape[1:])
+    moved = np.any(transfer > moving * transfer.max(axis=1, keepdims=True), axis=0) & (transfer.max() > 0)
+    quiet = np.all(target <= still * target.max(axis=1, keepdims=True), axis=0)
+    free = (~(moved & quiet)).astype(np.float64)
+    if not np.all(free):
+        free = smooth_vertex_field(free, laplacian, rings)
+    return np.clip(free, 0.0, 1.0)
 
 
 def localize(offsets: np.ndarray, weights: np.ndarray, carried: np.ndarray | None = None,

@@ -22,8 +22,8 @@ from .confidence import predicted_ratio, regional_shares
 from .flips import folded_triangles
 from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
-from .guards import DEFAULT_FLIP_ITERATIONS, change_gate, flip_guard
-from .locality import carried_offsets, localize, support_weights
+from .guards import DEFAULT_FLIP_ITERATIONS, DEFAULT_WIDEN_ROUNDS, FINE_STEPS, STEPS, change_gate, flip_guard
+from .locality import carried_offsets, localize, mobility, support_weights
 from .mappings import PolarMappings, mappings_from_components
 from .mesh import degenerate_triangles
 from .options import MethodOptions
@@ -349,8 +349,10 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                                       problem.source_offsets, correspondence, vertex_correspondence,
                                       repair_flips=options.repair_flips,
                                       counted=[name not in training_offsets for name in problem.names])
-    transfer = _localized(problem, transfer, options)
+    free = _mobility(problem, transfer[problem.training_index], options)
+    transfer = _localized(problem, transfer, options, free=free)
     fitted = fit_method(problem, transfer, solver, weights, options)
+    fitted.free = free
     return apply_method(fitted, problem, transfer, guards, contacts)
 
 
@@ -369,7 +371,8 @@ class FittedMethod:
     transfer ``(K, n_t, 3)``; ``style`` the learned style (or None);
     ``mappings`` the polar mappings, inverse rest frames and soft memberships
     (or None for the transfer / styled methods); ``shrinkage`` the blend's
-    per-vertex shrinkage ``(n_t,)`` and its global value (or None).
+    per-vertex shrinkage ``(n_t,)`` and its global value (or None); ``free`` the
+    locality's mobility ``(n_t,)`` learned from the training shapes (or None).
     """
 
     options: MethodOptions
@@ -380,6 +383,7 @@ class FittedMethod:
     style: FittedStyle | None = None
     mappings: FittedMappings | None = None
     shrinkage: tuple | None = None
+    free: np.ndarray | None = None
 
 
 def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, weights="auto",
@@ -421,8 +425,11 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                                             problem.source_offsets[index], correspondence, vertex_correspondence,
                                             repair_flips=options.repair_flips,
                                             counted=np.zeros(len(index), dtype=bool))
-    transfer = _localized(problem, transfer, options)
-    return fit_method(problem, transfer, solver, weights, options)
+    free = _mobility(problem, transfer, options)
+    transfer = _localized(problem, transfer, options, free=free)
+    fitted = fit_method(problem, transfer, solver, weights, options)
+    fitted.free = free
+    return fitted
 
 
 def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_points, source_triangles,
@@ -448,7 +455,7 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
         transfer[todo], guards = plain_transfer(fitted.solver, problem.source_points, problem.source_triangles,
                                                 problem.source_offsets[todo], correspondence,
                                                 vertex_correspondence, repair_flips=fitted.options.repair_flips)
-        transfer[todo] = _localized(problem, transfer[todo], fitted.options, todo)
+        transfer[todo] = _localized(problem, transfer[todo], fitted.options, todo, fitted.free)
     else:
         guards = {"degenerate_source_triangles": int(degenerate_triangles(problem.source_points,
                                                                           problem.source_triangles).sum()),
@@ -487,12 +494,15 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
     apply_guards(result, problem, options)
     apply_contacts(result, problem, options, contacts)
     if options.localize and len(problem.todo):   # issue 15: the generated shapes stay local
-        result.offsets[problem.todo] = _localized(problem, result.offsets[problem.todo], options, problem.todo)
+        result.offsets[problem.todo] = _localized(problem, result.offsets[problem.todo], options, problem.todo,
+                                                  fitted.free)
     return result
 
 
-def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, rows=None) -> np.ndarray:
-    """``offsets`` (of the expressions ``rows``, default all) made local (``locality.py``; issue 15)."""
+def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, rows=None,
+               free: np.ndarray | None = None) -> np.ndarray:
+    """``offsets`` (of the expressions ``rows``, default all) made local (``locality.py``),
+    damped by ``free`` (n_t,) where the training shapes keep the target still (``_mobility``)."""
     if not options.localize:
         return offsets
     rows = np.arange(len(problem.names)) if rows is None else np.asarray(rows)
@@ -500,7 +510,18 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
         return offsets
     carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
     support = support_weights(problem.target_points, np.linalg.norm(carried, axis=-1))
+    if free is not None:
+        offsets, carried = offsets * free[:, None], carried * free[:, None]
     return localize(offsets, support, carried)
+
+
+def _mobility(problem: Problem, training_transfer: np.ndarray, options: MethodOptions) -> np.ndarray | None:
+    """``locality.mobility`` of the training shapes' plain transfer ``(K, n_t, 3)`` (None: no damping)."""
+    if not options.localize or not problem.training_names:
+        return None
+    free = mobility(training_transfer, problem.artist,
+                    vertex_laplacian(problem.target_triangles, len(problem.target_points)))
+    return None if np.all(free >= 1.0) else free
 
 # --- fit once, apply per batch (end: issue 13) -------------------------------------------------
 
@@ -766,10 +787,13 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions)
     if options.guard_flips:
         # The learned per-region fields (style="auto") fold lip margins the gain did not:
         # they get the guard's full rounds on the same topology too.
-        rounds = ACROSS_TOPOLOGY_FLIP_ITERATIONS if problem.across_topologies or options.style == "auto" \
-            else DEFAULT_FLIP_ITERATIONS
+        # Finer steps, so that less style is given up, and what those rounds leave folded
+        # gets wider, gentler fallbacks (``widen``).
+        full = problem.across_topologies or options.style == "auto"
+        rounds = ACROSS_TOPOLOGY_FLIP_ITERATIONS if full else DEFAULT_FLIP_ITERATIONS
         offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
-                                            iterations=rounds)
+                                            iterations=rounds, widen=DEFAULT_WIDEN_ROUNDS if full else 0,
+                                            steps=FINE_STEPS if full else STEPS)
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
