@@ -13,17 +13,26 @@ region does not decide it; ``1 - x_r`` is what the samples do not explain,
 predicted level)
 
 with ``share_r(E)`` E's share of its transferred motion in region r (where its
-error can be) and ``w_rj(E)`` how much E resembles training sample j there
-(the method's automatic region weights, which sum to the fraction of E the
-samples explain there; scaled to sum 1 where they exceed it). An expression
-like no training shape is predicted level with transfer. ``predicted_ratio`` estimates the shape's RMS error against
-plain transfer's: below ``BETTER_RATIO`` the shape is "better than transfer",
-above 1 it is "worse" and falls back to plain transfer (``fallback``),
-otherwise "level".
+error can be) and ``w_rj(E)`` how much E resembles training sample j there:
+the method's automatic region weights, scaled to sum to ``x_r``, the fraction
+of E's motion there that they explain (the R^2 of their fit,
+``weights.explained_fraction``; without it the weights' own sum, capped at 1).
+An expression like no training shape is predicted level with transfer.
+``predicted_ratio`` estimates the shape's RMS error against plain transfer's:
+above 1 it is "worse" and falls back to plain transfer (``fallback``); below
+``BETTER_RATIO`` AND with most of its motion explained by the training shapes
+(``coverage``, ``sum_r share_r x_r >= COVERED``) it is "better than transfer";
+otherwise "level". The style acts on the unexplained part too, where no
+training shape has checked it: there it can help or harm (ict_stylized
+``jawForward``, 33% explained, predicted 0.88x, came out 1.71x), so "better"
+is only said where the cross-validation vouches for most of the shape.
 
 Constants chosen on makehuman_stylized and ict_stylized, confirmed on
 makehuman_stiff and the real pair (benchmarks/bench_families.py prints how
-many "better" shapes are in fact more than 10% worse than transfer).
+many "better" shapes are in fact more than 10% worse than transfer): with the
+weights' sum as ``x_r`` and no coverage rule, 1 and 2 such shapes on the
+tuning pairs; with R^2, 0 and 1; with the coverage rule too, 0 on all four
+(5, 7, 5 and 0 shapes labelled "better", in fact 0.37x, 0.52x, 0.37x of transfer).
 """
 
 from __future__ import annotations
@@ -36,6 +45,9 @@ BETTER_RATIO = 0.95
 WORSE_RATIO = 1.0
 #: Per-sample regional gains are clipped to [-GAIN_FLOOR, 1].
 GAIN_FLOOR = 1.0
+#: "better" needs at least this share of the shape's motion explained by the training shapes
+#: (the majority: the cross-validation vouches for most of it).
+COVERED = 0.5
 
 LABELS = ("better", "level", "worse")
 
@@ -48,13 +60,32 @@ def regional_shares(offsets: np.ndarray, vertex_groups: np.ndarray, count: int) 
     return np.where(total > 0, per / np.where(total > 0, total, 1.0), 0.0)
 
 
-def predicted_ratio(shares: np.ndarray, similarity: np.ndarray, stages) -> np.ndarray:
+def explained_weights(similarity: np.ndarray, explained: np.ndarray | None = None) -> np.ndarray:
+    """Region weights ``(k, G, K)`` scaled to sum to the explained fraction ``(k, G)`` (None: capped at 1)."""
+    similarity = np.clip(np.asarray(similarity, dtype=np.float64), 0.0, None)
+    total = similarity.sum(axis=-1, keepdims=True)
+    if explained is None:
+        return np.where(total > 1.0, similarity / np.where(total > 1.0, total, 1.0), similarity)
+    share = np.where(total > 0, similarity / np.where(total > 0, total, 1.0), 0.0)
+    return share * np.clip(np.asarray(explained, dtype=np.float64), 0.0, 1.0)[..., None]
+
+
+def coverage(shares: np.ndarray, similarity: np.ndarray, explained: np.ndarray | None = None) -> np.ndarray:
+    """``(k,)``: the share of each shape's motion the training shapes explain, ``sum_r share_r x_r``."""
+    return np.sum(np.asarray(shares) * explained_weights(similarity, explained).sum(axis=-1), axis=1)
+
+
+def predicted_ratio(shares: np.ndarray, similarity: np.ndarray, stages,
+                    explained: np.ndarray | None = None) -> np.ndarray:
     """Predicted RMS ratio against plain transfer per shape, ``(k,)``.
 
     Parameters
     ----------
     shares : (k, G) from ``regional_shares``
     similarity : (k, G, K) non-negative region weights over the K training samples
+    explained : (k, G), optional
+        The fraction of each shape's motion per region the weights explain (R^2);
+        the weights are scaled to sum to it (default: their sum, capped at 1).
     stages : list of ``(gain, residual)`` per stage (style, blend), each ``(K, G)``:
         per sample and region the fraction of the residual removed, and the
         sample's residual there (any common scale per sample); None entries are skipped.
@@ -62,12 +93,10 @@ def predicted_ratio(shares: np.ndarray, similarity: np.ndarray, stages) -> np.nd
         residual, so a sample that barely moves a region (a tiny residual, an
         unstable ratio) does not decide it.
     """
-    similarity = np.clip(np.asarray(similarity, dtype=np.float64), 0.0, None)
-    k_train = similarity.shape[-1]
-    if k_train == 0:
+    similarity = np.asarray(similarity, dtype=np.float64)
+    if similarity.shape[-1] == 0:
         return np.ones(len(shares))
-    total = similarity.sum(axis=-1, keepdims=True)
-    weights = np.where(total > 1.0, similarity / np.where(total > 1.0, total, 1.0), similarity)   # (k, G, K)
+    weights = explained_weights(similarity, explained)                                 # (k, G, K)
     explained = weights.sum(axis=-1)                                                   # (k, G)
     remaining = np.ones(weights.shape[:2])
     for stage in stages:
@@ -84,6 +113,9 @@ def predicted_ratio(shares: np.ndarray, similarity: np.ndarray, stages) -> np.nd
     return np.sqrt(np.maximum(np.sum(shares * per_region, axis=1), 0.0))
 
 
-def labels(ratios: np.ndarray) -> list:
-    """"better", "level" or "worse" per predicted ratio."""
-    return ["better" if r < BETTER_RATIO else "worse" if r > WORSE_RATIO else "level" for r in ratios]
+def labels(ratios: np.ndarray, covered: np.ndarray | None = None) -> list:
+    """"better", "level" or "worse" per predicted ratio; "better" also needs ``covered >= COVERED``
+    (``coverage``; None: not checked)."""
+    covered = np.ones(len(ratios)) if covered is None else np.asarray(covered, dtype=np.float64)
+    return ["worse" if r > WORSE_RATIO else "better" if r < BETTER_RATIO and c >= COVERED else "level"
+            for r, c in zip(ratios, covered)]

@@ -17,8 +17,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import contacts as contact_module
+from .confidence import coverage, predicted_ratio, regional_shares
 from .confidence import labels as confidence_labels
-from .confidence import predicted_ratio, regional_shares
 from .flips import folded_triangles
 from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
@@ -42,6 +42,7 @@ from .symmetry import find_symmetry, no_symmetry
 from .transfer import TransferSolver, components_on_target
 from .weights import (
     authored_region_weights,
+    explained_fraction,
     log_region_weights,
     offset_region_weights,
     per_triangle,
@@ -753,8 +754,14 @@ def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle,
     k_train = len(problem.training_index)
     similarity = model.region_weights[todo][:, :count] if model is not None else np.zeros((len(todo), count, k_train))
     blend_gain = style.blend_gain
-    ratios = predicted_ratio(shares, similarity, [(learned.fold_gain, learned.fold_residual), blend_gain])
-    tags = confidence_labels(ratios)
+    explained = None
+    if model is not None:   # how much of each shape's transferred motion the region weights' fit explains
+        membership = region_vertex_membership(problem.target_triangles, problem.triangle_regions,
+                                              len(problem.region_names), n)
+        explained = explained_fraction(result.transfer[todo], result.transfer[problem.training_index], membership,
+                                       model.region_weights[todo])[:, :count]
+    ratios = predicted_ratio(shares, similarity, [(learned.fold_gain, learned.fold_residual), blend_gain], explained)
+    tags = confidence_labels(ratios, coverage(shares, similarity, explained))
     fallback = 0
     for i, e in enumerate(todo):
         back = options.confidence_fallback and tags[i] == "worse"
