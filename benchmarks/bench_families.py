@@ -48,7 +48,7 @@ PAIRS = {
     "makehuman_stiff": ("makehuman_head.usdc", "makehuman_stiff.usdc", None, "confirmation"),
     "real": ("ict_source.usdc", "makehuman_head.usdc", "markers_ict_makehuman.json", "confirmation"),
 }
-METHODS = ("transfer", "published", "mapped")
+METHODS = ("transfer", "published", "published-local", "mapped")
 
 
 def rest_rms(block, held):

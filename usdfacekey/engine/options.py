@@ -148,6 +148,9 @@ GENERATE_PRESETS = {"mapped": MethodOptions.default(), "transfer": MethodOptions
 
 #: ``evaluate --variants NAME`` -> options. ``mapped`` is what ``generate``
 #: writes; ``transfer`` the baseline; ``published`` the paper's blend alone;
+#: ``published-local`` the same with the locality rule every other method has
+#: (``locality.py``: a shape moves where its source moves and where the target's
+#: training shapes do not keep it still);
 #: ``mapped-nocontacts`` / ``transfer-contacts`` switch the contacts off / on.
 VARIANTS = {
     "transfer": MethodOptions.transfer(),
@@ -155,6 +158,7 @@ VARIANTS = {
     "mapped-nocontacts": MethodOptions(contacts=False),
     "transfer-contacts": MethodOptions(method="transfer"),
     "published": MethodOptions.published(),
+    "published-local": MethodOptions.published().with_(localize=True),
     "published-log-soft2": MethodOptions(style="none", weight_model="auto", blend_shrink=False,
                                          soft_rings=2, rotation_blend="log"),
     "mapped-logw": MethodOptions(weight_model="log"),
