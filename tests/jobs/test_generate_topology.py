@@ -222,10 +222,10 @@ def test_refined_target_matches_the_original_target(pair, method):
         # weights are learned per triangle / per region vertex; a non-planar quad's two
         # triangles are not its four children's eight): measured median 4%, worst 21%
         # (cheekSquintLeft), the same with the engine's own translation and no fade.
-        # With style="auto" the per-region model choice and the confidence fallback are
-        # discrete decisions of the cross-validation that can differ between the two
-        # meshes for a shape or two: measured worst 40% (mouthPucker), median 2.3%.
-        assert np.median(list(errors.values())) < 0.06 and max(errors.values()) < 0.45, worst
+        # With style="auto": measured median 4.1%, worst 14% (mouthFunnel); the confidence
+        # fallback is continuous in the predicted ratio (when it was a switch, mouthPucker,
+        # predicted level within rounding, fell back on one mesh only: 40%).
+        assert np.median(list(errors.values())) < 0.06 and max(errors.values()) < 0.3, worst
 
 
 def test_markers_in_usd_are_picked_up(pair, tmp_path):

@@ -19,7 +19,8 @@ of E's motion there that they explain (the R^2 of their fit,
 ``weights.explained_fraction``; without it the weights' own sum, capped at 1).
 An expression like no training shape is predicted level with transfer.
 ``predicted_ratio`` estimates the shape's RMS error against plain transfer's:
-above 1 it is "worse" and falls back to plain transfer (``fallback``); below
+above 1 it is "worse" and falls back toward plain transfer (``fallback``,
+completely from 1.05: ``kept_fraction``); below
 ``BETTER_RATIO`` AND with most of its motion explained by the training shapes
 (``coverage``, ``sum_r share_r x_r >= COVERED``) it is "better than transfer";
 otherwise "level". The style acts on the unexplained part too, where no
@@ -41,8 +42,12 @@ import numpy as np
 
 #: Predicted RMS ratio below which a shape is labelled "better than transfer".
 BETTER_RATIO = 0.95
-#: Predicted ratio above which a shape is plain transfer instead.
+#: Predicted ratio above which a shape falls back toward plain transfer (``kept_fraction``).
 WORSE_RATIO = 1.0
+#: The fallback is complete this far above ``WORSE_RATIO`` and linear in between (the
+#: width of the "level" band below it): a shape predicted level (1 +- rounding) no longer
+#: jumps to its transfer on one mesh and not on its subdivided copy.
+FALLBACK_RAMP = WORSE_RATIO - BETTER_RATIO
 #: Per-sample regional gains are clipped to [-GAIN_FLOOR, 1].
 GAIN_FLOOR = 1.0
 #: "better" needs at least this share of the shape's motion explained by the training shapes
@@ -111,6 +116,13 @@ def predicted_ratio(shares: np.ndarray, similarity: np.ndarray, stages,
     # is predicted level with transfer: no sample vouches for it.
     per_region = explained * remaining + (1.0 - explained)
     return np.sqrt(np.maximum(np.sum(shares * per_region, axis=1), 0.0))
+
+
+def kept_fraction(ratios: np.ndarray) -> np.ndarray:
+    """``(k,)`` how much of each shape's change over plain transfer is kept: 1 up to ``WORSE_RATIO``,
+    0 from ``WORSE_RATIO + FALLBACK_RAMP``, linear in between."""
+    ratios = np.asarray(ratios, dtype=np.float64)
+    return np.clip((WORSE_RATIO + FALLBACK_RAMP - ratios) / FALLBACK_RAMP, 0.0, 1.0)
 
 
 def labels(ratios: np.ndarray, covered: np.ndarray | None = None) -> list:

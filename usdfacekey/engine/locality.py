@@ -35,7 +35,6 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .mesh import bounding_box_diagonal
-from .style import smooth_vertex_field
 
 #: A target point "moves" in a shape when the source motion carried to it exceeds
 #: this fraction of the shape's largest carried motion.
@@ -54,8 +53,6 @@ DROP_FRACTION = 1e-3
 #: rule (damping by the artist-to-transfer motion ratio) was rejected there: it also damped
 #: eyeball points the blinks do not move, and the eye-look shapes lost 0.08 of cosine.
 STILL_FRACTION = 0.01
-#: Rings of neighbour averaging of the mobility (no step at the border of a still part).
-MOBILITY_RINGS = 3
 
 
 def carried_offsets(source_offsets: np.ndarray, vertex_correspondence=None) -> np.ndarray:
@@ -98,28 +95,46 @@ def support_weights(points: np.ndarray, motion: np.ndarray, fraction: float = SU
     return weights
 
 
-def mobility(training_transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix,
+def mobility(points: np.ndarray, training_motion: np.ndarray, artist: np.ndarray,
              still: float = STILL_FRACTION, moving: float = SUPPORT_FRACTION,
-             rings: int = MOBILITY_RINGS) -> np.ndarray:
-    """Per point, 0 where the target's training shapes say it stays still, else 1, ``(n,)``.
+             falloff: float = FALLOFF) -> np.ndarray:
+    """Per point, how free the target's training shapes leave it to move, ``(n,)`` in [0, 1].
 
     A point is pinned when the artist keeps it still in every training shape
     (``artist`` ``(K, n, 3)``: at most ``still`` of each shape's peak) while their
-    plain transfer (``training_transfer`` ``(K, n, 3)``) moves it in at least one
-    (more than ``moving`` of that shape's peak): the evidence says the target does
-    not move there, whatever the source does. Averaged over ``rings`` rings.
-    Scale-free (fractions of each shape's own peak).
+    source shapes move it in at least one (``training_motion`` ``(K, n, 3)``, the
+    source's offsets carried to the target, ``carried_offsets``: more than ``moving``
+    of that shape's peak, the support's own test; the transfer's own motion would
+    depend on the mesh and the correspondence): the evidence
+    says the target does not move there, whatever the source does. The pinned
+    indicator is averaged over a ball of ``falloff`` of the bounding-box diagonal
+    (``ball_average``: a tent kernel in Euclidean distance, the same on any mesh
+    resolution), so the pin fades in and out with no step. Scale-free (fractions of
+    each shape's own peak).
     """
-    transfer = np.linalg.norm(np.asarray(training_transfer, dtype=np.float64), axis=-1)    # (K, n)
+    motion = np.linalg.norm(np.asarray(training_motion, dtype=np.float64), axis=-1)      # (K, n)
     target = np.linalg.norm(np.asarray(artist, dtype=np.float64), axis=-1)
-    if not transfer.size:
-        return np.ones(transfer.shape[1:])
-    moved = np.any(transfer > moving * transfer.max(axis=1, keepdims=True), axis=0) & (transfer.max() > 0)
+    if not motion.size or motion.max() <= 0:
+        return np.ones(motion.shape[1:])
+    moved = np.any(motion > moving * motion.max(axis=1, keepdims=True), axis=0)
     quiet = np.all(target <= still * target.max(axis=1, keepdims=True), axis=0)
-    free = (~(moved & quiet)).astype(np.float64)
-    if not np.all(free):
-        free = smooth_vertex_field(free, laplacian, rings)
-    return np.clip(free, 0.0, 1.0)
+    pinned = moved & quiet
+    if not pinned.any():
+        return np.ones(pinned.shape)
+    return np.clip(1.0 - ball_average(pinned.astype(np.float64), points, falloff * bounding_box_diagonal(points)),
+                   0.0, 1.0)
+
+
+def ball_average(values: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+    """``values`` (n,) averaged over each point's ball of ``radius``, weights ``1 - d / radius``, ``(n,)``."""
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    if radius <= 0 or n == 0:
+        return np.asarray(values, dtype=np.float64)
+    tree = cKDTree(points)
+    near = tree.sparse_distance_matrix(tree, radius, output_type="coo_matrix")
+    weights = sp.csr_matrix((1.0 - near.data / radius, (near.row, near.col)), shape=(n, n)) + sp.identity(n)
+    return (weights @ np.asarray(values, dtype=np.float64)) / np.asarray(weights.sum(axis=1)).ravel()
 
 
 def localize(offsets: np.ndarray, weights: np.ndarray, carried: np.ndarray | None = None,

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import contacts as contact_module
-from .confidence import coverage, predicted_ratio, regional_shares
+from .confidence import coverage, kept_fraction, predicted_ratio, regional_shares
 from .confidence import labels as confidence_labels
 from .flips import folded_triangles
 from .flips import repair_flips as repair_flips_of
@@ -350,7 +350,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                                       problem.source_offsets, correspondence, vertex_correspondence,
                                       repair_flips=options.repair_flips,
                                       counted=[name not in training_offsets for name in problem.names])
-    free = _mobility(problem, transfer[problem.training_index], options)
+    free = _mobility(problem, options)
     transfer = _localized(problem, transfer, options, free=free)
     fitted = fit_method(problem, transfer, solver, weights, options)
     fitted.free = free
@@ -426,7 +426,7 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                                             problem.source_offsets[index], correspondence, vertex_correspondence,
                                             repair_flips=options.repair_flips,
                                             counted=np.zeros(len(index), dtype=bool))
-    free = _mobility(problem, transfer, options)
+    free = _mobility(problem, options)
     transfer = _localized(problem, transfer, options, free=free)
     fitted = fit_method(problem, transfer, solver, weights, options)
     fitted.free = free
@@ -516,12 +516,13 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     return localize(offsets, support, carried)
 
 
-def _mobility(problem: Problem, training_transfer: np.ndarray, options: MethodOptions) -> np.ndarray | None:
-    """``locality.mobility`` of the training shapes' plain transfer ``(K, n_t, 3)`` (None: no damping)."""
+def _mobility(problem: Problem, options: MethodOptions) -> np.ndarray | None:
+    """``locality.mobility`` from the training shapes: their source's motion carried to the
+    target and the artist's (None: nothing pinned)."""
     if not options.localize or not problem.training_names:
         return None
-    free = mobility(training_transfer, problem.artist,
-                    vertex_laplacian(problem.target_triangles, len(problem.target_points)))
+    carried = carried_offsets(problem.source_offsets[problem.training_index], problem.vertex_correspondence)
+    free = mobility(problem.target_points, carried, problem.artist)
     return None if np.all(free >= 1.0) else free
 
 # --- fit once, apply per batch (end: issue 13) -------------------------------------------------
@@ -762,14 +763,15 @@ def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle,
                                        model.region_weights[todo])[:, :count]
     ratios = predicted_ratio(shares, similarity, [(learned.fold_gain, learned.fold_residual), blend_gain], explained)
     tags = confidence_labels(ratios, coverage(shares, similarity, explained))
+    kept = kept_fraction(ratios) if options.confidence_fallback else np.ones(len(todo))
     fallback = 0
     for i, e in enumerate(todo):
-        back = options.confidence_fallback and tags[i] == "worse"
+        back = bool(kept[i] < 1.0)
         if back:
-            result.offsets[e] = result.transfer[e]
+            result.offsets[e] = result.transfer[e] + kept[i] * (result.offsets[e] - result.transfer[e])
             fallback += 1
         result.confidence[problem.names[e]] = {"predicted_ratio": float(ratios[i]), "label": tags[i],
-                                               "fallback": bool(back)}
+                                               "fallback": back, "kept": float(kept[i])}
     result.guards["confidence_fallbacks"] = fallback
 # --- end of confidence
 
