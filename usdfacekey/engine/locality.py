@@ -30,6 +30,8 @@ and the RMS over all points changes by less than 1%.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
@@ -95,34 +97,58 @@ def support_weights(points: np.ndarray, motion: np.ndarray, fraction: float = SU
     return weights
 
 
+@dataclass
+class Mobility:
+    """Where the target's training shapes keep it still (``mobility``).
+
+    Attributes
+    ----------
+    pin : (n,) in [0, 1], 1 where the evidence says the target stays still
+    reach : (n,) the largest source motion carried to each point by a training shape
+    """
+
+    pin: np.ndarray
+    reach: np.ndarray
+
+    def weights(self, motion: np.ndarray) -> np.ndarray:
+        """``(k, n)`` factors for shapes whose carried source motion is ``motion`` (k, n).
+
+        ``1 - pin * min(1, reach / motion)``: the evidence covers a shape only as far
+        as its source moves a point like the training shapes' sources did; a blink
+        that moves lids no training shape moved is not held by them.
+        """
+        motion = np.asarray(motion, dtype=np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cover = np.where(motion > self.reach, self.reach / np.where(motion > 0, motion, 1.0), 1.0)
+        return 1.0 - self.pin[None] * cover
+
+
 def mobility(points: np.ndarray, training_motion: np.ndarray, artist: np.ndarray,
              still: float = STILL_FRACTION, moving: float = SUPPORT_FRACTION,
-             falloff: float = FALLOFF) -> np.ndarray:
-    """Per point, how free the target's training shapes leave it to move, ``(n,)`` in [0, 1].
+             falloff: float = FALLOFF) -> Mobility | None:
+    """Where the target's training shapes say it stays still, whatever the source does (None: nowhere).
 
     A point is pinned when the artist keeps it still in every training shape
     (``artist`` ``(K, n, 3)``: at most ``still`` of each shape's peak) while their
     source shapes move it in at least one (``training_motion`` ``(K, n, 3)``, the
     source's offsets carried to the target, ``carried_offsets``: more than ``moving``
     of that shape's peak, the support's own test; the transfer's own motion would
-    depend on the mesh and the correspondence): the evidence
-    says the target does not move there, whatever the source does. The pinned
-    indicator is averaged over a ball of ``falloff`` of the bounding-box diagonal
-    (``ball_average``: a tent kernel in Euclidean distance, the same on any mesh
-    resolution), so the pin fades in and out with no step. Scale-free (fractions of
-    each shape's own peak).
+    depend on the mesh and the correspondence). The pinned indicator is averaged
+    over a ball of ``falloff`` of the bounding-box diagonal (``ball_average``: a
+    tent kernel in Euclidean distance, the same on any mesh resolution), so the pin
+    fades in and out with no step. Scale-free (fractions of each shape's own peak).
     """
     motion = np.linalg.norm(np.asarray(training_motion, dtype=np.float64), axis=-1)      # (K, n)
     target = np.linalg.norm(np.asarray(artist, dtype=np.float64), axis=-1)
     if not motion.size or motion.max() <= 0:
-        return np.ones(motion.shape[1:])
+        return None
     moved = np.any(motion > moving * motion.max(axis=1, keepdims=True), axis=0)
     quiet = np.all(target <= still * target.max(axis=1, keepdims=True), axis=0)
     pinned = moved & quiet
     if not pinned.any():
-        return np.ones(pinned.shape)
-    return np.clip(1.0 - ball_average(pinned.astype(np.float64), points, falloff * bounding_box_diagonal(points)),
-                   0.0, 1.0)
+        return None
+    pin = np.clip(ball_average(pinned.astype(np.float64), points, falloff * bounding_box_diagonal(points)), 0.0, 1.0)
+    return Mobility(pin, motion.max(axis=0))
 
 
 def ball_average(values: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:

@@ -373,7 +373,7 @@ class FittedMethod:
     ``mappings`` the polar mappings, inverse rest frames and soft memberships
     (or None for the transfer / styled methods); ``shrinkage`` the blend's
     per-vertex shrinkage ``(n_t,)`` and its global value (or None); ``free`` the
-    locality's mobility ``(n_t,)`` learned from the training shapes (or None).
+    locality's ``Mobility`` learned from the training shapes (or None).
     """
 
     options: MethodOptions
@@ -384,7 +384,7 @@ class FittedMethod:
     style: FittedStyle | None = None
     mappings: FittedMappings | None = None
     shrinkage: tuple | None = None
-    free: np.ndarray | None = None
+    free: object = None
 
 
 def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, weights="auto",
@@ -501,29 +501,30 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
 
 
 def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, rows=None,
-               free: np.ndarray | None = None) -> np.ndarray:
+               free=None) -> np.ndarray:
     """``offsets`` (of the expressions ``rows``, default all) made local (``locality.py``),
-    damped by ``free`` (n_t,) where the training shapes keep the target still (``_mobility``)."""
+    pinned where the training shapes keep the target still (``free``: ``_mobility``'s)."""
     if not options.localize:
         return offsets
     rows = np.arange(len(problem.names)) if rows is None else np.asarray(rows)
     if not len(rows):
         return offsets
     carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
-    support = support_weights(problem.target_points, np.linalg.norm(carried, axis=-1))
+    motion = np.linalg.norm(carried, axis=-1)
+    support = support_weights(problem.target_points, motion)
     if free is not None:
-        offsets, carried = offsets * free[:, None], carried * free[:, None]
+        factor = free.weights(motion)[..., None]
+        offsets, carried = offsets * factor, carried * factor
     return localize(offsets, support, carried)
 
 
-def _mobility(problem: Problem, options: MethodOptions) -> np.ndarray | None:
+def _mobility(problem: Problem, options: MethodOptions):
     """``locality.mobility`` from the training shapes: their source's motion carried to the
     target and the artist's (None: nothing pinned)."""
     if not options.localize or not problem.training_names:
         return None
     carried = carried_offsets(problem.source_offsets[problem.training_index], problem.vertex_correspondence)
-    free = mobility(problem.target_points, carried, problem.artist)
-    return None if np.all(free >= 1.0) else free
+    return mobility(problem.target_points, carried, problem.artist)
 
 # --- fit once, apply per batch (end: issue 13) -------------------------------------------------
 
