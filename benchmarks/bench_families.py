@@ -1,23 +1,40 @@
 """Every shared style family and the real pair, one table: is the default honest across characters?
 
     python benchmarks/bench_families.py [--pairs makehuman_stylized,ict_stylized,makehuman_stiff,real]
+                                        [--methods transfer,published,published-local,mapped]
                                         [--no-curve] [--json OUT.json]
+
+(``transfer`` and ``mapped``, the default, are always run: the ratios are against transfer.)
 
 Runs from any folder (``../shared/data`` relative to the repository). Training
 shapes: browInnerUp, eyeBlinkLeft, eyeBlinkRight, jawOpen, mouthFunnel,
 mouthPucker, mouthSmileLeft, mouthSmileRight; the other shapes are held out.
 
-Pairs, and which were used to choose the method's constants (issue 15):
+Pairs (the ``role`` column says which pairs the first constants of the
+learned style were chosen on, ``tuning``, and which only confirmed them):
 
 - ``makehuman_stylized`` (tuning): makehuman_head -> makehuman_stylized ("smiley");
 - ``ict_stylized`` (tuning): ict_source -> ict_stylized ("wide");
 - ``makehuman_stiff`` (confirmation): makehuman_head -> makehuman_stiff ("stiff", crooked mouth);
 - ``real`` (confirmation): ict_source -> makehuman_head through markers_ict_makehuman.json.
 
-Per pair and method (transfer, published, default): RMS over all points (mm,
-mean over held-out shapes), ratio to plain transfer, cosine, peak ratio,
-shapes more than 10% worse than transfer, excess flips, rest-region RMS (and
-the zero shape's), the default's CPU seconds; for the default also the
+Later mechanisms were chosen on other pairs and confirmed on the rest (each
+constant's docstring says which): the flip guard's finer steps and widening
+rounds (``engine/guards.py``) on ict_stylized, confirmed on the other three;
+the locality pin (``locality.mobility``) on the real pair, confirmed on the
+three stylized pairs; the confidence's R^2 and coverage rule
+(``engine/confidence.py``) on makehuman_stylized and ict_stylized, confirmed
+on makehuman_stiff and the real pair.
+
+Methods: ``transfer`` (plain deformation transfer with the locality rule),
+``published`` (the paper's method exactly), ``published-local`` (the same with
+the locality rule every other method has) and ``default`` (what ``generate``
+writes).
+
+Per pair and method: RMS over all points (mm, mean over held-out shapes),
+ratio to plain transfer, cosine, peak ratio, shapes more than 10% worse than
+transfer, excess flips, rest-region RMS (and the zero shape's), the method's
+wall seconds (and the pair's evaluation CPU seconds); for the default also the
 confidence labels and how many shapes labelled "better" are in fact more than
 10% worse than transfer; then the learning curve K = 2, 4, 8, 16 (mean RMS on
 the shapes outside the first 16 of the fixed order, ``jobs.evaluate.learning_curve``).
@@ -61,8 +78,13 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pairs", default=",".join(PAIRS))
     p.add_argument("--no-curve", action="store_true", help="skip the learning curve")
+    p.add_argument("--methods", default=",".join(METHODS), help="subset of " + ",".join(METHODS))
     p.add_argument("--json", dest="json_out")
     args = p.parse_args(argv)
+    methods = list(dict.fromkeys(["transfer"] + [m for m in args.methods.split(",") if m] + ["mapped"]))
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        p.error(f"unknown method(s) {', '.join(unknown)} (choose from {', '.join(METHODS)})")
     cache = tempfile.mkdtemp(prefix="bench_families_")
     rows, out = [], {}
     for name in [s for s in args.pairs.split(",") if s]:
@@ -74,12 +96,12 @@ def main(argv=None):
         pair = load_pair(str(DATA / source), str(DATA / truth), str(DATA / markers) if markers else None,
                          cache_path=str(Path(cache) / f"{name}.npz"))
         t0 = time.process_time()
-        report, _ = evaluate_pair(pair, TRAIN, list(METHODS))
+        report, _ = evaluate_pair(pair, TRAIN, methods)
         held = report["held_out"]
         entry = {"role": role, "held_out": len(held), "training_exact": report["training_exact"],
                  "zero_rms": report["zero"]["summary"]["rms"], "zero_rest": rest_rms(report["zero"]["regions"], held)}
         base = report["methods"]["transfer"]["shapes"]
-        for method in METHODS:
+        for method in methods:
             m = report["methods"][method]
             s = m["summary"]
             e = {k: s.get(k) for k in ("rms", "rms_ratio", "cosine", "peak", "peak_vs_baseline", "worse10", "flips")}
@@ -101,7 +123,7 @@ def main(argv=None):
         print(f"{name} ({role}): {len(held)} held out, training exact: {report['training_exact']}, "
               f"evaluate {entry['evaluate_cpu_s']:.1f} s CPU", flush=True)
 
-    head = (f"{'pair':19s} {'role':12s} {'method':10s} {'rms mm':>7s} {'x tr':>6s} {'cosine':>7s} {'peak/tr':>7s} "
+    head = (f"{'pair':19s} {'role':12s} {'method':15s} {'rms mm':>7s} {'x tr':>6s} {'cosine':>7s} {'peak/tr':>7s} "
             f"{'>10%':>5s} {'flips':>6s} {'rest':>6s} {'zero rest':>9s} {'s':>6s}  confidence")
     print("\n" + head + "\n" + "-" * len(head))
     for name, role, method, e in rows:
@@ -110,7 +132,7 @@ def main(argv=None):
             conf = " ".join(f"{k} {v}" for k, v in e["labels"].items()) + \
                 f"; 'better' but >10% worse: {len(e['better_but_worse'])}" + \
                 (f" ({', '.join(e['better_but_worse'])})" if e["better_but_worse"] else "")
-        print(f"{name:19s} {role:12s} {'default' if method == 'mapped' else method:10s} {e['rms']:7.3f} "
+        print(f"{name:19s} {role:12s} {'default' if method == 'mapped' else method:15s} {e['rms']:7.3f} "
               f"{e['rms_ratio']:6.3f} {e['cosine']:7.4f} {e['peak_vs_baseline']:7.3f} {e['worse10']:5d} "
               f"{e['flips']:6d} {e['rest']:6.3f} {out[name]['zero_rest']:9.3f} {e['seconds']:6.2f}  {conf}")
     if not args.no_curve:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from test_style import expressions, grid
 
-from usdfacekey.engine.guards import change_gate, flip_guard
+from usdfacekey.engine.guards import FINE_STEPS, _vertex_adjacency, change_gate, flip_guard, widened_spread
 from usdfacekey.engine.method import generate_shapes
 from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.options import MethodOptions
@@ -60,3 +60,24 @@ def test_guards_leave_training_shapes_exact(options):
     for i in range(3):
         assert np.array_equal(res.offsets[i], train[f"e{i}"])
     assert np.all(np.isfinite(res.offsets))
+
+
+def test_widening_rounds_clear_folds_and_never_add_flips():
+    points, mesh = grid(14)
+    transfer = expressions(points, 2)
+    rng = np.random.default_rng(7)
+    noisy = transfer + rng.normal(scale=0.2, size=transfer.shape) * (rng.random(transfer.shape[:2])[..., None] > 0.7)
+    # No halving round: the widening rounds alone must clear the folds.
+    _, before, short = flip_guard(points, mesh.triangles, noisy, transfer, iterations=0)
+    guarded, before2, wide = flip_guard(points, mesh.triangles, noisy, transfer, iterations=0, widen=8,
+                                        steps=FINE_STEPS)
+    assert np.array_equal(before, before2) and np.array_equal(short, before) and before.sum() > 0
+    assert np.all(wide <= before) and wide.sum() < short.sum()
+    base = flipped_triangles(points, mesh.triangles, transfer)
+    assert np.array_equal((flipped_triangles(points, mesh.triangles, guarded) & ~base).sum(axis=1), wide)
+    # The fade of a widened round: 1 on the folded corners, decreasing outward, 0 beyond.
+    adj_bad = np.zeros(len(mesh.triangles), dtype=bool)
+    adj_bad[0] = True
+    spread = widened_spread(_vertex_adjacency(mesh.triangles, len(points)), mesh.triangles, adj_bad, len(points), 3)
+    assert np.all(spread[mesh.triangles[0]] == 1.0) and 0 < spread[spread < 1].max() < 1
+    assert np.count_nonzero(spread == 0) > 0

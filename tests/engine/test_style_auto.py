@@ -181,3 +181,54 @@ def test_predicted_ratio_follows_the_cross_validation():
     lopsided = cf.predicted_ratio(shares, np.full((2, 2, 2), 0.5), [(np.array([[0.75, 0.75], [-1.0, -1.0]]),
                                                                      np.array([[1.0, 1.0], [1e-6, 1e-6]]))])
     assert np.all(lopsided < cf.BETTER_RATIO)
+
+
+def test_confidence_with_the_fit_explaining_little_is_not_better_and_falls_back_gradually():
+    shares = np.array([[1.0, 0.0], [1.0, 0.0]])
+    similarity = np.array([[[1.0, 0.0], [0.0, 0.0]], [[1.0, 0.0], [0.0, 0.0]]])
+    gains, residual = np.array([[0.75, 0.75], [0.75, 0.75]]), np.ones((2, 2))
+    explained = np.array([[0.9, 0.0], [0.2, 0.0]])     # shape 1: its fit explains 20% of its motion
+    ratios = cf.predicted_ratio(shares, similarity, [(gains, residual)], explained)
+    assert ratios[0] < ratios[1] < 1.0
+    covered = cf.coverage(shares, similarity, explained)
+    assert np.allclose(covered, [0.9, 0.2])
+    assert cf.labels(ratios, covered) == ["better", "level"]
+    # Without R^2 the weights' own sum (capped at 1) is the explained part: both alike.
+    assert np.allclose(*cf.predicted_ratio(shares, similarity, [(gains, residual)]))
+    # The fallback is continuous: all kept up to 1, nothing from 1 + ramp, no jump at 1.
+    kept = cf.kept_fraction(np.array([0.5, 1.0, 1.0 + 1e-7, 1.0 + cf.FALLBACK_RAMP / 2, 2.0]))
+    assert kept[0] == kept[1] == 1.0 and 1.0 - kept[2] < 1e-5 and np.isclose(kept[3], 0.5) and kept[4] == 0.0
+
+
+def test_mobility_pins_what_the_artist_keeps_still_where_the_source_moves():
+    points, mesh = grid()
+    source = bumps(points, [(0.5, 0.5), (-0.5, 0.5)], (0.0, 0.2, 1.0))        # (2, n, 3)
+    artist = source.copy()
+    still = points[:, 1] < 0.3                                               # the artist keeps the lower part still
+    artist[:, still] = 0.0
+    free = lo.mobility(points, source, artist)
+    moved = np.any(np.linalg.norm(source, axis=-1) > lo.SUPPORT_FRACTION * np.linalg.norm(source, axis=-1).max(
+        axis=1, keepdims=True), axis=0)
+    assert free is not None and free.pin[moved & still].min() > 0 and free.pin[~moved].max() < 1.0
+    assert np.all((free.pin >= 0) & (free.pin <= 1)) and np.all(free.pin[points[:, 1] > 0.9] == 0.0)
+    # A shape moving like the training sources is held; one moving far more is not.
+    w = free.weights(np.stack([free.reach, 10 * free.reach]))
+    deep = free.pin > 0.5
+    assert np.allclose(w[0], 1.0 - free.pin) and np.all(w[1][deep] > 0.9 * (1 - free.pin[deep]))
+    assert np.all(w[1][deep] >= 1.0 - 0.1 * free.pin[deep] - 1e-12)
+    # Nothing pinned where the artist moves wherever the source does; scale-free.
+    assert lo.mobility(points, source, 1.5 * source) is None
+    scaled = lo.mobility(points, 100 * source, 100 * artist)
+    assert np.allclose(scaled.pin, free.pin) and np.allclose(scaled.reach, 100 * free.reach)
+
+
+def test_ball_average_is_the_same_on_a_refined_mesh():
+    points, _ = grid(11)
+    fine, _ = grid(21)                     # every coarse point is a fine point
+    indicator = lambda p: (p[:, 0] > 0.05).astype(float)                    # noqa: E731
+    radius = 0.8                           # a few coarse spacings: the sums sample the same kernel
+    coarse_avg = lo.ball_average(indicator(points), points, radius)
+    fine_avg = lo.ball_average(indicator(fine), fine, radius)
+    index = np.array([np.argmin(np.linalg.norm(fine - p, axis=1)) for p in points])
+    assert np.abs(coarse_avg - fine_avg[index]).max() < 0.1
+    assert np.all(coarse_avg >= 0) and np.all(coarse_avg <= 1 + 1e-12)
