@@ -494,7 +494,7 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
     apply_confidence(result, problem, style, model, options)
     apply_guards(result, problem, options)
     apply_contacts(result, problem, options, contacts)
-    if options.localize and len(problem.todo):   # issue 15: the generated shapes stay local
+    if options.localize and len(problem.todo):   # the generated shapes stay local, after every step
         result.offsets[problem.todo] = _localized(problem, result.offsets[problem.todo], options, problem.todo,
                                                   fitted.free)
     return result
@@ -535,7 +535,7 @@ class FittedStyle:
     expression, ``loo_base`` (K, n_t, 3) each training sample's styled transfer fitted
     without it (the plain transfer when no style), ``info`` what was learned.
 
-    Issue 15 (``style="auto"``): ``folds`` (index arrays into the training samples)
+    With ``style="auto"``: ``folds`` (index arrays into the training samples)
     are the cross-validation's groups of similar shapes, left out together by the
     blend's cross-validation too; ``consistent`` (n_t,) in [0, 1] is where the style
     stage found a consistent style (None: everywhere), which is where the blend may
@@ -579,11 +579,9 @@ def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
     return FittedStyle(fitted.apply(transfer[train] if training_only else transfer), info["loo"], learned, fitted)
 
 
-
-# --- style stage (issue 15): style="auto" chooses a model per region by grouped,
-# --- scale-free cross-validation (style.learn_style).
 def _fit_auto_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
                     training_only: bool = False) -> FittedStyle:
+    """``style="auto"``: a model per region chosen by grouped, scale-free cross-validation (``style.learn_style``)."""
     n = len(problem.target_points)
     train = problem.training_index
     groups = vertex_regions(problem.target_triangles, problem.triangle_regions, n)
@@ -602,7 +600,7 @@ def _fit_auto_style(problem: Problem, transfer: np.ndarray, options: MethodOptio
             "mirror_paired": symmetry.paired_fraction}
     base = learned.apply(transfer[train] if training_only else transfer)
     return FittedStyle(base, learned.loo, info, learned, learned.folds, consistent, learned)
-# --- end of the style stage
+
 
 @dataclass
 class FittedMappings:
@@ -741,10 +739,9 @@ def _batches(count: int, triangles: int = 0) -> list:
     return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
-# --- confidence (issue 15): predicted from the cross-validation, shapes predicted
-# --- worse than plain transfer are plain transfer (engine/confidence.py).
 def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle, model, options: MethodOptions):
-    """Per generated shape, the cross-validated prediction of its error against transfer, in place."""
+    """Per generated shape, the cross-validated prediction of its error against transfer, in place;
+    shapes predicted worse than transfer fall back toward it (``confidence.kept_fraction``)."""
     learned = style.learned
     todo = problem.todo
     if learned is None or not len(todo):
@@ -774,7 +771,6 @@ def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle,
         result.confidence[problem.names[e]] = {"predicted_ratio": float(ratios[i]), "label": tags[i],
                                                "fallback": back, "kept": float(kept[i])}
     result.guards["confidence_fallbacks"] = fallback
-# --- end of confidence
 
 
 def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions):
