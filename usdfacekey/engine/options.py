@@ -79,10 +79,11 @@ class MethodOptions:
         ``published`` presets (the baselines).
     localize : bool
         Every generated shape moves only where its source shape moves (through the
-        correspondence) plus a smooth falloff; tiny offsets are exactly 0 (``locality.py``).
+        correspondence) plus a smooth falloff, and not where the target's training
+        shapes keep the target still; tiny offsets are exactly 0 (``locality.py``).
     confidence_fallback : bool
         Generated shapes whose cross-validated confidence predicts them worse than
-        plain transfer are plain transfer (``confidence.py``).
+        plain transfer move toward it, all the way from 5% worse (``confidence.py``).
     mirror : bool
         ``style="auto"``: let the style learned on one side teach the other through
         the target's own mirror symmetry (``symmetry.find_symmetry``).
