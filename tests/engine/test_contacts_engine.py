@@ -210,6 +210,15 @@ def test_desired_gaps_rules():
     touch = np.full(5, 0.1)
     desired, active, on = C.desired_gaps(touch, touch - 5.0, touch, touch + 1.0, 20.0, 20.0)
     assert np.allclose(desired, -C.PRESS_FRACTION * 20.0) and np.all(active)
+    # Source open, its plain transfer closed on the target: held no more open than the transfer.
+    held = np.array([0.0, 0.05, 0.0, 5.0, 0.0])
+    current = np.array([0.8, 0.05, -0.01, 6.0, -1.0])
+    desired, active, on = C.desired_gaps(rest, rest, rest, current, 20.0, 20.0, held)
+    assert list(active) == [True, False, False, False, True]       # opened; level; pressed a little; open; crossed
+    assert list(on) == [True, True, True, False, True]
+    assert np.allclose(desired[:3], held[:3]) and desired[4] < 0
+    # Without a transfer the rule is off.
+    assert not C.desired_gaps(rest, rest, rest, current, 20.0, 20.0)[1][:4].any()
 
 
 def test_options_and_presets():

@@ -36,12 +36,6 @@ def test_goals(report):
                         ("mouthPressLeft", 1.0), ("mouthPressRight", 1.0), ("mouthRollUpper", 1.0),
                         ("mouthRollLower", 1.0)):
         entry = checks[label]
-        if label == "mouthRollUpper":
-            # Known regression of issue 15's default (reported to the lead): its style opens the
-            # upper roll's lips 0.8 mm where the transfer keeps them at 0.05 mm (artist -0.77);
-            # the source is open (3.4 mm) there, so no contact is carried. Held to the transfer.
-            assert abs(entry["mapped"]["figure"] - entry["transfer"]["figure"]) <= goal, (label, entry)
-            continue
         assert abs(entry["mapped"]["figure"] - entry["artist"]["figure"]) <= goal, (label, entry)
     # Without contacts the blinks stay open and jawOpen + mouthClose gapes (what the step fixes).
     assert checks["eyeBlinkLeft"]["mapped-nocontacts"]["figure"] > 1.0

@@ -523,7 +523,7 @@ def feature_width(feature: ContactFeature, points: np.ndarray) -> float:
 
 
 def desired_gaps(source_rest: np.ndarray, source_shape: np.ndarray, target_rest: np.ndarray,
-                 current: np.ndarray, source_width: float, target_width: float):
+                 current: np.ndarray, source_width: float, target_width: float, held: np.ndarray | None = None):
     """Target sample gaps the source asks for, and where they apply.
 
     Parameters
@@ -533,6 +533,10 @@ def desired_gaps(source_rest: np.ndarray, source_shape: np.ndarray, target_rest:
     target_rest, current : (s,) float
         Target sample gaps at rest and in the generated shape.
     source_width, target_width : float
+    held : (s,) float, optional
+        Target sample gaps of the shape's plain transfer: where the transfer closes
+        and the source does not (the target's lips are nearer than the source's),
+        the learned stages may not open them beyond it (the gap is held there).
 
     Returns
     -------
@@ -561,6 +565,11 @@ def desired_gaps(source_rest: np.ndarray, source_shape: np.ndarray, target_rest:
                        floor - 0.8 * CROSSING_TOLERANCE * target_width)
     crossing = ~source_crosses & (current < floor - CROSSING_TOLERANCE * target_width)
     active = (closing & (np.abs(current - desired) > ACTIVE_FRACTION * target_width)) | crossing
+    if held is not None:
+        kept = ~closing & ~crossing & (held <= CLOSED_FRACTION * target_width)
+        opened = kept & (current > held + CROSSING_TOLERANCE * target_width)
+        desired = np.where(kept, np.maximum(held, floor), desired)
+        on, active = on | kept, active | opened
     return desired, active, on
 
 
@@ -706,7 +715,7 @@ def _figures(features, positions) -> dict:
 
 def carry_contacts(names: Sequence[str], offsets: np.ndarray, generated: Sequence[int], source_points: np.ndarray,
                    source_offsets: np.ndarray, target_points: np.ndarray, source: Contacts, target: Contacts,
-                   solver: ContactSolver):
+                   solver: ContactSolver, transfer: np.ndarray | None = None):
     """Correct the generated shapes where the source closes (or the target crosses), in place.
 
     Parameters
@@ -721,6 +730,10 @@ def carry_contacts(names: Sequence[str], offsets: np.ndarray, generated: Sequenc
     source, target : Contacts
         The same features must be found on both to be carried.
     solver : ContactSolver
+    transfer : (k, n_t, 3), optional
+        Plain transfer of every expression: where it closes a feature the source
+        keeps open, the shape is held no more open than it (``desired_gaps``'
+        ``held``; not for correctives, whose base is the artist's).
 
     A corrective (``CORRECTIVES``) is measured and corrected on top of its base
     shapes (the target's: the artist's when trained), when they are among
@@ -752,10 +765,12 @@ def carry_contacts(names: Sequence[str], offsets: np.ndarray, generated: Sequenc
             g_s = fs.gaps(s_shape)
             share_s = _closing_split(fs.sample_points(s_before), fs.sample_points(s_shape), fs.up)
             before, constrained = None, np.zeros(len(SAMPLES), dtype=bool)
+            held = ft.gaps(target_points + transfer[e]) if transfer is not None and not bases else None
             for _ in range(PASSES):
                 current_positions = target_points + base_t + offsets[e]
                 current = ft.gaps(current_positions)
-                desired, active, on = desired_gaps(rest_s[f], g_s, rest_t[f], current, width_s[f], width_t[f])
+                desired, active, on = desired_gaps(rest_s[f], g_s, rest_t[f], current, width_s[f], width_t[f],
+                                                   held)
                 before = float(ft.figure(current)) if before is None else before
                 if not active.any():
                     break

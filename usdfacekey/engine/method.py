@@ -841,7 +841,8 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
     report, folded_total = {}, 0
     for _ in range(CONTACT_ROUNDS if options.guard_flips else 1):
         step = contact_module.carry_contacts(problem.names, result.offsets, todo, problem.source_points,
-                                             problem.source_offsets, problem.target_points, source, target, solver)
+                                             problem.source_offsets, problem.target_points, source, target, solver,
+                                             result.transfer)
         for shape, entry in step.items():   # first round's "before", last round's "after", any round's samples
             for feature, v in entry.items():
                 kept = report.setdefault(shape, {}).setdefault(feature, dict(v))
