@@ -113,13 +113,17 @@ class Mobility:
     def weights(self, motion: np.ndarray) -> np.ndarray:
         """``(k, n)`` factors for shapes whose carried source motion is ``motion`` (k, n).
 
-        ``1 - pin * min(1, reach / motion)``: the evidence covers a shape only as far
-        as its source moves a point like the training shapes' sources did; a blink
-        that moves lids no training shape moved is not held by them.
+        ``1 - pin * clip(2 - motion / reach, 0, 1)``: the evidence covers a shape
+        only where its source moves a point no more than the training shapes'
+        sources did, fading out by twice that; a blink that moves lids no training
+        shape moved is not held by them at all (a partial hold, ``reach / motion``,
+        still damped the lids of ICT -> MakeHuman's held-out blinks by a few
+        percent, unevenly, and folded 10 triangles).
         """
         motion = np.asarray(motion, dtype=np.float64)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cover = np.where(motion > self.reach, self.reach / np.where(motion > 0, motion, 1.0), 1.0)
+        reach = np.broadcast_to(self.reach, motion.shape)
+        cover = np.clip(2.0 - motion / np.where(reach > 0, reach, 1.0), 0.0, 1.0)
+        cover = np.where(motion <= reach, 1.0, np.where(reach > 0, cover, 0.0))
         return 1.0 - self.pin[None] * cover
 
 

@@ -26,6 +26,7 @@ from .guards import DEFAULT_FLIP_ITERATIONS, DEFAULT_WIDEN_ROUNDS, FINE_STEPS, S
 from .locality import carried_offsets, localize, mobility, support_weights
 from .mappings import PolarMappings, mappings_from_components
 from .mesh import degenerate_triangles
+from .metrics import flipped_triangles
 from .options import MethodOptions
 from .parallel import map_threads, pipelined
 from .style import (
@@ -512,10 +513,17 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
     motion = np.linalg.norm(carried, axis=-1)
     support = support_weights(problem.target_points, motion)
-    if free is not None:
-        factor = free.weights(motion)[..., None]
-        offsets, carried = offsets * factor, carried * factor
-    return localize(offsets, support, carried)
+    local = localize(offsets, support, carried)
+    if free is None:
+        return local
+    factor = free.weights(motion)[..., None]
+    pinned = localize(offsets * factor, support, carried * factor)
+    # The pin never folds what the shape did not fold without it (on ICT -> MakeHuman with the
+    # blinks held out, the pin's edge beside the closing lids folded 5 triangles per blink).
+    folds = flipped_triangles(problem.target_points, problem.target_triangles, np.stack([local, pinned]))
+    folding = folds[1].sum(axis=-1) > folds[0].sum(axis=-1)
+    pinned[folding] = local[folding]
+    return pinned
 
 
 def _mobility(problem: Problem, options: MethodOptions):
