@@ -476,7 +476,7 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
         guards["invalid_mappings"] = 0
         apply_contacts(result, problem, options, contacts)
         return result
-    style = fitted.style.applied(transfer)
+    style = fitted.style.applied(transfer, problem.training_index)
     model = None
     result.learned.update(style.info)
     if style.info:
@@ -559,9 +559,24 @@ class FittedStyle:
     learned: object = None
     blend_gain: tuple | None = None
 
-    def applied(self, transfer: np.ndarray) -> FittedStyle:
-        """The same style on the expressions of ``transfer`` (k, n_t, 3)."""
-        base = transfer if self.model is None else self.model.apply(transfer)
+    def applied(self, transfer: np.ndarray, training_rows=None) -> FittedStyle:
+        """The same style on the expressions of ``transfer`` (k, n_t, 3).
+
+        ``training_rows`` (K,): the rows of ``transfer`` that are the fitted training samples
+        when ``base`` holds their styled transfer (``fit_style(training_only=True)``): those
+        rows are taken from ``base`` instead of being styled again in every batch (the style
+        acts on each row alone: the same numbers).
+        """
+        if self.model is None:
+            base = transfer
+        elif training_rows is None or len(training_rows) != len(self.base):
+            base = self.model.apply(transfer)
+        else:
+            others = np.setdiff1d(np.arange(len(transfer)), training_rows)
+            base = np.empty_like(transfer)
+            base[training_rows] = self.base
+            if len(others):
+                base[others] = self.model.apply(transfer[others])
         return FittedStyle(base, self.loo_base, self.info, self.model, self.folds, self.consistent, self.learned,
                            self.blend_gain)
 

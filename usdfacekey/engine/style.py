@@ -59,6 +59,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .multilevel import MIN_POINTS as MULTILEVEL_MIN_POINTS
+from .multilevel import TwoLevel, aggregates
 from .options import STYLES
 from .parallel import map_threads
 
@@ -154,8 +156,9 @@ FIELD_TOLERANCE = 1e-5
 
 def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness: float,
                   laplacian: sp.spmatrix, twins: np.ndarray | None, mirror: float,
-                  feature_map: np.ndarray, signs: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
-    """Solve the style normal equations matrix-free with block-Jacobi conjugate gradients.
+                  feature_map: np.ndarray, signs: np.ndarray, start: np.ndarray | None = None,
+                  multilevel: bool | None = None) -> np.ndarray:
+    """Solve the style normal equations matrix-free with preconditioned conjugate gradients.
 
     The system, per output column c (the rows of the maps),
 
@@ -168,6 +171,12 @@ def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness:
     3 x 6 one-sided field on 9,409 points takes tens of milliseconds where a
     sparse factorization of its 56k unknowns took seconds.
 
+    The preconditioner is block Jacobi (the f x f blocks of the diagonal), plus
+    on big meshes the coarse correction of ``multilevel.TwoLevel`` (aggregates
+    of vertices carry the smooth part of the field that block Jacobi damps
+    slowly), which also corrects the start. Either way CG stops at the same
+    relative residual ``FIELD_TOLERANCE``.
+
     Parameters
     ----------
     blocks : (n, f, f)
@@ -175,6 +184,8 @@ def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness:
     feature_map : (f, f) signed permutation P (symmetric)
     signs : (c,) +-1, how the mirror acts on each output column
     start : (n, f, c), optional first guess (a fold starts from the fit on every sample)
+    multilevel : bool, optional
+        Use the two-level preconditioner (default: from ``multilevel.MIN_POINTS`` points on).
 
     Returns
     -------
@@ -183,40 +194,52 @@ def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness:
     n, f, c = rhs.shape
     laplacian = sp.csr_matrix(laplacian)
     coupled = twins is not None and mirror > 0 and bool(np.any(twins >= 0))
+    # P is a signed permutation: P x = x[order] * sign.
+    order = np.argmax(np.abs(feature_map), axis=1)
+    sign = feature_map[np.arange(f), order]
+    # Everything acting on a vertex's own f values goes into one f x f block per vertex.
+    local = blocks + prior * np.eye(f)[None]                                           # (n, f, f)
     if coupled:
         has = twins >= 0
-        # (n, n): row v picks twin(v) (empty rows where there is none); full arrays, no fancy indexing.
-        gather = sp.csr_matrix((np.ones(int(has.sum())), (np.flatnonzero(has), twins[has])), shape=(n, n))
-        scatter = gather.T.tocsr()
-        inbound = np.asarray(scatter.sum(axis=1)).ravel()
-        mask = has.astype(np.float64)[:, None, None]
-    # P is a signed permutation: applied by indexing.
-    order = np.argmax(np.abs(feature_map), axis=1)
-    sign = feature_map[np.arange(f), order][:, None]
+        # The mirror term E^T E = diag(has + inbound) - signs (G + G^T), with G (n f, n f) the
+        # twin's values through the feature permutation: row (v, i) holds sign[i] at
+        # (twin(v), order[i]). One symmetric sparse product per iteration.
+        rows = (np.flatnonzero(has)[:, None] * f + np.arange(f)[None]).ravel()
+        cols = (twins[has][:, None] * f + order[None]).ravel()
+        gather = sp.csr_matrix((np.tile(sign, int(has.sum())), (rows, cols)), shape=(n * f, n * f))
+        twin_sum = (gather + gather.T).tocsr()
+        inbound = np.bincount(twins[has], minlength=n)
+        local = local + (mirror * (has + inbound))[:, None, None] * np.eye(f)[None]
+        mirror_signs = mirror * np.asarray(signs, dtype=np.float64)
 
     def product(x):
-        y = np.matmul(blocks, x)
-        y += prior * x
+        y = np.matmul(local, x)
         y += smoothness * (laplacian @ x.reshape(n, f * c)).reshape(n, f, c)
         if coupled:
-            mirrored = (gather @ x.reshape(n, f * c)).reshape(n, f, c)[:, order] * sign
-            e = (x - signs * mirrored) * mask                                    # (n, f, c)
-            y += mirror * e
-            back = (signs * e)[:, order] * sign          # P^T = P
-            y -= mirror * (scatter @ back.reshape(n, f * c)).reshape(n, f, c)
+            y -= mirror_signs * (twin_sum @ x.reshape(n * f, c)).reshape(n, f, c)
         return y
 
-    diagonal = prior + smoothness * laplacian.diagonal()
-    if coupled:
-        diagonal = diagonal + mirror * (has + inbound)
-    precondition = np.linalg.inv(blocks + diagonal[:, None, None] * np.eye(f)[None])   # (n, f, f)
+    precondition = np.linalg.inv(local + (smoothness * laplacian.diagonal())[:, None, None] * np.eye(f)[None])
+    if multilevel is None:
+        multilevel = n >= MULTILEVEL_MIN_POINTS
+    coarse = TwoLevel(aggregates(laplacian), blocks, prior, smoothness, laplacian, twins if coupled else None,
+                      mirror, order, sign, np.asarray(signs, dtype=np.float64)) if multilevel and n else None
     x = np.matmul(precondition, rhs) if start is None else np.array(start, dtype=np.float64)
 
     def dots(a, b):                    # per column, without (n, f, c) temporaries
         return np.einsum("ij,ij->j", a.reshape(-1, c), b.reshape(-1, c))
 
+    def preconditioned(r):
+        z = np.matmul(precondition, r)
+        if coarse is not None:
+            z += coarse.correct(r)
+        return z
+
     r = rhs - product(x)
-    z = np.matmul(precondition, r)
+    if coarse is not None:             # the start's smooth error, removed by one coarse solve
+        x += coarse.correct(r)
+        r = rhs - product(x)
+    z = preconditioned(r)
     p = z.copy()
     rz = dots(r, z)
     stop = (FIELD_TOLERANCE ** 2) * np.maximum(dots(rhs, rhs), 1e-300)
@@ -228,7 +251,7 @@ def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness:
         step = np.where(pq > 0, rz / np.where(pq > 0, pq, 1.0), 0.0)
         x += step * p
         r -= step * q
-        z = np.matmul(precondition, r)
+        z = preconditioned(r)
         rz_new = dots(r, z)
         p = z + np.where(rz > 0, rz_new / np.where(rz > 0, rz, 1.0), 0.0) * p
         rz = rz_new
