@@ -208,6 +208,7 @@ def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness:
         cols = (twins[has][:, None] * f + order[None]).ravel()
         gather = sp.csr_matrix((np.tile(sign, int(has.sum())), (rows, cols)), shape=(n * f, n * f))
         twin_sum = (gather + gather.T).tocsr()
+        del gather
         inbound = np.bincount(twins[has], minlength=n)
         local = local + (mirror * (has + inbound))[:, None, None] * np.eye(f)[None]
         mirror_signs = mirror * np.asarray(signs, dtype=np.float64)

@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import __version__
 from ..engine.contacts import summary_in_mm
+from ..engine.memory import release_freed_memory
 from ..engine.method import apply_fitted, fit_training, generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.transfer import TransferSolver
@@ -247,6 +248,7 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
                                             used_weights.get(name, {}) if method == "mapped" else {},
                                             label, None if c is None else c["predicted_ratio"]))
         del result, offsets
+        release_freed_memory()
     return generated, guards
 
 
@@ -259,6 +261,7 @@ def batched_engine(pair: PreparedPair, exprs: Expressions, training_exprs, weigh
                           tgt.triangle_regions, list(tgt.region_names),
                           weights=weights if isinstance(weights, dict) else "auto",
                           options=GENERATE_PRESETS[method], solver=solver, **pair.engine_correspondence)
+    release_freed_memory()      # the fit's freed arrays, before the batches allocate theirs
 
     def engine(target_points, target_triangles, source_points, source_triangles, source_offsets, names,
                training_offsets, triangle_regions, region_names, weights=None, options=None, **correspondence):
