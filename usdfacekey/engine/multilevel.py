@@ -100,6 +100,37 @@ def aggregates(laplacian: sp.spmatrix, radius: int | None = None) -> np.ndarray:
     return label
 
 
+def fused_product(blocks, prior, smoothness, laplacian, twins, mirror, order, sign, signs, columns):
+    """``style._solve_fields``' matrix product with fewer passes over the (n, f, c) arrays, and its
+    block-Jacobi inverse ``(n, f, f)``: every term acting on a vertex's own values in one f x f
+    block, and the mirror term ``E^T E = diag(has + inbound) - signs (G + G^T)`` as one symmetric
+    sparse product (G (n f, n f): row (v, i) holds sign[i] at (twin(v), order[i])). The same
+    operator as ``_solve_fields``' block-Jacobi path, summed in another order (66 ms instead of
+    166 ms per product of the mirror-coupled one-sided field at 148k points)."""
+    n, f = blocks.shape[:2]
+    local = blocks + prior * np.eye(f)[None]                                           # (n, f, f)
+    twin_sum = None
+    if twins is not None:
+        has = twins >= 0
+        rows = (np.flatnonzero(has)[:, None] * f + np.arange(f)[None]).ravel()
+        cols = (twins[has][:, None] * f + order[None]).ravel()
+        gather = sp.csr_matrix((np.tile(sign, int(has.sum())), (rows, cols)), shape=(n * f, n * f))
+        twin_sum = (gather + gather.T).tocsr()
+        del gather
+        local += (mirror * (has + np.bincount(twins[has], minlength=n)))[:, None, None] * np.eye(f)[None]
+        mirror_signs = mirror * np.asarray(signs, dtype=np.float64)
+
+    def product(x):
+        y = np.matmul(local, x)
+        y += smoothness * (laplacian @ x.reshape(n, f * columns)).reshape(n, f, columns)
+        if twin_sum is not None:
+            y -= mirror_signs * (twin_sum @ x.reshape(n * f, columns)).reshape(n, f, columns)
+        return y
+
+    precondition = np.linalg.inv(local + (smoothness * laplacian.diagonal())[:, None, None] * np.eye(f)[None])
+    return product, precondition
+
+
 class TwoLevel:
     """The coarse half of the two-level preconditioner of a ``style._solve_fields`` system.
 

@@ -60,7 +60,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .multilevel import MIN_POINTS as MULTILEVEL_MIN_POINTS
-from .multilevel import TwoLevel, aggregates
+from .multilevel import TwoLevel, aggregates, fused_product
 from .options import STYLES
 from .parallel import map_threads
 
@@ -197,34 +197,42 @@ def _solve_fields(blocks: np.ndarray, rhs: np.ndarray, prior: float, smoothness:
     # P is a signed permutation: P x = x[order] * sign.
     order = np.argmax(np.abs(feature_map), axis=1)
     sign = feature_map[np.arange(f), order]
-    # Everything acting on a vertex's own f values goes into one f x f block per vertex.
-    local = blocks + prior * np.eye(f)[None]                                           # (n, f, f)
-    if coupled:
-        has = twins >= 0
-        # The mirror term E^T E = diag(has + inbound) - signs (G + G^T), with G (n f, n f) the
-        # twin's values through the feature permutation: row (v, i) holds sign[i] at
-        # (twin(v), order[i]). One symmetric sparse product per iteration.
-        rows = (np.flatnonzero(has)[:, None] * f + np.arange(f)[None]).ravel()
-        cols = (twins[has][:, None] * f + order[None]).ravel()
-        gather = sp.csr_matrix((np.tile(sign, int(has.sum())), (rows, cols)), shape=(n * f, n * f))
-        twin_sum = (gather + gather.T).tocsr()
-        del gather
-        inbound = np.bincount(twins[has], minlength=n)
-        local = local + (mirror * (has + inbound))[:, None, None] * np.eye(f)[None]
-        mirror_signs = mirror * np.asarray(signs, dtype=np.float64)
-
-    def product(x):
-        y = np.matmul(local, x)
-        y += smoothness * (laplacian @ x.reshape(n, f * c)).reshape(n, f, c)
-        if coupled:
-            y -= mirror_signs * (twin_sum @ x.reshape(n * f, c)).reshape(n, f, c)
-        return y
-
-    precondition = np.linalg.inv(local + (smoothness * laplacian.diagonal())[:, None, None] * np.eye(f)[None])
     if multilevel is None:
         multilevel = n >= MULTILEVEL_MIN_POINTS
-    coarse = TwoLevel(aggregates(laplacian), blocks, prior, smoothness, laplacian, twins if coupled else None,
-                      mirror, order, sign, np.asarray(signs, dtype=np.float64)) if multilevel and n else None
+    has = twins >= 0 if coupled else None
+    inbound = np.bincount(twins[has], minlength=n) if coupled else 0
+    if multilevel and n:
+        product, precondition = fused_product(blocks, prior, smoothness, laplacian, twins if coupled else None,
+                                               mirror, order, sign, signs, c)
+        coarse = TwoLevel(aggregates(laplacian), blocks, prior, smoothness, laplacian, twins if coupled else None,
+                          mirror, order, sign, np.asarray(signs, dtype=np.float64))
+    else:
+        # Block Jacobi alone (the usual face meshes): these operations in this order (their results
+        # are the golden layer's).
+        coarse = None
+        if coupled:
+            # (n, n): row v picks twin(v) (empty rows where there is none).
+            gather = sp.csr_matrix((np.ones(int(has.sum())), (np.flatnonzero(has), twins[has])), shape=(n, n))
+            scatter = gather.T.tocsr()
+            mask = has.astype(np.float64)[:, None, None]
+        column_sign = sign[:, None]
+
+        def product(x):
+            y = np.matmul(blocks, x)
+            y += prior * x
+            y += smoothness * (laplacian @ x.reshape(n, f * c)).reshape(n, f, c)
+            if coupled:
+                mirrored = (gather @ x.reshape(n, f * c)).reshape(n, f, c)[:, order] * column_sign
+                e = (x - signs * mirrored) * mask                                    # (n, f, c)
+                y += mirror * e
+                back = (signs * e)[:, order] * column_sign          # P^T = P
+                y -= mirror * (scatter @ back.reshape(n, f * c)).reshape(n, f, c)
+            return y
+
+        diagonal = prior + smoothness * laplacian.diagonal()
+        if coupled:
+            diagonal = diagonal + mirror * (has + inbound)
+        precondition = np.linalg.inv(blocks + diagonal[:, None, None] * np.eye(f)[None])   # (n, f, f)
     x = np.matmul(precondition, rhs) if start is None else np.array(start, dtype=np.float64)
 
     def dots(a, b):                    # per column, without (n, f, c) temporaries
