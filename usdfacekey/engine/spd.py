@@ -15,10 +15,7 @@ correspondence, 27,820 rows    2.7 s                      5.0 s
 =============================  =========================  ======================
 
 CHOLMOD (scikit-sparse, optional; ``USDFACEKEY_SOLVER``) against SuperLU on the
-same Laplacians, both in one run of ``benchmarks/bench_solver.py`` on a loaded
-machine (factor / 3-column solve): 9,409 points 0.36 s / 28 ms against
-0.95 s / 26 ms; 37,280 points 0.88 s / 75 ms against 9.3 s / 196 ms; 148,402
-points 3.2 s / 292 ms against 22 s / 709 ms. "auto" uses it above 50k unknowns.
+same Laplacians: see ``CHOLMOD_MIN_UNKNOWNS`` ("auto" uses it above 30k unknowns).
 
 ``solve_spd`` is for a system solved once and well conditioned (a diagonal
 plus a smoothness Laplacian, as in the style fit): Jacobi-preconditioned
@@ -48,10 +45,14 @@ MINIMUM_DEGREE_LIMIT = 50000
 
 #: What "auto" picks when scikit-sparse is installed (measured: see the module docstring).
 SOLVER_AUTO_PREFERS = "cholmod"
-#: "auto" uses CHOLMOD above this many unknowns: at 37k and 148k points it factors 7-10x and
-#: solves 2.4-2.6x faster than SuperLU (``benchmarks/bench_solver.py``); at 9k the solves cost
-#: the same, so the usual face meshes (and the correspondence) keep SuperLU's exact results.
-CHOLMOD_MIN_UNKNOWNS = MINIMUM_DEGREE_LIMIT
+#: "auto" uses CHOLMOD above this many unknowns. ``benchmarks/bench_solver.py`` (load ~2.7,
+#: factor / 3-column solve): 9,409 points 25 ms / 1.2 ms SuperLU against 19-25 ms / 1.6 ms
+#: CHOLMOD; 37,280 points 0.56 s / 12.4 ms against 0.08-0.11 s / 6.8 ms; 148,402 points
+#: 2.4 s / 78-83 ms against 0.52-0.55 s / 44-67 ms. SuperLU's solve grows 10x from 9k to 37k
+#: points (CHOLMOD's 4.3x), which broke the transfer's n log n scaling at 37k when "auto" kept
+#: SuperLU up to 50k unknowns. 30k: from 37k points on CHOLMOD; the usual face meshes (9k-20k)
+#: and the shared pair's correspondence (27,820 unknowns) keep SuperLU's exact results.
+CHOLMOD_MIN_UNKNOWNS = 30000
 
 #: Relative residual at which conjugate gradients stop.
 CG_TOLERANCE = 1e-12
