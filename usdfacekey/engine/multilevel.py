@@ -35,12 +35,14 @@ import scipy.sparse as sp
 
 from .spd import factor_spd
 
-#: Rings around a seed that no other seed may occupy: aggregates of about 50-80 vertices on a
-#: triangle mesh (1,912 of them on the 148k-point benchmark face). Chosen on the style systems of
-#: the 148k-point face (radius 4, 5, 6, 8: 6 was as fast as 4-5 with a coarse factor of 96 MB
-#: instead of 246 MB for the mirror-coupled model) and confirmed at 37k points, where the fits
-#: take 15-25% less time than with block Jacobi alone (25-40% at 148k); ``benchmarks/bench_multilevel.py``.
-DEFAULT_RADIUS = 6
+#: Rings around a seed that no other seed may occupy: aggregates of about 190 vertices on a
+#: triangle mesh (761 of them on the 148k-point benchmark face, 200 at 37k points). Chosen on the
+#: style systems of the 148k-point face (radius 4 to 14, one process per solve, load ~2.8): 6 and 10
+#: were the fastest (the mirror-coupled one-sided field 5.0-6.1 s with radius 10 against 13.6-19 s
+#: with block Jacobi alone), and radius 10's coarse factors add 30 MB to the solve's peak where
+#: radius 6's add 105 MB. Confirmed at 37k points (the coupled field 1.6 s against 3.0 s; the
+#: linear field the same time either way); ``benchmarks/bench_multilevel.py`` runs the whole fit.
+DEFAULT_RADIUS = 10
 #: ``style._solve_fields`` uses the coarse correction from this many vertices on. Below, block
 #: Jacobi alone converges in few iterations and the usual face meshes (9k-20k points: the
 #: shared data, the golden layer) keep their block-Jacobi results.
