@@ -60,7 +60,7 @@ STATIC_FRACTION = 0.02
 
 #: Expressions whose gradients are held at once (memory stays bounded; each is 9 m floats).
 _EXPRESSION_CHUNK = 8
-#: At most this many bytes of gradients per chunk (issue 13: 3 expressions at 295k triangles,
+#: At most this many bytes of gradients per chunk (3 expressions at 295k triangles,
 #: 8 on the usual 18k-triangle faces).
 _CHUNK_BYTES = 64 << 20
 
@@ -358,7 +358,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
     return apply_method(fitted, problem, transfer, guards, contacts)
 
 
-# --- fit once, apply per batch (begin: issue 13) -----------------------------------------------
+# --- fit once, apply per batch
 #
 # What the training samples teach (their plain transfer, the style fit, the polar mappings, the
 # soft memberships and the blend shrinkage's cross-validation) depends on the training samples
@@ -533,8 +533,6 @@ def _mobility(problem: Problem, options: MethodOptions):
         return None
     carried = carried_offsets(problem.source_offsets[problem.training_index], problem.vertex_correspondence)
     return mobility(problem.target_points, carried, problem.artist)
-
-# --- fit once, apply per batch (end: issue 13) -------------------------------------------------
 
 
 @dataclass

@@ -33,7 +33,7 @@ import scipy.sparse.linalg as spla
 
 from .solver_choice import SOLVER_VARIABLE, requested_solver  # noqa: F401 (SOLVER_VARIABLE: re-exported)
 
-try:   # optional: CHOLMOD (scikit-sparse), a supernodal Cholesky (issue 13)
+try:   # optional: CHOLMOD (scikit-sparse), a supernodal Cholesky
     from sksparse.cholmod import cholesky as _cholmod_cholesky
 except ImportError:   # the scipy path is the fallback
     _cholmod_cholesky = None

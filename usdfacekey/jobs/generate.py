@@ -51,7 +51,7 @@ def expression_key(shape: str, inbetween: str) -> tuple:
 #: expression is solved on its own; the training samples are in every batch, in
 #: the same order).
 BATCH_MEMORY_BYTES = 3 << 29
-# (issue 13: 1.5 GiB, was 2.5 GiB: the training work is fitted once, not per batch, so smaller
+# (1.5 GiB, was 2.5 GiB: the training work is fitted once, not per batch, so smaller
 # batches cost little time; on the 148k-point face batches of 4 generated shapes (and the training
 # transfer chunked) peaked at 2.07 GiB, against 2.28 GiB with 6 and 2.47 GiB with 12.)
 #: Bytes a run needs per expression and target triangle, with margin: on the
@@ -210,7 +210,7 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
         if contact_report is not None:
             contact_report["pair"] = extra["contacts"]
     position = exprs.position()
-    # issue 13: with several batches the training work (their transfer, the style, the mappings,
+    # With several batches the training work (their transfer, the style, the mappings,
     # the blend shrinkage) is fitted once and only applied per batch (same results).
     if engine is None and len(batches) > 1:
         engine = batched_engine(pair, exprs, training_exprs, weights, method, extra.pop("solver"))
@@ -253,7 +253,7 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
 
 
 def batched_engine(pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver):
-    """An engine (``generate_shapes``' signature) that reuses one fit of the training samples (issue 13)."""
+    """An engine (``generate_shapes``' signature) that reuses one fit of the training samples."""
     src, tgt = pair.source, pair.target
     position = exprs.position()
     fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
