@@ -14,11 +14,17 @@ generate SOURCE TARGET -o OUT --json`` for every shape in a child process and
 reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
 the wall time and the guards of the JSON summary.
 
-Result (2-core machine, default mapped method with flip repair, 45 shapes in
-batches of 12): peak RSS 3.00 GiB (3.22 GB) < 4 GB, 128 s wall (it was 823 s
-before the engine streamed its expressions, solved the style field by
-conjugate gradients and factored big meshes with COLAMD). Without the
-pipeline's batching the same job once passed 11.8 GB.
+Result (2-core machine shared with other jobs, default mapped method with flip
+repair, 45 shapes in 12 batches of 4, training fitted once): with CHOLMOD
+(scikit-sparse installed, "auto") 183.5 s wall and peak RSS 2.37 GiB at load
+~2.5-3.3; with ``USDFACEKEY_SOLVER=superlu`` 193.7 s and 2.59 GiB in the same
+run (the code before that round: 194.6-211.7 s, 2.29 GiB). Under the 4 GB
+limit; the issue's goal of < 30 s and < 2 GiB is not met. (Earlier: 3.00 GiB
+and 128 s on a quiet machine before the style stage compared four models;
+823 s before the engine streamed its expressions, solved the style field by
+conjugate gradients and factored big meshes with COLAMD; without the
+pipeline's batching the same job once passed 11.8 GB.) The JSON's
+``solver`` says which factorization the big systems used.
 """
 
 from __future__ import annotations
@@ -39,6 +45,9 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 DATA = (REPO / ".." / "shared" / "data").resolve()
 LIMIT_BYTES = 4 * 1024 ** 3
+sys.path.insert(0, str(REPO))
+from usdfacekey.engine.solver_choice import requested_solver  # noqa: E402 (light: no scipy)
+
 TRAINING = ["browInnerUp", "eyeBlinkLeft", "eyeBlinkRight", "jawOpen", "mouthFunnel",
             "mouthPucker", "mouthSmileLeft", "mouthSmileRight"]
 
@@ -162,7 +171,7 @@ def main(argv=None):
         print(proc.stderr, file=sys.stderr)
         raise SystemExit(f"generate failed with exit code {proc.returncode}")
     summary = json.loads(proc.stdout)
-    result = {"points": n, "triangles": 2 * f, "source_shapes": k,
+    result = {"points": n, "triangles": 2 * f, "source_shapes": k, "solver": requested_solver(),
               "generated": len(summary["generated"]), "method": args.method,
               "peak_rss_bytes": peak, "peak_rss_gib": round(peak / 1024 ** 3, 3),
               "wall_seconds": round(wall, 1), "timings": summary["timings"],
