@@ -11,6 +11,12 @@ and without each cross-validation fold) with block-Jacobi CG alone and with
 the coarse correction. Prints the wall times, their ratio and how far the
 learned styles differ (relative to the style's change; both solves stop at
 the same residual ``style.FIELD_TOLERANCE``).
+
+Result (2-core machine, load ~2.5-2.8): 148,402 points 104.6 s -> 68.1 s
+(1.54x); 37,280 points 22.0 s -> 18.8 s (1.17x); 9,409 points 5.4 s -> 4.1 s
+(1.33x; the job itself uses the coarse correction from ``multilevel.MIN_POINTS``
+on). Same model choices everywhere; the styled transfers differ by 1.0-1.6e-4
+of the style's change.
 """
 
 from __future__ import annotations
