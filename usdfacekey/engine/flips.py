@@ -62,6 +62,8 @@ DEFAULT_RINGS = 2
 MAX_FLIPPED_FRACTION = 0.5
 DEFAULT_ROUNDS = 30
 DEFAULT_PATIENCE = 30
+#: Shapes whose folds ``folded_triangles`` checks at once.
+_FOLD_CHUNK = 4
 
 
 def tangent_frames(points: np.ndarray, triangles: np.ndarray):
@@ -192,7 +194,13 @@ def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
     the "normal reversed against the neutral" count.
     """
     rest = np.asarray(rest_points, dtype=np.float64)
-    deformed = rest[None] + np.asarray(offsets, dtype=np.float64)
+    offsets = np.asarray(offsets, dtype=np.float64)
+    if len(offsets) > _FOLD_CHUNK:
+        # A few shapes at a time (each shape on its own: the same booleans): the temporaries
+        # are ~20 (k, m) floats, 1.1 GB for 53 shapes on the 295k-triangle face.
+        return np.concatenate([folded_triangles(rest, triangles, offsets[start:start + _FOLD_CHUNK])
+                               for start in range(0, len(offsets), _FOLD_CHUNK)])
+    deformed = rest[None] + offsets
     centred_rest = rest - rest.mean(axis=0)
     centred = deformed - deformed.mean(axis=1, keepdims=True)
     u, _, vt = np.linalg.svd(np.einsum("ni,knj->kij", centred_rest, centred))   # (k, 3, 3)
