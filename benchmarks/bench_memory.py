@@ -16,8 +16,8 @@ the wall time and the guards of the JSON summary.
 
 Result (2-core machine shared with other jobs, default mapped method with flip
 repair, 45 shapes in 12 batches of 4, training fitted once): with CHOLMOD
-(scikit-sparse installed, "auto") 183.5 s wall and peak RSS 2.37 GiB at load
-~2.5-3.3; with ``USDFACEKEY_SOLVER=superlu`` 193.7 s and 2.59 GiB in the same
+(scikit-sparse installed, "auto") 183.5-193.8 s wall and peak RSS 2.37-2.42 GiB
+at load ~2.3-3.3 (two runs); with ``USDFACEKEY_SOLVER=superlu`` 193.7 s and 2.59 GiB in the same
 run (the code before that round: 194.6-211.7 s, 2.29 GiB). Under the 4 GB
 limit; the issue's goal of < 30 s and < 2 GiB is not met. (Earlier: 3.00 GiB
 and 128 s on a quiet machine before the style stage compared four models;
