@@ -36,12 +36,11 @@ from .naming import as_source_names, name_match
 from .prepare import PreparedPair, read_pair, relate_pair
 
 
-# --- issue 16: inbetween expressions are keyed by tuples (a user's shape may be named "a@b").
+# Inbetween expressions are keyed by tuples (a user's shape may be named "a@b").
 def expression_key(shape: str, inbetween: str) -> tuple:
     """The engine's name of inbetween ``inbetween`` of ``shape``: ``(shape, inbetween)``, never a string,
     so it cannot collide with any shape name."""
     return (shape, inbetween)
-# --- end issue 16
 
 #: Working memory the engine may use per batch of expressions (bytes). The
 #: engine streams its gradients a few expressions at a time, but offsets, fold
@@ -194,7 +193,7 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
     """Run the engine batch by batch; returns ``(generated shapes, merged guards)``.
 
     ``contact_report`` (a dict, filled in place): the contact step's features and
-    per-shape figures (issue 11), ``{"pair": (source, target) Contacts, "shapes": {...}}``.
+    per-shape figures, ``{"pair": (source, target) Contacts, "shapes": {...}}``.
     """
     src, tgt = pair.source, pair.target
     training_exprs = [e for e in exprs.names if e in exprs.training]
@@ -469,7 +468,7 @@ def generate_file(source, target, output_path, force=False, **kwargs) -> Generat
                               force=force)
     try:
         save_layer(result.layer, write_path)
-    except UsdFaceKeyError:       # issue 16: no orphan cache sidecar beside an output that was not written
+    except UsdFaceKeyError:       # no orphan cache sidecar beside an output that was not written
         if cache is True:
             remove_created(correspondence_cache_path(write_path))
         raise
