@@ -54,6 +54,14 @@ DEFAULT_FLIP_ITERATIONS = 2
 #: rounds; 3-4 widening rounds cleared them), confirmed on makehuman_stylized, makehuman_stiff
 #: and the real pair (benchmarks/bench_families.py: flips no more than transfer's).
 DEFAULT_WIDEN_ROUNDS = 8
+#: Smallest ``learned_fold_precision`` at which the flip guard lets the learned shape fold where
+#: its source folds (``accepted_folds``). Chosen on makehuman_stylized (0.46: the artist presses
+#: the lips further than the transfer, and the leave-one-out folds are his) and ict_stylized
+#: (0.09: they are not); any value between separates the two, 0.25 sits between in ratio.
+#: Confirmed on makehuman_stiff (0.31, accepted: its held-out sources fold nothing their
+#: transfer does not, so nothing changes) and the real pair (0.10, and across topologies the
+#: source's folds have no counterpart: never accepted).
+DEFAULT_FOLD_PRECISION = 0.25
 #: Fractions of the full fallback tried in turn (the last, 1, always clears a triangle
 #: whose corners all get weight 1 unless the transfer flips it too).
 STEPS = (0.25, 0.5, 1.0)
@@ -99,7 +107,7 @@ def _vertex_adjacency(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
 
 def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray, transfer: np.ndarray,
                rings: int = DEFAULT_FLIP_RINGS, iterations: int = DEFAULT_FLIP_ITERATIONS, widen: int = 0,
-               steps=STEPS):
+               steps=STEPS, accepted: np.ndarray | None = None):
     """Blend shapes back toward the transfer where they flip triangles the transfer does not.
 
     Parameters
@@ -114,6 +122,8 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
         wider, gentler blend instead of ring by ring (on ict_stylized jawLeft kept
         5 folds after 8 halving rounds and was clear after 3 widening ones).
     steps : increasing fractions of the fallback tried in turn, the last 1 (``STEPS``, ``FINE_STEPS``)
+    accepted : (k, m) bool, optional
+        Folds that are meant, counted like the transfer's own (``accepted_folds``).
 
     Returns
     -------
@@ -127,6 +137,8 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
     transfer = np.asarray(transfer, dtype=np.float64)
     n = len(rest_points)
     base_flips = flipped_triangles(rest_points, tri, transfer)                 # (k, m)
+    if accepted is not None:
+        base_flips = base_flips | np.asarray(accepted, dtype=bool)
     bad0 = flipped_triangles(rest_points, tri, offsets) & ~base_flips
     before = bad0.sum(axis=1)
     guarded = offsets.copy()
@@ -188,3 +200,31 @@ def widened_spread(adjacency: sp.csr_matrix, triangles: np.ndarray, bad: np.ndar
         spread[grown & ~reached] = 1.0 - ring / (rings + 1.0)
         reached |= grown
     return spread
+
+
+def learned_fold_precision(rest_points: np.ndarray, triangles: np.ndarray, held_out: np.ndarray,
+                           transfer: np.ndarray, artist: np.ndarray) -> float:
+    """Share of the learned stage's own folds that the artist makes too, on the training shapes.
+
+    ``held_out`` (K, n, 3) is each training shape predicted without it (the style's
+    leave-one-out), ``transfer`` and ``artist`` (K, n, 3) its plain transfer and the
+    artist's shape. Among the triangles ``held_out`` folds and ``transfer`` does not,
+    the fraction the artist folds as well; NaN when there are none. A cross-validated
+    answer to "when the learned model folds where the transfer does not, is that this
+    character's way of moving?" (pressed lips of a stylized mouth) or its error.
+    """
+    extra = flipped_triangles(rest_points, triangles, held_out) & ~flipped_triangles(rest_points, triangles, transfer)
+    total = int(extra.sum())
+    if not total:
+        return float("nan")
+    return float((extra & flipped_triangles(rest_points, triangles, artist)).sum()) / total
+
+
+def accepted_folds(precision: float, source_folds: np.ndarray, threshold: float = DEFAULT_FOLD_PRECISION):
+    """``(k, m) bool`` folds the flip guard lets stand: where the source folds the triangle
+    itself (same mesh), if the learned folds are the artist's often enough on the training
+    shapes (``learned_fold_precision`` at least ``threshold``); none otherwise."""
+    source_folds = np.asarray(source_folds, dtype=bool)
+    if not np.isfinite(precision) or precision < threshold:
+        return np.zeros_like(source_folds)
+    return source_folds

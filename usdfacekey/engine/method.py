@@ -22,7 +22,8 @@ from .confidence import labels as confidence_labels
 from .flips import folded_triangles
 from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
-from .guards import DEFAULT_FLIP_ITERATIONS, DEFAULT_WIDEN_ROUNDS, FINE_STEPS, STEPS, change_gate, flip_guard
+from .guards import (DEFAULT_FLIP_ITERATIONS, DEFAULT_WIDEN_ROUNDS, FINE_STEPS, STEPS, accepted_folds, change_gate,
+                     flip_guard, learned_fold_precision)
 from .locality import carried_offsets, localize, mobility, support_weights
 from .mappings import PolarMappings, mappings_from_components
 from .mesh import degenerate_triangles
@@ -493,7 +494,7 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
                           for e, name in enumerate(problem.names)}
     result.offsets[problem.training_index] = problem.artist
     apply_confidence(result, problem, style, model, options)
-    apply_guards(result, problem, options)
+    apply_guards(result, problem, options, style)
     apply_contacts(result, problem, options, contacts)
     if options.localize and len(problem.todo):   # the generated shapes stay local, after every step
         result.offsets[problem.todo] = _localized(problem, result.offsets[problem.todo], options, problem.todo,
@@ -794,7 +795,7 @@ def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle,
     result.guards["confidence_fallbacks"] = fallback
 
 
-def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions):
+def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions, style: FittedStyle | None = None):
     """Per-shape change gate and flip guard on the generated (non-training) shapes, in place.
 
     Across topologies the plain transfer is fold-free (``repair_flips``) and the
@@ -802,6 +803,11 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions)
     folds nothing the transfer does not (``ACROSS_TOPOLOGY_FLIP_ITERATIONS``);
     on the same topology a couple of rounds, since there the artist's own
     shapes fold more than their transfer where lips press together.
+
+    With ``style="auto"`` on the same mesh the training shapes decide whether
+    the shape may fold where its source folds (``guards.accepted_folds``): if the
+    style's leave-one-out predictions fold mostly where the artist folds too
+    (``guards.learned_fold_precision``), the source's folds are the character's.
     """
     todo = problem.todo
     if not len(todo):
@@ -818,9 +824,19 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions)
         # gets wider, gentler fallbacks (``widen``).
         full = problem.across_topologies or options.style == "auto"
         rounds = ACROSS_TOPOLOGY_FLIP_ITERATIONS if full else DEFAULT_FLIP_ITERATIONS
+        accepted = None
+        if options.style == "auto" and not problem.across_topologies and style is not None \
+                and len(style.loo_base) == len(problem.training_index):
+            train = problem.training_index
+            precision = learned_fold_precision(problem.target_points, problem.target_triangles, style.loo_base,
+                                               result.transfer[train], problem.artist)
+            accepted = accepted_folds(precision, folded_triangles(problem.source_points, problem.source_triangles,
+                                                                  problem.source_offsets[todo]))
+            result.guards["learned_fold_precision"] = precision if np.isfinite(precision) else -1.0
+            result.guards["source_folds_accepted"] = int(accepted.sum())
         offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
                                             iterations=rounds, widen=DEFAULT_WIDEN_ROUNDS if full else 0,
-                                            steps=FINE_STEPS if full else STEPS)
+                                            steps=FINE_STEPS if full else STEPS, accepted=accepted)
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
