@@ -4,7 +4,16 @@ import numpy as np
 import pytest
 from test_style import expressions, grid
 
-from usdfacekey.engine.guards import FINE_STEPS, _vertex_adjacency, change_gate, flip_guard, widened_spread
+from usdfacekey.engine.guards import (
+    DEFAULT_FOLD_PRECISION,
+    FINE_STEPS,
+    _vertex_adjacency,
+    accepted_folds,
+    change_gate,
+    flip_guard,
+    learned_fold_precision,
+    widened_spread,
+)
 from usdfacekey.engine.method import generate_shapes
 from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.options import MethodOptions
@@ -81,3 +90,62 @@ def test_widening_rounds_clear_folds_and_never_add_flips():
     spread = widened_spread(_vertex_adjacency(mesh.triangles, len(points)), mesh.triangles, adj_bad, len(points), 3)
     assert np.all(spread[mesh.triangles[0]] == 1.0) and 0 < spread[spread < 1].max() < 1
     assert np.count_nonzero(spread == 0) > 0
+
+
+def _folding(points, mesh, transfer, seed=3):
+    rng = np.random.default_rng(seed)
+    noisy = transfer + rng.normal(scale=0.15, size=transfer.shape) * (rng.random(transfer.shape[:2])[..., None] > 0.85)
+    base = flipped_triangles(points, mesh.triangles, transfer)
+    return noisy, flipped_triangles(points, mesh.triangles, noisy) & ~base
+
+
+def test_flip_guard_lets_accepted_folds_stand():
+    points, mesh = grid(12)
+    transfer = expressions(points, 3)
+    noisy, excess = _folding(points, mesh, transfer)
+    assert excess.sum(axis=1).min() > 0
+    # Every excess fold accepted: nothing to guard, the shapes come back unchanged.
+    guarded, before, after = flip_guard(points, mesh.triangles, noisy, transfer, accepted=excess)
+    assert np.array_equal(guarded, noisy) and before.sum() == 0 and after.sum() == 0
+    # Part of them accepted: only the others are counted, and the accepted ones are not what is cleared.
+    part = excess & (np.cumsum(excess, axis=1) % 2 == 1)
+    _, before_part, after_part = flip_guard(points, mesh.triangles, noisy, transfer, accepted=part)
+    _, before_all, _ = flip_guard(points, mesh.triangles, noisy, transfer)
+    assert np.array_equal(before_part, before_all - part.sum(axis=1))
+    assert np.all(after_part <= before_part)
+
+
+def test_learned_fold_precision_is_the_artists_share_of_the_learned_folds():
+    points, mesh = grid(12)
+    transfer = expressions(points, 3)
+    held_out, excess = _folding(points, mesh, transfer)
+    tri = mesh.triangles
+    # The artist folds exactly what the leave-one-out folds: 1; the plain transfer: 0; no learned fold: NaN.
+    assert learned_fold_precision(points, tri, held_out, transfer, held_out) == 1.0
+    assert learned_fold_precision(points, tri, held_out, transfer, transfer) == 0.0
+    assert np.isnan(learned_fold_precision(points, tri, transfer, transfer, held_out))
+    # Scale-free: the same motions in other units give the same share.
+    artist = np.where(np.arange(len(transfer))[:, None, None] == 0, held_out, transfer)
+    share = learned_fold_precision(points, tri, held_out, transfer, artist)
+    assert 0.0 < share < 1.0
+    assert np.isclose(share, excess[0].sum() / excess.sum())
+    assert learned_fold_precision(100 * points, tri, 100 * held_out, 100 * transfer, 100 * artist) == share
+    source = excess.copy()
+    assert np.array_equal(accepted_folds(share, source, share), source)
+    assert not accepted_folds(share, source, share + 1e-9).any()
+    assert not accepted_folds(float("nan"), source).any()
+    assert 0.0 < DEFAULT_FOLD_PRECISION < 1.0
+
+
+def test_same_mesh_default_reports_its_fold_rule():
+    points, mesh = grid(10)
+    offsets = expressions(points, 6)
+    train = {f"e{i}": 1.3 * offsets[i] for i in range(4)}
+    names = [f"e{i}" for i in range(6)]
+    regions = (points[mesh.triangles].mean(axis=1)[:, 0] > 0).astype(np.int64)
+    res = generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names, train, regions,
+                          ["right", "left"], options=MethodOptions())
+    assert "learned_fold_precision" in res.guards and res.guards["source_folds_accepted"] >= 0
+    plain = generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names, train, regions,
+                            ["right", "left"], options=MethodOptions(style="none"))
+    assert "learned_fold_precision" not in plain.guards

@@ -19,6 +19,11 @@ expression, which is the method's "do no harm" reference:
     whose three corners have weight 1 is exactly the transfer's, so it is not
     flipped unless the transfer flips it. The guarded shape is kept only if it
     has no more such triangles than the unguarded one (never increases flips).
+    Folds passed as ``accepted`` count like the transfer's own: on the same mesh,
+    where the source folds the triangle itself and the training shapes say the
+    learned folds are this character's (``learned_fold_precision``,
+    ``accepted_folds``: a stylized artist who presses the lips further than the
+    transfer does).
 
 Neither touches training shapes (the caller applies them to generated
 expressions only).

@@ -22,8 +22,16 @@ from .confidence import labels as confidence_labels
 from .flips import folded_triangles
 from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
-from .guards import (DEFAULT_FLIP_ITERATIONS, DEFAULT_WIDEN_ROUNDS, FINE_STEPS, STEPS, accepted_folds, change_gate,
-                     flip_guard, learned_fold_precision)
+from .guards import (
+    DEFAULT_FLIP_ITERATIONS,
+    DEFAULT_WIDEN_ROUNDS,
+    FINE_STEPS,
+    STEPS,
+    accepted_folds,
+    change_gate,
+    flip_guard,
+    learned_fold_precision,
+)
 from .locality import carried_offsets, localize, mobility, support_weights
 from .mappings import PolarMappings, mappings_from_components
 from .mesh import degenerate_triangles
