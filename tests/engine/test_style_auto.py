@@ -232,3 +232,37 @@ def test_ball_average_is_the_same_on_a_refined_mesh():
     index = np.array([np.argmin(np.linalg.norm(fine - p, axis=1)) for p in points])
     assert np.abs(coarse_avg - fine_avg[index]).max() < 0.1
     assert np.all(coarse_avg >= 0) and np.all(coarse_avg <= 1 + 1e-12)
+
+
+def test_rest_hold_keeps_the_share_the_artist_kept_there():
+    points, mesh = grid()
+    transfer = bumps(points, [(0.5, 0.5), (-0.5, -0.5)], (0.0, 0.2, 1.0))     # (2, n, 3)
+    rest = points[:, 1] < -0.2
+    artist = transfer.copy()
+    artist[:, rest] *= 0.25                                                  # the artist moves the rest part less
+    hold = lo.rest_hold(points, transfer, artist, rest)
+    moving = rest & (np.linalg.norm(transfer, axis=-1).max(axis=0) > 0)
+    assert moving.any() and np.allclose(hold[moving], 0.75) and np.all(hold[~rest] == 0.0)
+    assert np.all(hold[rest & ~moving] == 0.0)                               # no evidence: nothing held
+    # An artist who moves it as much or more, or no rest region: nothing held; scale-free.
+    assert lo.rest_hold(points, transfer, 1.5 * transfer, rest) is None
+    assert lo.rest_hold(points, transfer, artist, np.zeros(len(points), dtype=bool)) is None
+    assert np.allclose(lo.rest_hold(100 * points, 100 * transfer, 100 * artist, rest), hold)
+
+
+def test_generated_shapes_keep_the_rest_regions_trained_share():
+    points, mesh = grid()
+    motion = bumps(points, [(0.5, -0.5), (-0.5, -0.5), (0.0, -0.5)], (0.0, 0.2, 1.0))
+    centres = points[mesh.triangles].mean(axis=1)
+    regions = (centres[:, 1] < -0.2).astype(np.int64)                       # 1: the rest region
+    low = points[:, 1] < -0.2
+    train = {n: motion[i] * np.where(low, 0.5, 1.0)[:, None] for i, n in enumerate(("a", "b"))}
+    for region_names, held in ((["face", "rest"], True), (["face", "chin"], False)):
+        res = generate_shapes(points, mesh.triangles, points, mesh.triangles, motion, ["a", "b", "c"], train,
+                              regions, region_names, options=MethodOptions.transfer())
+        assert np.array_equal(res.offsets[0], train["a"])                    # training shapes stay exact
+        inner = low & ~np.isin(np.arange(len(points)), mesh.triangles[regions == 0].ravel())
+        inner &= np.linalg.norm(res.transfer[2], axis=1) > 0
+        ratio = np.linalg.norm(res.offsets[2][inner], axis=1) / np.linalg.norm(res.transfer[2][inner], axis=1)
+        assert (np.median(ratio) < 0.75) == held
+        assert ("rest_held_shapes" in res.guards) == held

@@ -18,6 +18,10 @@ Where the target's own training shapes keep a point still while their transfer
 moves it (``mobility``: the artist keeps the neck and scalp still while the
 source's shapes move them), every shape is pinned to 0 there as well: the
 source decides where a shape may move, the target's artist where it does not.
+On the target's ``rest`` region (no expression is about it) a generated shape
+keeps only the share of its motion the artist's training shapes kept there
+(``rest_hold``: a neck the artist moves only with the jaw, and less than the
+transfer does).
 
 Constants: ``SUPPORT_FRACTION`` is the method's ``STATIC_FRACTION`` (what the
 source keeps still, 2% of the shape's peak, also pins the translation).
@@ -105,10 +109,13 @@ class Mobility:
     ----------
     pin : (n,) in [0, 1], 1 where the evidence says the target stays still
     reach : (n,) the largest source motion carried to each point by a training shape
+    hold : (n,) in [0, 1] or None, the share of a generated shape's motion the ``rest``
+        region's points give up (``rest_hold``; applied last, not by ``weights``)
     """
 
     pin: np.ndarray
     reach: np.ndarray
+    hold: np.ndarray | None = None
 
     def weights(self, motion: np.ndarray) -> np.ndarray:
         """``(k, n)`` factors for shapes whose carried source motion is ``motion`` (k, n).
@@ -184,3 +191,32 @@ def localize(offsets: np.ndarray, weights: np.ndarray, carried: np.ndarray | Non
     small = lengths < drop * peak
     out[small] = base[small]
     return out
+
+
+def rest_hold(points: np.ndarray, transfer: np.ndarray, artist: np.ndarray, rest: np.ndarray) -> np.ndarray | None:
+    """How much of a generated shape's motion the ``rest`` points give up, ``(n,)`` in [0, 1] (None: nothing).
+
+    ``transfer`` and ``artist`` ``(K, n, 3)`` are the training shapes' plain transfer and
+    the artist's shapes, ``rest`` ``(n,)`` bool the points of the target's ``rest`` region
+    (no expression is about them). There each point keeps the share of its transferred
+    motion that the artist's training shapes kept, least squares over the shapes,
+    ``clip(sum <a, t> / sum |t|^2, 0, 1)`` (a neck the artist moves only with the jaw, and
+    less than the transfer does); the hold is ``1 -`` that share, 0 outside ``rest``.
+    Scale-free (a ratio of motions); no constant. Chosen on the real pair (ict_source ->
+    makehuman_head: rest-region error of the default 0.056 -> 0.027 mm, the zero shape's
+    0.025; plain transfer 0.082 -> 0.028) and confirmed on the three stylized families, whose
+    artists move the rest region as their transfer does (rest-region error up by at most
+    0.005 mm, still a fifth of the zero shape's or less; RMS ratio up by at most 0.002;
+    benchmarks/bench_families.py). Smoothing the hold over a ball (``ball_average``, 2% of
+    the diagonal) changed nothing on the real pair.
+    """
+    transfer = np.asarray(transfer, dtype=np.float64)
+    artist = np.asarray(artist, dtype=np.float64)
+    rest = np.asarray(rest, dtype=bool)
+    if not rest.any() or not transfer.size:
+        return None
+    num = np.einsum("knc,knc->n", artist, transfer)
+    den = np.einsum("knc,knc->n", transfer, transfer)
+    share = np.clip(np.where(den > 0, num / np.where(den > 0, den, 1.0), 1.0), 0.0, 1.0)
+    hold = np.where(rest, 1.0 - share, 0.0)
+    return hold if hold.any() else None

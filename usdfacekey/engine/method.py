@@ -32,7 +32,7 @@ from .guards import (
     flip_guard,
     learned_fold_precision,
 )
-from .locality import carried_offsets, localize, mobility, support_weights
+from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
 from .mappings import PolarMappings, mappings_from_components
 from .mesh import degenerate_triangles
 from .metrics import flipped_triangles
@@ -360,7 +360,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                                       problem.source_offsets, correspondence, vertex_correspondence,
                                       repair_flips=options.repair_flips,
                                       counted=[name not in training_offsets for name in problem.names])
-    free = _mobility(problem, options)
+    free = _mobility(problem, options, transfer)
     transfer = _localized(problem, transfer, options, free=free)
     fitted = fit_method(problem, transfer, solver, weights, options)
     fitted.free = free
@@ -436,7 +436,7 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                                             problem.source_offsets[index], correspondence, vertex_correspondence,
                                             repair_flips=options.repair_flips,
                                             counted=np.zeros(len(index), dtype=bool))
-    free = _mobility(problem, options)
+    free = _mobility(problem, options, transfer)
     transfer = _localized(problem, transfer, options, free=free)
     fitted = fit_method(problem, transfer, solver, weights, options)
     fitted.free = free
@@ -484,6 +484,7 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
         result.offsets[problem.training_index] = problem.artist
         guards["invalid_mappings"] = 0
         apply_contacts(result, problem, options, contacts)
+        _held(result, problem, options, fitted.free)
         return result
     style = fitted.style.applied(transfer, problem.training_index)
     model = None
@@ -507,6 +508,7 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
     if options.localize and len(problem.todo):   # the generated shapes stay local, after every step
         result.offsets[problem.todo] = _localized(problem, result.offsets[problem.todo], options, problem.todo,
                                                   fitted.free)
+    _held(result, problem, options, fitted.free)
     return result
 
 
@@ -535,13 +537,45 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     return pinned
 
 
-def _mobility(problem: Problem, options: MethodOptions):
+def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) -> None:
+    """The generated shapes' ``rest`` points keep only the share of their motion the artist's
+    training shapes kept there (``locality.rest_hold``), in place, last step; a shape the hold
+    would fold more than it is folded keeps its motion."""
+    todo = problem.todo
+    if not options.localize or free is None or free.hold is None or not len(todo):
+        return
+    offsets = result.offsets[todo]
+    held = offsets * (1.0 - free.hold)[None, :, None]
+    folds = flipped_triangles(problem.target_points, problem.target_triangles, np.stack([offsets, held]))
+    folding = folds[1].sum(axis=-1) > folds[0].sum(axis=-1)
+    held[folding] = offsets[folding]
+    result.offsets[todo] = held
+    result.guards["rest_held_shapes"] = int(np.sum(~folding))
+
+
+def _mobility(problem: Problem, options: MethodOptions, transfer: np.ndarray | None = None):
     """``locality.mobility`` from the training shapes: their source's motion carried to the
-    target and the artist's (None: nothing pinned)."""
+    target and the artist's (None: nothing pinned); with ``transfer`` (k, n_t, 3) also the
+    ``rest`` region's hold (``locality.rest_hold``)."""
     if not options.localize or not problem.training_names:
         return None
-    carried = carried_offsets(problem.source_offsets[problem.training_index], problem.vertex_correspondence)
-    return mobility(problem.target_points, carried, problem.artist)
+    train = problem.training_index
+    carried = carried_offsets(problem.source_offsets[train], problem.vertex_correspondence)
+    free = mobility(problem.target_points, carried, problem.artist)
+    if transfer is None or "rest" not in problem.region_names:
+        return free
+    # Every corner of a rest triangle, its seam with the face included: on ICT -> MakeHuman
+    # the error sits on the neck points next to the jaw (points only rest triangles touch:
+    # rest-region error 0.056 -> 0.052 mm; every corner: 0.027 mm).
+    n = len(problem.target_points)
+    rest = np.zeros(n, dtype=bool)
+    rest[problem.target_triangles[problem.triangle_regions == problem.region_names.index("rest")].ravel()] = True
+    hold = rest_hold(problem.target_points, transfer[train], problem.artist, rest)
+    if hold is None:
+        return free
+    if free is None:
+        return Mobility(np.zeros(n), np.zeros(n), hold)
+    return Mobility(free.pin, free.reach, hold)
 
 
 @dataclass
