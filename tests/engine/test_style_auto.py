@@ -248,11 +248,19 @@ def test_rest_hold_keeps_the_share_the_artist_kept_there():
     assert lo.rest_hold(points, transfer, 1.5 * transfer, rest) is None
     assert lo.rest_hold(points, transfer, artist, np.zeros(len(points), dtype=bool)) is None
     assert np.allclose(lo.rest_hold(100 * points, 100 * transfer, 100 * artist, rest), hold)
+    # Held only as far as the training transfers moved a point, fading out by twice that.
+    reach = np.linalg.norm(transfer, axis=-1).max(axis=0)
+    free = lo.Mobility(np.zeros(len(points)), np.zeros(len(points)), hold, reach)
+    factors = free.held(np.stack([reach, 1.5 * reach, 3 * reach]))
+    assert np.allclose(factors[0], 1 - hold) and np.allclose(factors[1][moving], 1 - 0.5 * hold[moving])
+    assert np.all(factors[2] == 1.0)
+    assert np.all(lo.Mobility(free.pin, free.reach).held(np.stack([reach])) == 1.0)
 
 
 def test_generated_shapes_keep_the_rest_regions_trained_share():
     points, mesh = grid()
-    motion = bumps(points, [(0.5, -0.5), (-0.5, -0.5), (0.0, -0.5)], (0.0, 0.2, 1.0))
+    motion = bumps(points, [(0.5, -0.5), (-0.5, -0.5), (0.5, -0.5)], (0.0, 0.2, 1.0))
+    motion[2] *= 0.8                                           # within the training shapes' reach
     centres = points[mesh.triangles].mean(axis=1)
     regions = (centres[:, 1] < -0.2).astype(np.int64)                       # 1: the rest region
     low = points[:, 1] < -0.2
@@ -264,5 +272,5 @@ def test_generated_shapes_keep_the_rest_regions_trained_share():
         inner = low & ~np.isin(np.arange(len(points)), mesh.triangles[regions == 0].ravel())
         inner &= np.linalg.norm(res.transfer[2], axis=1) > 0
         ratio = np.linalg.norm(res.offsets[2][inner], axis=1) / np.linalg.norm(res.transfer[2][inner], axis=1)
-        assert (np.median(ratio) < 0.75) == held
+        assert np.allclose(np.median(ratio), 0.5 if held else 1.0, atol=0.05)
         assert ("rest_held_shapes" in res.guards) == held

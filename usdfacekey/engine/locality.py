@@ -110,12 +110,14 @@ class Mobility:
     pin : (n,) in [0, 1], 1 where the evidence says the target stays still
     reach : (n,) the largest source motion carried to each point by a training shape
     hold : (n,) in [0, 1] or None, the share of a generated shape's motion the ``rest``
-        region's points give up (``rest_hold``; applied last, not by ``weights``)
+        region's points give up (``rest_hold``; applied last by ``held``, not by ``weights``)
+    hold_reach : (n,) the largest motion of a training shape's transfer at each point
     """
 
     pin: np.ndarray
     reach: np.ndarray
     hold: np.ndarray | None = None
+    hold_reach: np.ndarray | None = None
 
     def weights(self, motion: np.ndarray) -> np.ndarray:
         """``(k, n)`` factors for shapes whose carried source motion is ``motion`` (k, n).
@@ -127,11 +129,24 @@ class Mobility:
         still damped the lids of ICT -> MakeHuman's held-out blinks by a few
         percent, unevenly, and folded 10 triangles).
         """
+        return 1.0 - self.pin[None] * covered(motion, self.reach)
+
+    def held(self, motion: np.ndarray) -> np.ndarray:
+        """``(k, n)`` factors of the ``rest`` hold for shapes whose transfer moves the points by
+        ``motion`` (k, n): ``1 - hold * covered(motion, hold_reach)`` (1 without a hold)."""
         motion = np.asarray(motion, dtype=np.float64)
-        reach = np.broadcast_to(self.reach, motion.shape)
-        cover = np.clip(2.0 - motion / np.where(reach > 0, reach, 1.0), 0.0, 1.0)
-        cover = np.where(motion <= reach, 1.0, np.where(reach > 0, cover, 0.0))
-        return 1.0 - self.pin[None] * cover
+        if self.hold is None:
+            return np.ones(motion.shape)
+        return 1.0 - self.hold[None] * covered(motion, self.hold_reach)
+
+
+def covered(motion: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """``(k, n)`` in [0, 1]: 1 where ``motion`` (k, n) is within the training shapes' ``reach`` (n,),
+    fading to 0 at twice it (0 where the training shapes did not move the point)."""
+    motion = np.asarray(motion, dtype=np.float64)
+    reach = np.broadcast_to(reach, motion.shape)
+    cover = np.clip(2.0 - motion / np.where(reach > 0, reach, 1.0), 0.0, 1.0)
+    return np.where(motion <= reach, 1.0, np.where(reach > 0, cover, 0.0))
 
 
 def mobility(points: np.ndarray, training_motion: np.ndarray, artist: np.ndarray,
@@ -202,13 +217,16 @@ def rest_hold(points: np.ndarray, transfer: np.ndarray, artist: np.ndarray, rest
     motion that the artist's training shapes kept, least squares over the shapes,
     ``clip(sum <a, t> / sum |t|^2, 0, 1)`` (a neck the artist moves only with the jaw, and
     less than the transfer does); the hold is ``1 -`` that share, 0 outside ``rest``.
-    Scale-free (a ratio of motions); no constant. Chosen on the real pair (ict_source ->
-    makehuman_head: rest-region error of the default 0.056 -> 0.027 mm, the zero shape's
-    0.025; plain transfer 0.082 -> 0.028) and confirmed on the three stylized families, whose
-    artists move the rest region as their transfer does (rest-region error up by at most
-    0.005 mm, still a fifth of the zero shape's or less; RMS ratio up by at most 0.002;
-    benchmarks/bench_families.py). Smoothing the hold over a ball (``ball_average``, 2% of
-    the diagonal) changed nothing on the real pair.
+    Scale-free (a ratio of motions); no constant. It is applied only as far as the training
+    shapes' transfers moved a point (``Mobility.held``, the pin's reach rule). Chosen on the
+    real pair (ict_source -> makehuman_head: rest-region error of the default 0.056 -> 0.027
+    mm, the zero shape's 0.025; plain transfer 0.082 -> 0.028) and confirmed on the three
+    stylized families, whose artists move the rest region as their transfer does (ratios,
+    cosines, flips unchanged to the printed digits; benchmarks/bench_families.py). Without
+    the reach rule those families' rest-region error rose by up to 0.005 mm and ict_stylized's
+    learning curve at K = 2 went 0.253 -> 0.275 mm (the two shapes' evidence held the neck of
+    jaw shapes). Smoothing the hold over a ball (``ball_average``, 2% of the diagonal)
+    changed nothing on the real pair.
     """
     transfer = np.asarray(transfer, dtype=np.float64)
     artist = np.asarray(artist, dtype=np.float64)

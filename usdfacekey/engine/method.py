@@ -539,13 +539,15 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
 
 def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) -> None:
     """The generated shapes' ``rest`` points keep only the share of their motion the artist's
-    training shapes kept there (``locality.rest_hold``), in place, last step; a shape the hold
-    would fold more than it is folded keeps its motion."""
+    training shapes kept there (``locality.rest_hold``), where their transfer moves them no more
+    than the training shapes' transfers did (fading out by twice that: the evidence covers no
+    more, ``Mobility.held``), in place, last step; a shape the hold would fold more than it is
+    folded keeps its motion."""
     todo = problem.todo
     if not options.localize or free is None or free.hold is None or not len(todo):
         return
     offsets = result.offsets[todo]
-    held = offsets * (1.0 - free.hold)[None, :, None]
+    held = offsets * free.held(np.linalg.norm(result.transfer[todo], axis=-1))[..., None]
     folds = flipped_triangles(problem.target_points, problem.target_triangles, np.stack([offsets, held]))
     folding = folds[1].sum(axis=-1) > folds[0].sum(axis=-1)
     held[folding] = offsets[folding]
@@ -573,9 +575,10 @@ def _mobility(problem: Problem, options: MethodOptions, transfer: np.ndarray | N
     hold = rest_hold(problem.target_points, transfer[train], problem.artist, rest)
     if hold is None:
         return free
+    reach = np.linalg.norm(transfer[train], axis=-1).max(axis=0)
     if free is None:
-        return Mobility(np.zeros(n), np.zeros(n), hold)
-    return Mobility(free.pin, free.reach, hold)
+        return Mobility(np.zeros(n), np.zeros(n), hold, reach)
+    return Mobility(free.pin, free.reach, hold, reach)
 
 
 @dataclass
