@@ -21,6 +21,11 @@ learned style were chosen on, ``tuning``, and which only confirmed them):
 Later mechanisms were chosen on other pairs and confirmed on the rest (each
 constant's docstring says which): the flip guard's finer steps and widening
 rounds (``engine/guards.py``) on ict_stylized, confirmed on the other three;
+the flip guard's learned-fold threshold (``guards.DEFAULT_FOLD_PRECISION``:
+the same mesh's source folds are let stand where the style's leave-one-out
+folds are the artist's) on makehuman_stylized and ict_stylized, confirmed on
+makehuman_stiff and the real pair; the rest hold (``locality.rest_hold``) on
+the real pair, confirmed on the three stylized pairs;
 the locality pin (``locality.mobility``) on the real pair, confirmed on the
 three stylized pairs; the confidence's R^2 and coverage rule
 (``engine/confidence.py``) on makehuman_stylized and ict_stylized, confirmed
