@@ -60,7 +60,8 @@ BYTES_PER_EXPRESSION_TRIANGLE = 440
 #: Guards that count generated shapes (or their triangles): summed over batches.
 #: The others describe the target or the training samples, the same in every batch.
 SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard",
-                 "flips_before_repair", "flip_repaired_triangles", "flips_remaining", "confidence_fallbacks")
+                 "flips_before_repair", "flip_repaired_triangles", "flips_remaining", "confidence_fallbacks",
+                 "source_folds_accepted", "rest_held_shapes")
 
 
 @dataclass
