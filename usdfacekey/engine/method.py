@@ -887,7 +887,7 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions,
     result.offsets[todo] = offsets
 
 
-# ----------------------------------------------------------------------------- contacts (issue 11)
+# ----------------------------------------------------------------------------- contacts
 
 def apply_contacts(result: MethodResult, problem: Problem, options: MethodOptions, contacts=None):
     """The source's lid and lip contacts carried over to the generated shapes, in place (last step).
