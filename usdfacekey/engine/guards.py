@@ -165,25 +165,14 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
                 grown = (adj @ reached.astype(np.float64)) > 0
                 spread[grown & ~reached] = 0.5 ** ring
                 reached |= grown
-            # The smallest step toward the transfer that clears the current triangles.
-            for step in steps:
-                trial = np.maximum(weight, step * spread)
-                shape = offsets[e] + trial[:, None] * (transfer[e] - offsets[e])
-                now = flipped_triangles(rest_points, tri, shape) & ~base_flips[e]
-                if not np.any(now & bad):
-                    break
-            weight, bad = trial, now
+            weight, shape, bad = _smallest_clearing_step(offsets[e], transfer[e], weight, spread, bad, steps,
+                                                         rest_points, tri, base_flips[e])
             if not bad.any():
                 break
         for extra in range(widen if bad.any() else 0):
             spread = widened_spread(adj, tri, bad, n, rings + extra + 1)
-            for step in steps:
-                trial = np.maximum(weight, step * spread)
-                shape = offsets[e] + trial[:, None] * (transfer[e] - offsets[e])
-                now = flipped_triangles(rest_points, tri, shape) & ~base_flips[e]
-                if not np.any(now & bad):
-                    break
-            weight, bad = trial, now
+            weight, shape, bad = _smallest_clearing_step(offsets[e], transfer[e], weight, spread, bad, steps,
+                                                         rest_points, tri, base_flips[e])
             if not bad.any():
                 break
         count = int(bad.sum())
@@ -191,6 +180,23 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
             guarded[e] = shape
             after[e] = count
     return guarded, before, after
+
+
+def _smallest_clearing_step(offset, transfer, weight, spread, bad, steps, rest_points, triangles, base):
+    """The smallest of ``steps`` toward the transfer, spread by ``spread``, that clears the ``bad``
+    triangles (the largest step if none does).
+
+    offset, transfer : (n, 3); weight, spread : (n,); bad, base : (t,) bool (``base``: folds allowed)
+
+    Returns the new weight (n,), the shape (n, 3) and the triangles it still folds (t,) bool.
+    """
+    for step in steps:
+        trial = np.maximum(weight, step * spread)
+        shape = offset + trial[:, None] * (transfer - offset)
+        now = flipped_triangles(rest_points, triangles, shape) & ~base
+        if not np.any(now & bad):
+            break
+    return trial, shape, now
 
 
 def widened_spread(adjacency: sp.csr_matrix, triangles: np.ndarray, bad: np.ndarray, point_count: int,
