@@ -274,3 +274,28 @@ def test_generated_shapes_keep_the_rest_regions_trained_share():
         ratio = np.linalg.norm(res.offsets[2][inner], axis=1) / np.linalg.norm(res.transfer[2][inner], axis=1)
         assert np.allclose(np.median(ratio), 0.5 if held else 1.0, atol=0.05)
         assert ("rest_held_shapes" in res.guards) == held
+
+
+def test_auto_style_chooses_a_rougher_gain_field_where_the_gain_varies_fast():
+    # A gain that changes within a bump's width: the default smoothness blurs it, the
+    # cross-validation should take a rougher rung of the ladder and predict held-out shapes better.
+    points, mesh = grid(20)
+    centers = [(x, y) for x in (-0.6, 0.0, 0.6) for y in (-0.6, 0.0, 0.6)] + [(-0.3, 0.3), (0.3, -0.3), (0.3, 0.3)]
+    motion = 0.1 * bumps(points, centers, (0.1, 0.2, 1.0))
+    gain = 0.6 + 0.3 * np.sin(3 * np.pi * points[:, 0]) * np.cos(2 * np.pi * points[:, 1])
+    truth = gain[None, :, None] * motion
+    train = [0, 2, 4, 6, 8, 9, 11]
+    held = [i for i in range(len(motion)) if i not in train]
+    lap = st.vertex_laplacian(mesh.triangles, len(points))
+    groups = np.zeros(len(points), dtype=np.int64)
+    symmetry = find_symmetry(points, mesh.triangles)
+    labels = [c.label for c in st.CANDIDATES]
+    assert len(set(labels)) == len(labels)          # the reported choice names one candidate
+    errors = []
+    for candidates in (st.CANDIDATES, [c for c in st.CANDIDATES if c.smoothness == st.DEFAULT_SMOOTHNESS]):
+        learned = st.learn_style(motion[train], truth[train], lap, groups, symmetry, candidates=candidates)
+        errors.append(np.linalg.norm(learned.apply(motion[held]) - truth[held]))
+        if len(errors) == 1:
+            chosen = learned.candidates[int(learned.choice[0])]
+    assert chosen.model == "gain" and chosen.smoothness < st.DEFAULT_SMOOTHNESS
+    assert errors[0] < 0.95 * errors[1]

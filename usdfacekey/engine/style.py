@@ -42,8 +42,8 @@ plain transfer. Training shapes are never changed by any of this (the caller
 keeps the artist's).
 
 ``style="auto"`` (the default, ``learn_style``) goes further: every region
-chooses among ``CANDIDATES`` (gain, linear, one-sided, one-sided with the
-mirror coupling), each pulled toward a map shared by its region
+chooses among ``CANDIDATES`` (gain at three smoothness weights, linear,
+one-sided, one-sided with the mirror coupling), each pulled toward a map shared by its region
 (``regional_maps``), by cross-validation folds that leave similar shapes out
 together (``similarity_folds``), scored scale-free per left-out shape and
 chosen per region without pooling toward a global value. The fields are solved
@@ -542,7 +542,8 @@ class Candidate:
 
     @property
     def label(self) -> str:
-        return self.model + ("+mirror" if self.mirror > 0 else "")
+        return self.model + ("+mirror" if self.mirror > 0 else "") + \
+            (f"@{self.smoothness:g}" if self.smoothness != DEFAULT_SMOOTHNESS else "")
 
     def fit(self, transfer, artist, laplacian, groups, weights=None, twins=None, start=None) -> PointStyle:
         """The field fitted to the samples with ``weights`` (``regional``: pulled toward the region's shared map)."""
@@ -558,12 +559,25 @@ class Candidate:
 #: and the real pair (0.988x -> 0.980x, cosine up) (benchmarks/bench_families.py).
 CANDIDATE_PRIOR = 0.05
 
+#: Smoothness weights of the gain's extra candidates: the cross-validation chooses how
+#: smooth a region's gain field is (1, 1/2, 1/4 of ``DEFAULT_SMOOTHNESS``), instead of one
+#: weight for every character. A halving ladder, checked on the tuning pairs first: there
+#: it changes little (makehuman_stylized 0.4884x -> 0.4881x, ict_stylized 0.5859x
+#: unchanged: no region there prefers a rougher gain field); the pair it helps is
+#: makehuman_stiff (confirmation, 0.518x -> 0.497x: its damped, crooked mouth picks the
+#: rougher fields). Also tried: 1/2 alone (makehuman_stiff 0.503x), 1/4 alone
+#: (makehuman_stylized 0.4888x, worse), 1/2 and 1/10 (makehuman_stylized 0.4886x, worse);
+#: 4x smoother never won a region (benchmarks/bench_families.py).
+GAIN_SMOOTHNESS_LADDER = (0.5, 0.25)
+
 #: What ``style="auto"`` chooses from, per region (the set and the mirror weight were
 #: chosen on makehuman_stylized and ict_stylized, confirmed on makehuman_stiff and the
-#: real pair; benchmarks/bench_families.py).
+#: real pair; the gain's smoothness ladder, ``GAIN_SMOOTHNESS_LADDER``, see there;
+#: benchmarks/bench_families.py).
 CANDIDATES = (Candidate("gain", prior=CANDIDATE_PRIOR), Candidate("linear", prior=CANDIDATE_PRIOR),
               Candidate("onesided", prior=CANDIDATE_PRIOR),
-              Candidate("onesided", prior=CANDIDATE_PRIOR, mirror=DEFAULT_PRIOR))
+              Candidate("onesided", prior=CANDIDATE_PRIOR, mirror=DEFAULT_PRIOR)) + \
+    tuple(Candidate("gain", smoothness=DEFAULT_SMOOTHNESS * f, prior=CANDIDATE_PRIOR) for f in GAIN_SMOOTHNESS_LADDER)
 
 
 def similarity_folds(transfer: np.ndarray, threshold: float = SIMILAR_COSINE,
