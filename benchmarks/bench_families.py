@@ -27,7 +27,8 @@ folds are the artist's) on makehuman_stylized and ict_stylized, confirmed on
 makehuman_stiff and the real pair; the rest hold (``locality.rest_hold``) on
 the real pair, confirmed on the three stylized pairs;
 the locality pin (``locality.mobility``) on the real pair, confirmed on the
-three stylized pairs; the confidence's R^2 and coverage rule
+three stylized pairs; the gain's smoothness ladder (``style.GAIN_SMOOTHNESS_LADDER``)
+on makehuman_stiff, only checked harmless on the other three (not confirmed); the confidence's R^2 and coverage rule
 (``engine/confidence.py``) on makehuman_stylized and ict_stylized, confirmed
 on makehuman_stiff and the real pair.
 

@@ -560,14 +560,18 @@ class Candidate:
 CANDIDATE_PRIOR = 0.05
 
 #: Smoothness weights of the gain's extra candidates: the cross-validation chooses how
-#: smooth a region's gain field is (1, 1/2, 1/4 of ``DEFAULT_SMOOTHNESS``), instead of one
-#: weight for every character. A halving ladder, checked on the tuning pairs first: there
-#: it changes little (makehuman_stylized 0.4884x -> 0.4881x, ict_stylized 0.5859x
-#: unchanged: no region there prefers a rougher gain field); the pair it helps is
-#: makehuman_stiff (confirmation, 0.518x -> 0.497x: its damped, crooked mouth picks the
-#: rougher fields). Also tried: 1/2 alone (makehuman_stiff 0.503x), 1/4 alone
-#: (makehuman_stylized 0.4888x, worse), 1/2 and 1/10 (makehuman_stylized 0.4886x, worse);
-#: 4x smoother never won a region (benchmarks/bench_families.py).
+#: smooth a region's gain field is (1, 1/2, 1/4 of ``DEFAULT_SMOOTHNESS``) instead of one
+#: weight for every character. Found diagnosing makehuman_stiff, a confirmation pair
+#: (every region there chose the gain at alpha ~1; 0.518x -> 0.497x: its damped, crooked
+#: mouth, jaw and cheeks take the rougher fields), so it is NOT confirmed elsewhere: on
+#: the tuning pairs it only does no harm (makehuman_stylized 0.4884x -> 0.4881x,
+#: ict_stylized 0.5859x unchanged: no region there takes a rougher gain); real pair
+#: 0.9759x -> 0.9755x, cosine 0.7195 -> 0.7183 (transfer 0.7203). Other rungs tried:
+#: 1/2 and 1/10 (makehuman_stylized 0.4886x, worse), 1/4 alone (0.4888x, worse), 1/2 alone
+#: (makehuman_stylized's best, 0.4878x, but makehuman_stiff 0.503x); 4x smoother never won
+#: a region. This halving ladder is the set tried that harms no tuning pair and reaches
+#: 0.5x on makehuman_stiff: the choice of rungs saw the confirmation pair
+#: (benchmarks/bench_families.py).
 GAIN_SMOOTHNESS_LADDER = (0.5, 0.25)
 
 #: What ``style="auto"`` chooses from, per region (the set and the mirror weight were
