@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel, UsdValidation, Vt
+from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 import usdfacekey.usdio  # noqa: F401  (registers the schema before any stage is opened)
 
@@ -79,3 +79,21 @@ def no_absolute_paths(path, *folders):
     text = Path(path).read_bytes()
     for folder in folders:
         assert os.fspath(folder).encode() not in text, f"absolute path {folder} in {path}"
+
+
+def generated_shape_specs(layer):
+    """The BlendShape prim specs a layer authors, in traversal order."""
+    found = []
+    layer.Traverse(Sdf.Path.absoluteRootPath, found.append)
+    for path in found:
+        spec = layer.GetPrimAtPath(path) if path.IsPrimPath() else None
+        if spec and spec.typeName == "BlendShape":
+            yield spec
+
+
+def generated_shape_spec(layer, source_shape: str):
+    """The first BlendShape spec of ``layer`` whose ``facekey:sourceShape`` is ``source_shape`` (KeyError if none)."""
+    for spec in generated_shape_specs(layer):
+        if spec.attributes["facekey:sourceShape"].default == source_shape:
+            return spec
+    raise KeyError(source_shape)

@@ -12,6 +12,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import make_corpus  # noqa: E402
+from usd_helpers import generated_shape_spec  # noqa: E402
 
 from usdfacekey import pipeline  # noqa: E402
 
@@ -43,14 +44,8 @@ def _add_inbetween(path, shape, name, scale):
 
 def _offsets(result, name):
     """``(offsets, pointIndices)`` of the generated BlendShape whose facekey:sourceShape is ``name``."""
-    from pxr import Sdf
-    found = []
-    result.layer.Traverse(Sdf.Path.absoluteRootPath, found.append)
-    for path in found:
-        spec = result.layer.GetPrimAtPath(path) if path.IsPrimPath() else None
-        if spec and spec.typeName == "BlendShape" and spec.attributes["facekey:sourceShape"].default == name:
-            return np.array(spec.attributes["offsets"].default), np.array(spec.attributes["pointIndices"].default)
-    raise KeyError(name)
+    spec = generated_shape_spec(result.layer, name)
+    return np.array(spec.attributes["offsets"].default), np.array(spec.attributes["pointIndices"].default)
 
 
 def test_at_sign_in_a_shape_name_is_not_an_inbetween(tmp_path):
@@ -74,14 +69,7 @@ def test_at_sign_in_a_shape_name_is_not_an_inbetween(tmp_path):
 
 
 def _inbetween(result, shape, name):
-    from pxr import Sdf
-    found = []
-    result.layer.Traverse(Sdf.Path.absoluteRootPath, found.append)
-    for path in found:
-        spec = result.layer.GetPrimAtPath(path) if path.IsPrimPath() else None
-        if spec and spec.typeName == "BlendShape" and spec.attributes["facekey:sourceShape"].default == shape:
-            return np.array(spec.attributes[f"inbetweens:{name}"].default)
-    raise KeyError(shape)
+    return np.array(generated_shape_spec(result.layer, shape).attributes[f"inbetweens:{name}"].default)
 
 
 def test_inbetweens_differing_only_by_colon_and_underscore(tmp_path):

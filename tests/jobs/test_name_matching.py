@@ -9,8 +9,8 @@ import shutil
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd, UsdSkel
-from usd_helpers import copy_samples
+from pxr import Usd, UsdSkel
+from usd_helpers import copy_samples, generated_shape_specs
 
 from usdfacekey import pipeline
 from usdfacekey.cli.main import main
@@ -35,14 +35,9 @@ def _rename_tokens(path, rename):
 
 def _generated(layer):
     """{sourceShape: offsets} of the generated BlendShapes of a layer."""
-    found, out = [], {}
-    layer.Traverse(Sdf.Path.absoluteRootPath, found.append)
-    for path in found:
-        spec = layer.GetPrimAtPath(path) if path.IsPrimPath() else None
-        if spec and spec.typeName == "BlendShape":
-            out[spec.attributes["facekey:sourceShape"].default] = (
-                np.array(spec.attributes["offsets"].default), np.array(spec.attributes["pointIndices"].default))
-    return out
+    return {spec.attributes["facekey:sourceShape"].default:
+            (np.array(spec.attributes["offsets"].default), np.array(spec.attributes["pointIndices"].default))
+            for spec in generated_shape_specs(layer)}
 
 
 def test_rule():

@@ -11,20 +11,14 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import make_corpus  # noqa: E402
+from usd_helpers import generated_shape_spec  # noqa: E402
 
 from usdfacekey import pipeline  # noqa: E402
 from usdfacekey.errors import Diagnostics, UsdFaceKeyError  # noqa: E402
 
 
 def _weights_of(result, name):
-    from pxr import Sdf
-    found = []
-    result.layer.Traverse(Sdf.Path.absoluteRootPath, found.append)
-    for path in found:
-        spec = result.layer.GetPrimAtPath(path) if path.IsPrimPath() else None
-        if spec and spec.typeName == "BlendShape" and spec.attributes["facekey:sourceShape"].default == name:
-            return json.loads(spec.attributes["facekey:regionWeights"].default)
-    raise KeyError(name)
+    return json.loads(generated_shape_spec(result.layer, name).attributes["facekey:regionWeights"].default)
 
 
 def test_one_region_given_the_others_are_automatic(tmp_path):
