@@ -6,8 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_generate_topology import make_refined_target, sample_markers, write_markers_json
-from usd_helpers import copy_samples
+from test_generate_topology import write_refined_pair
 
 from usdfacekey import pipeline
 from usdfacekey.errors import Diagnostics
@@ -18,10 +17,7 @@ from usdfacekey.jobs.cache_check import cache_problem
 @pytest.fixture(scope="module")
 def topo(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cache")
-    src, tgt = copy_samples(folder)
-    refined, _ = make_refined_target(folder, src, tgt)
-    s_idx, t_idx = sample_markers()
-    markers = write_markers_json(folder / "markers.json", s_idx, t_idx)
+    src, _, refined, _, markers, _ = write_refined_pair(folder)
     out = folder / "keys.usda"
     first = pipeline.generate_file(src, refined, out, markers=markers)
     cache = folder / ("keys" + pipeline.CACHE_SUFFIX)

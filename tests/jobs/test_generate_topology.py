@@ -139,14 +139,20 @@ def flips(rest, offsets, triangles):
     return ((np.einsum("mi,kmi->km", n0, n1) < 0) & live).sum(axis=1)
 
 
-@pytest.fixture(scope="module")
-def pair(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("topo")
+def write_refined_pair(folder):
+    """The sample pair copied into ``folder``, its target refined, and markers between them:
+    ``(src, tgt, refined, n_refined, markers, (src_idx, tgt_idx))``."""
     src, tgt = copy_samples(folder)
     refined, n_refined = make_refined_target(folder, src, tgt)
     s_idx, t_idx = sample_markers()
     markers = write_markers_json(folder / "markers.json", s_idx, t_idx)
-    return folder, src, tgt, refined, n_refined, markers, (s_idx, t_idx)
+    return src, tgt, refined, n_refined, markers, (s_idx, t_idx)
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("topo")
+    return (folder, *write_refined_pair(folder))
 
 
 def test_refined_pair_is_a_different_topology(pair):
