@@ -708,11 +708,6 @@ class ContactSolver:
         return out
 
 
-def _figures(features, positions) -> dict:
-    """``{feature: figure}`` of ``positions`` ``(n, 3)``."""
-    return {name: float(f.figure(f.gaps(positions))) for name, f in features.items()}
-
-
 def carry_contacts(names: Sequence[str], offsets: np.ndarray, generated: Sequence[int], source_points: np.ndarray,
                    source_offsets: np.ndarray, target_points: np.ndarray, source: Contacts, target: Contacts,
                    solver: ContactSolver, transfer: np.ndarray | None = None):

@@ -707,9 +707,6 @@ def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix
     residual = local_a - local_t
     scale = np.sum(residual ** 2, axis=(1, 2))
     inv = np.where(scale > 0, 1.0 / np.maximum(scale, 1e-300), 0.0)
-    fold_of = np.zeros(k, dtype=np.int64)
-    for f, members in enumerate(folds):
-        fold_of[members] = f
     num = np.zeros((c_count, k, count))
     den = np.zeros((c_count, k, count))
     loo = np.zeros((c_count, k, n, 3))
