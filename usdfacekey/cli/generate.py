@@ -60,13 +60,10 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     # Deferred: the job loads pxr, numpy and scipy; the parser must not (start-up time).
-    from ..errors import UsdFaceKeyError
-    from ..files import remove_created
-    from ..jobs.cache import correspondence_cache_path
     from ..jobs.generate import run as run_job
+    from ..jobs.generate import save_result_layer
     from ..usdio.safety import guard_output
     from ..usdio.validate import preflight
-    from ..usdio.write import save_layer
     diag = Diagnostics(echo=progress)
     from ..usdio.character import parse_roles
     shapes = parse_names(args.shapes) if args.shapes else None
@@ -98,12 +95,7 @@ def run(args) -> int:
                      collision_guard=not args.no_collision_guard)
     # Again just before writing: the output may have appeared meanwhile.
     write_path = guard_output(args.output, inputs, report.stages, force=args.force)
-    try:
-        save_layer(result.layer, write_path)
-    except UsdFaceKeyError:
-        if cache is True:
-            remove_created(correspondence_cache_path(write_path))  # no orphan sidecar
-        raise
+    save_result_layer(result.layer, write_path, cache)
     s = result.summary
     s["output"] = args.output
     s["timings"]["write"] = round(time.perf_counter() - t - sum(s["timings"].values()), 3)

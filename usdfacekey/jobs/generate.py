@@ -205,8 +205,9 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
     if engine is None and GENERATE_PRESETS[method].contacts:
         # Contacts: found once with the markers as hints, carried over by the engine.
         extra["contacts"] = contacts_for(src, tgt, pair.source_points, pair.markers, pair.corr is None)
-        if missing_message(extra["contacts"]):
-            say(f"  {missing_message(extra['contacts'])}")
+        missing = missing_message(extra["contacts"])
+        if missing:
+            say(f"  {missing}")
         if contact_report is not None:
             contact_report["pair"] = extra["contacts"]
     position = exprs.position()
@@ -448,6 +449,17 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     return GenerateResult(layer, summary, list(diag.warnings), src, written_over)
 
 
+def save_result_layer(layer, write_path, cache) -> None:
+    """``save_layer``; if the save fails, the correspondence sidecar the run wrote beside the
+    output (``cache is True``) is removed too: no orphan sidecar beside an output that was not written."""
+    try:
+        save_layer(layer, write_path)
+    except UsdFaceKeyError:
+        if cache is True:
+            remove_created(correspondence_cache_path(write_path))
+        raise
+
+
 def generate_file(source, target, output_path, force=False, **kwargs) -> GenerateResult:
     """Run the job and save the layer atomically at ``output_path``; returns the result.
 
@@ -467,11 +479,6 @@ def generate_file(source, target, output_path, force=False, **kwargs) -> Generat
     result = run(source, target, write_path, **kwargs)
     write_path = guard_output(output_path, paths, [c.stage for c in (result.source, result.target) if c is not None],
                               force=force)
-    try:
-        save_layer(result.layer, write_path)
-    except UsdFaceKeyError:       # no orphan cache sidecar beside an output that was not written
-        if cache is True:
-            remove_created(correspondence_cache_path(write_path))
-        raise
+    save_result_layer(result.layer, write_path, cache)
     result.summary["timings"]["write"] = round(time.perf_counter() - t - sum(result.summary["timings"].values()), 3)
     return result
