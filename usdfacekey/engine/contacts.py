@@ -59,7 +59,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 from scipy.sparse.linalg import splu
 
-from .correspondence import boundary_loops
+from .correspondence import boundary_loops, vertex_normals
 from .mesh import degenerate_triangles
 from .transfer import gradient_operator
 
@@ -205,17 +205,6 @@ def _edges(triangles: np.ndarray) -> np.ndarray:
     return e[e[:, 0] != e[:, 1]]
 
 
-def _vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals ``(n, 3)``."""
-    p = points[triangles]
-    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    acc = np.zeros_like(points)
-    for corner in range(3):
-        np.add.at(acc, triangles[:, corner], cross)
-    length = np.linalg.norm(acc, axis=1, keepdims=True)
-    return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
-
-
 def _margin_graph(points, edges, normals, direction) -> sp.csr_matrix:
     """Edge graph weighted ``length * (1.5 - n . direction)^2`` (n averaged over the edge's ends)."""
     length = np.linalg.norm(points[edges[:, 1]] - points[edges[:, 0]], axis=1)
@@ -297,7 +286,7 @@ def build_feature(name: str, points: np.ndarray, upper: np.ndarray, lower: np.nd
         if path.min() < 0 or path.max() >= n:
             raise ContactError(f"{margin} has a point index outside [0, {n})")
     if normals is None:
-        normals = _vertex_normals(points, triangles)
+        normals = vertex_normals(points, triangles)
     # Corners: the two ends of the upper margin; the lower margin runs the same way.
     a, b = upper[0], upper[-1]
     if np.linalg.norm(points[lower[0]] - points[a]) > np.linalg.norm(points[lower[-1]] - points[a]):
@@ -378,7 +367,7 @@ def find_contacts(points: np.ndarray, triangles: np.ndarray, markers: Mapping[st
     """
     points = np.asarray(points, dtype=np.float64)
     triangles = np.asarray(triangles, dtype=np.int64)
-    normals = _vertex_normals(points, triangles)
+    normals = vertex_normals(points, triangles)
     markers = dict(markers or {})
     overrides = dict(overrides or {})
     out = Contacts()
@@ -472,7 +461,7 @@ def contact_pair(source_points, source_triangles, target_points, target_triangle
     target = find_contacts(target_points, target_triangles, target_markers, target_overrides)
     if same_topology:
         source = Contacts(problems=dict(target.problems))
-        normals = _vertex_normals(np.asarray(source_points, float), np.asarray(source_triangles))
+        normals = vertex_normals(np.asarray(source_points, float), np.asarray(source_triangles))
         for name, f in target.features.items():
             try:
                 source.features[name] = build_feature(name, np.asarray(source_points, float), f.upper, f.lower,
