@@ -9,6 +9,9 @@ from pxr import Sdf
 from .stage import captured_stderr_fd
 from .write import PROVENANCE_KEY
 
+#: Value of ``customLayerData["usdfacekey"]["tool"]`` in layers the tool wrote.
+TOOL_NAME = "usdfacekey"
+
 
 def _plain(value):
     """VtDictionary / VtArray values as plain Python (dicts, lists, str, numbers)."""
@@ -36,4 +39,4 @@ def read_provenance(path) -> dict | None:
     if not hasattr(record, "items"):
         return None
     record = _plain(record)
-    return record if record.get("tool") == "usdfacekey" else None
+    return record if record.get("tool") == TOOL_NAME else None

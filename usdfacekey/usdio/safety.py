@@ -23,33 +23,17 @@ from __future__ import annotations
 
 import os
 
-from pxr import Sdf, Tf
-
 from ..errors import UsdFaceKeyError
-from .stage import captured_stderr_fd
-from .write import PROVENANCE_KEY, check_output_path, layer_dependencies
-
-#: Value of ``customLayerData["usdfacekey"]["tool"]`` in layers the tool wrote.
-TOOL_NAME = "usdfacekey"
+from .provenance import read_provenance
+from .write import check_output_path, layer_dependencies
 
 
 def written_by_usdfacekey(path) -> bool:
     """True when ``path`` is a USD layer whose customLayerData carries usdfacekey provenance.
 
-    Only the layer's metadata is read (no composition, nothing loaded).
+    Only the layer's metadata is read (no composition, nothing loaded); any unreadable file is "not ours".
     """
-    try:
-        with captured_stderr_fd():
-            layer = Sdf.Layer.OpenAsAnonymous(os.fspath(path), True)
-    except Tf.ErrorException:
-        return False
-    except Exception:  # noqa: BLE001 - any unreadable file is "not ours"
-        return False
-    if layer is None:
-        return False
-    data = dict(layer.customLayerData or {})
-    record = data.get(PROVENANCE_KEY)
-    return isinstance(record, dict) and record.get("tool") == TOOL_NAME
+    return read_provenance(path) is not None
 
 
 def _real(path):
