@@ -176,17 +176,23 @@ def no_space(error: BaseException | None = None, folder=None) -> bool:
     return False
 
 
-def write_bytes_atomic(path, data: bytes):
-    """Write ``data`` at ``path`` through an exclusive temporary file and :func:`commit`."""
+def write_atomic(path, write):
+    """``write(binary file)`` into an exclusive temporary file beside ``path``, then :func:`commit`
+    it to ``path``; the temporary file never survives (stale ones of killed runs are removed first)."""
     remove_stale_temps(path)
     fd, tmp = create_exclusive(path)
     try:
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            write(f)
         commit(tmp, path)
     finally:
         if os.path.lexists(tmp):
             os.unlink(tmp)
+
+
+def write_bytes_atomic(path, data: bytes):
+    """Write ``data`` at ``path`` through an exclusive temporary file and :func:`commit`."""
+    write_atomic(path, lambda f: f.write(data))
 
 
 def guard_plain_output(path, protected=(), force=False, ours=None, label="output") -> str:

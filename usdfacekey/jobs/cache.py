@@ -11,7 +11,7 @@ import os
 import numpy as np
 
 from ..engine.correspondence import Correspondence
-from ..files import commit, create_exclusive, remove_stale_temps
+from ..files import remove_stale_temps, write_atomic
 from .cache_check import cache_problem
 
 #: Suffix of the correspondence cache written next to the output (``OUT.facekey-corr.npz``).
@@ -93,18 +93,9 @@ def save_cache(path, corr: Correspondence, protected=(), warn=None) -> bool:
         if warn is not None:
             warn(f"correspondence cache not written to {path}: {reason}")
         return False
-    remove_stale_temps(path)
+    arrays = corr.to_arrays()
     try:
-        fd, tmp = create_exclusive(path)
-    except OSError:   # e.g. a read-only folder: run without caching
+        write_atomic(path, lambda f: np.savez(f, **arrays))
+    except OSError:   # e.g. a read-only folder or a full disk: run without caching
         return False
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **corr.to_arrays())
-        commit(tmp, path)
-    except OSError:
-        return False
-    finally:
-        if os.path.lexists(tmp):
-            os.remove(tmp)
     return True
