@@ -158,13 +158,7 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
         shape = offsets[e]
         for _ in range(iterations):
             # Weight 1 on the corners of the offending triangles, halving per ring of edges.
-            reached = np.zeros(n, dtype=bool)
-            reached[tri[bad].ravel()] = True
-            spread = reached.astype(np.float64)
-            for ring in range(1, rings + 1):
-                grown = (adj @ reached.astype(np.float64)) > 0
-                spread[grown & ~reached] = 0.5 ** ring
-                reached |= grown
+            spread = ring_spread(adj, tri, bad, n, rings, lambda ring: 0.5 ** ring)
             weight, shape, bad = _smallest_clearing_step(offsets[e], transfer[e], weight, spread, bad, steps,
                                                          rest_points, tri, base_flips[e])
             if not bad.any():
@@ -199,18 +193,25 @@ def _smallest_clearing_step(offset, transfer, weight, spread, bad, steps, rest_p
     return trial, shape, now
 
 
-def widened_spread(adjacency: sp.csr_matrix, triangles: np.ndarray, bad: np.ndarray, point_count: int,
-                   rings: int) -> np.ndarray:
-    """Per vertex ``(n,)``: 1 on the corners of the ``bad`` triangles, ``1 - r / (rings + 1)`` r rings
-    away, 0 beyond."""
+def ring_spread(adjacency: sp.csr_matrix, triangles: np.ndarray, bad: np.ndarray, point_count: int,
+                rings: int, fade) -> np.ndarray:
+    """Per vertex ``(n,)``: 1 on the corners of the ``bad`` triangles, ``fade(r)`` r rings of edges
+    away (r = 1 .. ``rings``), 0 beyond."""
     reached = np.zeros(point_count, dtype=bool)
     reached[triangles[bad].ravel()] = True
     spread = reached.astype(np.float64)
     for ring in range(1, rings + 1):
         grown = (adjacency @ reached.astype(np.float64)) > 0
-        spread[grown & ~reached] = 1.0 - ring / (rings + 1.0)
+        spread[grown & ~reached] = fade(ring)
         reached |= grown
     return spread
+
+
+def widened_spread(adjacency: sp.csr_matrix, triangles: np.ndarray, bad: np.ndarray, point_count: int,
+                   rings: int) -> np.ndarray:
+    """Per vertex ``(n,)``: 1 on the corners of the ``bad`` triangles, ``1 - r / (rings + 1)`` r rings
+    away, 0 beyond."""
+    return ring_spread(adjacency, triangles, bad, point_count, rings, lambda ring: 1.0 - ring / (rings + 1.0))
 
 
 def learned_fold_precision(rest_points: np.ndarray, triangles: np.ndarray, held_out: np.ndarray,
