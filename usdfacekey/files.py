@@ -249,5 +249,10 @@ def write_output(path, data: bytes, label="output"):
     try:
         write_bytes_atomic(path, data)
     except OSError as e:
-        reason = "no space left on device" if no_space(e) else (e.strerror or str(e))
-        raise UsdFaceKeyError(f"could not write the {label} ({reason})", file=path, code="output") from None
+        raise write_error(path, e, label) from None
+
+
+def write_error(path, error: OSError, label="output") -> UsdFaceKeyError:
+    """The one-line error of a failed write of ``label`` at ``path`` (a full disk says so)."""
+    reason = "no space left on device" if no_space(error) else (error.strerror or str(error))
+    return UsdFaceKeyError(f"could not write the {label} ({reason})", file=path, code="output")

@@ -32,18 +32,14 @@ def write_json(path, data, inputs=(), force=False):
     """Write ``data`` as JSON at ``path`` under the output rules of every writer: never over an
     input (``inputs``), a symbolic link or a non-JSON file without ``force``; through an
     exclusive temporary file (O_EXCL | O_NOFOLLOW), fsync and rename (``usdfacekey.files``)."""
-    from ..files import write_bytes_atomic
+    from ..files import write_output
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise UsdFaceKeyError("folder of the JSON output does not exist", file=path, code="output")
     check_json_output(path, inputs, force)
     text = json.dumps(clean_json(data), indent=1, sort_keys=True) + "\n"
-    try:
-        write_bytes_atomic(path, text.encode("utf-8"))
-    except OSError as e:
-        raise UsdFaceKeyError(f"could not write the JSON output ({e.strerror or e})", file=path,
-                              code="output") from None
+    write_output(path, text.encode("utf-8"), "JSON output")
 
 
 def check_json_output(path, inputs=(), force=False):

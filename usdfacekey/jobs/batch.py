@@ -327,6 +327,13 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
     report_file = report_path(outdir, manifest_inputs(manifest), force)
     previous = _previous_results(report_file)
     done = 0
+    written = None
+
+    def write(report):
+        nonlocal written
+        if report != written:
+            write_report(report_file, report)
+            written = report
 
     def finished(index, record):
         nonlocal done
@@ -335,7 +342,7 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
             # An up-to-date output keeps what its run reported (shapes, guards, flags).
             record = {**previous[record["name"]], "status": "skipped", "timings": record["timings"]}
         records[index] = record
-        write_report(report_file, make_report(manifest, records))
+        write(make_report(manifest, records))
         if on_record is not None:
             on_record(record, done, len(tasks))
         return fail_fast and record["status"] == "failed"
@@ -343,7 +350,7 @@ def run_batch(manifest: Manifest, outdir, *, executor="local", scheduler=None, w
     run_tasks(tasks, finished, run_target, lost_target, executor=executor, scheduler=scheduler, workers=workers)
     remove_stale_temporaries(tasks)
     report = make_report(manifest, records)
-    write_report(report_file, report)
+    write(report)  # a no-op unless no target finished: the last target's write is this report
     failed = sum(1 for r in records if r["status"] in ("failed", "not_run"))
     return BatchResult(report, failed, records)
 

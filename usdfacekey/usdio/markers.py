@@ -43,11 +43,13 @@ class MarkerPairs:
 @dataclass
 class ParsedMarkers:
     """What a MARKERS.json holds: the good entries as ``pairs (p, 2)`` int64 with their
-    ``names``, and the positions of the entries without two integer point indices."""
+    ``names``, the positions of the entries without two integer point indices, and the
+    ``(source, target)`` file names it says it pairs (each None when not a string)."""
 
     pairs: np.ndarray
     names: list
     bad_entries: list
+    named_files: tuple = (None, None)
 
 
 def _point_index(value):
@@ -75,7 +77,8 @@ def parse_markers_json(path) -> ParsedMarkers:
             continue
         pairs.append(ends)
         names.append(str(entry.get("name", f"marker{k}")))
-    return ParsedMarkers(np.asarray(pairs, dtype=np.int64).reshape(-1, 2), names, bad)
+    named = tuple(data.get(side) if isinstance(data.get(side), str) else None for side in ("source", "target"))
+    return ParsedMarkers(np.asarray(pairs, dtype=np.int64).reshape(-1, 2), names, bad, named)
 
 
 def read_markers_json(path) -> MarkerPairs:

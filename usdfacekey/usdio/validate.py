@@ -588,11 +588,11 @@ def check_asset(path_or_stage, region_primvar="faceRegion", mesh_path=None, load
 # --------------------------------------------------------------------------- markers
 
 
-def check_markers(path, report, source_points=None, target_points=None, source_file=None,
-                  target_file=None, mesh_paths=(None, None)):
+def check_markers(path, report, source_points=None, target_points=None, mesh_paths=(None, None)):
     """Check a MARKERS.json (format of markers_ict_makehuman.json); ranges when counts are given.
 
-    ``mesh_paths``: the source and target mesh prims, named in range errors.
+    ``mesh_paths``: the source and target mesh prims, named in range errors. Returns the
+    ``ParsedMarkers``, or None when the file as a whole cannot be read.
     """
     path = os.fspath(path)
     try:
@@ -632,7 +632,7 @@ def check_markers(path, report, source_points=None, target_points=None, source_f
     if dn:
         report.warning("markers.duplicate_names", "marker names repeat", path,
                        location=locate("names", dn))
-    return arr
+    return parsed
 
 
 # --------------------------------------------------------------------------- pair
@@ -677,11 +677,12 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
                  and os.path.samefile(src.file, tgt.file))
     if same_file:
         report.warning("pair.same_file", "source and target are the same file", tgt.file)
+    parsed = None
     if markers is not None:
-        check_markers(markers, report, src.point_count if src.counts is not None else None,
-                      tgt.point_count if tgt.counts is not None else None, src.file, tgt.file,
-                      (src.mesh_path, tgt.mesh_path))
-    swapped = _markers_name_swapped(markers, src.file, tgt.file)
+        parsed = check_markers(markers, report, src.point_count if src.counts is not None else None,
+                               tgt.point_count if tgt.counts is not None else None,
+                               (src.mesh_path, tgt.mesh_path))
+    swapped = _markers_name_swapped(parsed, src.file, tgt.file)
     if swapped:
         report.error("pair.swapped", swapped, os.fspath(markers))
     if src.counts is None or tgt.counts is None:
@@ -754,21 +755,16 @@ def check_pair(source, target, markers=None, region_primvar="faceRegion", source
     return report
 
 
-def _markers_name_swapped(markers, source_file, target_file) -> str | None:
+def _markers_name_swapped(parsed, source_file, target_file) -> str | None:
     """A message when MARKERS.json's "source"/"target" file names are the given target/source."""
-    if not isinstance(markers, (str, os.PathLike)) or not source_file or not target_file:
-        return None
-    try:
-        data = load_json(markers, "markers")
-    except UsdFaceKeyError:
-        return None
-    if not isinstance(data, dict) or not isinstance(data.get("source"), str) or not isinstance(data.get("target"), str):
+    if parsed is None or None in parsed.named_files or not source_file or not target_file:
         return None
     base = os.path.basename
-    named_s, named_t = base(data["source"]), base(data["target"])
+    named_s, named_t = map(base, parsed.named_files)
     if named_s != named_t and named_s == base(target_file) and named_t == base(source_file):
-        return (f"the markers file pairs source {data['source']} with target {data['target']}, but they were "
-                f"given the other way round: are SOURCE and TARGET swapped? (usage: generate SOURCE TARGET)")
+        return (f"the markers file pairs source {parsed.named_files[0]} with target {parsed.named_files[1]}, "
+                f"but they were given the other way round: are SOURCE and TARGET swapped? "
+                f"(usage: generate SOURCE TARGET)")
     return None
 
 

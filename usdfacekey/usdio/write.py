@@ -42,7 +42,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, Vt
 from ..engine.mesh import bounding_box_diagonal, triangulate
 from ..engine.normals import normal_offsets, vertex_normals
 from ..errors import UsdFaceKeyError
-from ..files import commit, create_exclusive, no_space, remove_stale_temps
+from ..files import commit, create_exclusive, no_space, remove_stale_temps, write_error
 from .normals import read_authored_normals
 
 #: A point is kept in a generated BlendShape's sparse ``pointIndices`` when
@@ -440,7 +440,7 @@ def save_layer(layer, path):
         fd, tmp = create_exclusive(path)
         os.close(fd)
     except OSError as e:
-        raise _write_error(path, e) from None
+        raise write_error(path, e, "output layer") from None
     try:
         if not _export(layer, tmp):
             raise UsdFaceKeyError("could not write the output layer" + (
@@ -448,11 +448,11 @@ def save_layer(layer, path):
         commit(tmp, path)
     except Tf.ErrorException as e:
         if no_space(folder=folder):
-            raise _write_error(path, OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))) from None
+            raise write_error(path, OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)), "output layer") from None
         raise UsdFaceKeyError(f"could not write the output layer ({_last_line(e)})",
                               file=path, code="output") from None
     except OSError as e:
-        raise _write_error(path, e) from None
+        raise write_error(path, e, "output layer") from None
     finally:
         _remove_temp(tmp)
 
@@ -465,11 +465,6 @@ def _export(layer, path) -> bool:
 def _last_line(error) -> str:
     lines = str(error).strip().splitlines()
     return lines[-1][:300] if lines else type(error).__name__
-
-
-def _write_error(path, error: OSError) -> UsdFaceKeyError:
-    reason = "no space left on device" if no_space(error) else (error.strerror or str(error))
-    return UsdFaceKeyError(f"could not write the output layer ({reason})", file=path, code="output")
 
 
 def _remove_temp(tmp):
