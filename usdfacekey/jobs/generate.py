@@ -327,7 +327,7 @@ def summary_of(pair: PreparedPair, generated, training, method, guards, timings,
 def warn_authored_normals(target: Character, diag: Diagnostics):
     """Generated shapes get normalOffsets for per-point authored normals (``usdio.write``); say so
     when the target's authored normals are of a kind UsdSkel cannot offset (faceVarying, uniform)."""
-    normals = authored_normals(target.stage, target.mesh_path)
+    normals = authored_normals(target.stage, target.mesh_path, len(target.points))
     if normals is not None and normals.values is None:
         diag.warn(f"the target mesh has authored {normals.attribute}: {normals.reason}; generated shapes "
                   f"carry no normalOffsets, so a renderer using the authored normals shades them with the "

@@ -73,10 +73,9 @@ def read_authored_normals(prim, point_count: int) -> AuthoredNormals | None:
     return AuthoredNormals(name, interpolation, values)
 
 
-def authored_normals(stage, mesh_path) -> AuthoredNormals | None:
-    """:func:`read_authored_normals` of the mesh at ``mesh_path`` on ``stage``."""
+def authored_normals(stage, mesh_path, point_count: int) -> AuthoredNormals | None:
+    """:func:`read_authored_normals` of the mesh at ``mesh_path`` on ``stage`` (of ``point_count`` points)."""
     prim = stage.GetPrimAtPath(str(mesh_path)) if stage is not None else None
     if not prim:
         return None
-    points = UsdGeom.Mesh(prim).GetPointsAttr().Get()
-    return read_authored_normals(prim, len(points) if points is not None else 0)
+    return read_authored_normals(prim, point_count)

@@ -37,9 +37,9 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdUtils, Vt
+from pxr import Sdf, Tf, Usd, UsdUtils, Vt
 
-from ..engine.mesh import bounding_box_diagonal, triangulate
+from ..engine.mesh import bounding_box_diagonal
 from ..engine.normals import normal_offsets, vertex_normals
 from ..errors import UsdFaceKeyError
 from ..files import commit, create_exclusive, no_space, remove_stale_temps, write_error
@@ -208,14 +208,16 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
         raise UsdFaceKeyError(f"refusing to re-author artist shapes already on the target: "
                               f"{', '.join(clash)}", target.file, target.mesh_path, code="output")
 
-    _author_mesh_shapes(layer, stage, target, target.mesh_path, target.points, target.shapes, shapes)
+    _author_mesh_shapes(layer, stage, target, target.mesh_path, target.points, target.mesh.triangles, target.shapes,
+                        shapes)
     new_names = [s.name for s in shapes]
     for part, part_shapes in secondary or ():
         clash = [s.name for s in part_shapes if s.name in set(part.shape_names)]
         if clash:
             raise UsdFaceKeyError(f"refusing to re-author artist shapes already on {part.path}: "
                                   f"{', '.join(clash)}", target.file, part.path, code="output")
-        _author_mesh_shapes(layer, stage, target, part.path, part.points, part.shapes, part_shapes)
+        _author_mesh_shapes(layer, stage, target, part.path, part.points, part.mesh.triangles, part.shapes,
+                            part_shapes)
         new_names += [s.name for s in part_shapes if s.name not in new_names]
 
     if target.animation_path:
@@ -227,15 +229,16 @@ def author_layer(target, shapes, output_path=None, provenance=None, file_format=
     return layer
 
 
-def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, shapes):
-    """BlendShape children for ``shapes`` under one mesh, and its full name and target lists."""
+def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, triangles, existing, shapes):
+    """BlendShape children for ``shapes`` under one mesh (``points (n, 3)``, ``triangles (m, 3)``,
+    as read), and its full name and target lists."""
     mesh_path = Sdf.Path(mesh_path_str)
     mesh_prim = stage.GetPrimAtPath(mesh_path)
     mesh_spec = over_chain(layer, mesh_path)
     diagonal = bounding_box_diagonal(points)
     threshold = SPARSE_OFFSET_THRESHOLD * diagonal
 
-    normals = _offsettable_normals(mesh_prim, points)
+    normals = _offsettable_normals(mesh_prim, points, triangles)
     children = {c.GetName() for c in mesh_prim.GetAllChildren()}
     names = [s.name for s in existing]
     targets = [Sdf.Path(s.prim_path) for s in existing]
@@ -262,7 +265,7 @@ def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, s
         keep = _sparse(offsets, inbetweens, threshold)
         turns = None
         if normals is not None:      # (shape, inbetween, ...) normal offsets; moving normals kept too
-            triangles, authored, rest_normals = normals
+            authored, rest_normals = normals
             turns = [normal_offsets(points, triangles, o, authored, rest_normals)
                      for o in [offsets] + [o for _, _, o in inbetweens]]
             turned = np.zeros(len(points), dtype=bool)
@@ -301,17 +304,13 @@ def _author_mesh_shapes(layer, stage, target, mesh_path_str, points, existing, s
     rel.targetPathList.explicitItems = targets
 
 
-def _offsettable_normals(mesh_prim, points):
-    """``(triangles (m, 3), authored normals (n, 3), rest computed normals (n, 3))`` of a mesh whose
-    authored normals UsdSkel can offset (per point), else None (none, or faceVarying/uniform:
-    the job warns about those)."""
+def _offsettable_normals(mesh_prim, points, triangles):
+    """``(authored normals (n, 3), rest computed normals (n, 3))`` of a mesh whose authored normals
+    UsdSkel can offset (per point), else None (none, or faceVarying/uniform: the job warns about those)."""
     authored = read_authored_normals(mesh_prim, len(points))
     if authored is None or authored.values is None:
         return None
-    mesh = UsdGeom.Mesh(mesh_prim)
-    triangles, _ = triangulate(mesh.GetFaceVertexCountsAttr().Get(), mesh.GetFaceVertexIndicesAttr().Get(),
-                               len(points), left_handed=mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded)
-    return triangles, authored.values, vertex_normals(points, triangles)
+    return authored.values, vertex_normals(points, triangles)
 
 
 def _finite_weights(weights):
