@@ -38,6 +38,7 @@ from ..usdio.read import file_sha256, read_character
 from ..usdio.safety import guard_output
 from ..usdio.stage import open_stage
 from ..usdio.validate import preflight
+from ..usdio.weights import weights_file
 from ..usdio.write import save_layer
 from .executors import run_tasks
 from .generate import run as run_job
@@ -113,7 +114,7 @@ def input_hashes(task: TargetTask) -> dict:
     out = {"source": task.source_sha256, "target": file_sha256(spec.path)}
     if spec.markers:
         out["markers"] = file_sha256(spec.markers)
-    if spec.weights and spec.weights != "auto":
+    if weights_file(spec.weights):
         out["weights"] = file_sha256(spec.weights)
     return out
 
@@ -184,7 +185,7 @@ def _run_target(task: TargetTask, t0: float) -> dict:
     if not task.force and up_to_date(output, hashes, spec.method):
         return _record(task, "skipped", timings={"total": round(time.perf_counter() - t0, 3)})
     weights = spec.weights or "auto"
-    inputs = [task.source, spec.path, spec.markers, None if weights == "auto" else weights, *task.protected]
+    inputs = [task.source, spec.path, spec.markers, weights_file(weights), *task.protected]
     guard_output(output, inputs, force=task.force, existing=False)
     src_stage, src_char, src_warnings = _source(task)
     check_warnings = []
@@ -242,7 +243,7 @@ def manifest_inputs(manifest: Manifest) -> tuple:
     """Every file the batch reads: the manifest, the source, each target's file, markers and weights."""
     files = [manifest.file, manifest.source]
     for spec in manifest.targets:
-        files += [spec.path, spec.markers, None if spec.weights in (None, "auto") else spec.weights]
+        files += [spec.path, spec.markers, weights_file(spec.weights)]
     return tuple(sorted({os.path.abspath(os.fspath(f)) for f in files if f}))
 
 

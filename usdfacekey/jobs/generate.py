@@ -28,7 +28,7 @@ from ..files import remove_created
 from ..usdio.normals import authored_normals
 from ..usdio.read import Character, file_sha256
 from ..usdio.safety import guard_output
-from ..usdio.weights import load_weights
+from ..usdio.weights import load_weights, weights_file
 from ..usdio.write import GeneratedShape, author_layer, check_output_path, relative_asset_path, save_layer
 from .cache import correspondence_cache_path
 from .contacts import contacts_for, missing_message
@@ -272,19 +272,19 @@ def batched_engine(pair: PreparedPair, exprs: Expressions, training_exprs, weigh
     return engine
 
 
-def provenance_of(pair: PreparedPair, generated, training, method, weights, weights_file, output_path,
+def provenance_of(pair: PreparedPair, generated, training, method, weights, weights_path, output_path,
                   fade_uncovered) -> dict:
     """The layer's ``customLayerData["usdfacekey"]``: tool, method, inputs and their hashes."""
     src, tgt = pair.source, pair.target
     inputs = {"source": input_record(src, output_path, src.content_hash),
               "target": input_record(tgt, output_path, tgt.content_hash)}
-    if weights_file:
-        inputs["weights"] = input_record(weights_file, output_path)
+    if weights_path:
+        inputs["weights"] = input_record(weights_path, output_path)
     if pair.marker_origin == "file":
         inputs["markers"] = input_record(pair.markers.file, output_path)
     provenance = {
         "tool": "usdfacekey", "version": __version__, "method": method,
-        "weights": "file" if weights_file else ("authored" if isinstance(weights, dict) else "auto"),
+        "weights": "file" if weights_path else ("authored" if isinstance(weights, dict) else "auto"),
         "inputs": inputs,
         "sourceMesh": src.mesh_path, "targetMesh": tgt.mesh_path,
         "regionSource": tgt.region_source,
@@ -337,14 +337,14 @@ def warn_authored_normals(target: Character, diag: Diagnostics):
 
 def load_hand_weights(weights, wanted, tgt: Character, training, method: str, diag: Diagnostics):
     """``(weights, weights file or None)``: a WEIGHTS.json read and checked; never ignored silently."""
-    if not isinstance(weights, (str, os.PathLike)) or str(weights) == "auto":
+    path = weights_file(weights)
+    if path is None:
         return weights, None
-    weights_file = os.fspath(weights)
-    weights = load_weights(weights_file, wanted, tgt.region_names, training)
+    weights = load_weights(path, wanted, tgt.region_names, training)
     if method == "transfer":
         diag.warn("the weights file is ignored by --method transfer (plain deformation transfer blends "
-                  "no training shapes)", weights_file, code="weights.ignored")
-    return weights, weights_file
+                  "no training shapes)", path, code="weights.ignored")
+    return weights, path
 
 
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
@@ -404,7 +404,7 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     training, wanted = plan_shapes(src, tgt, shapes, method, diag)
     if wanted:
         warn_authored_normals(written_over, diag)
-    weights, weights_file = load_hand_weights(weights, wanted, tgt, training, method, diag)
+    weights, weights_path = load_hand_weights(weights, wanted, tgt, training, method, diag)
     cache_path = (correspondence_cache_path(output_path) if output_path else None) if cache is True \
         else (os.fspath(cache) if cache else None)
     pair = relate_pair(src, tgt, markers, cache_path, diag, say)
@@ -428,7 +428,7 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
         timings["secondary"] = time.perf_counter() - t_sec
 
     t3 = time.perf_counter()
-    provenance = provenance_of(pair, generated, training, method, weights, weights_file, output_path,
+    provenance = provenance_of(pair, generated, training, method, weights, weights_path, output_path,
                                fade_uncovered)
     if match.by_rule():                               # the pairs the rule or the map made
         provenance["nameMatches"] = match.by_rule()
@@ -471,9 +471,8 @@ def generate_file(source, target, output_path, force=False, **kwargs) -> Generat
     t = time.perf_counter()
     cache = kwargs.get("cache", True)
     paths = [p for p in (source, target, kwargs.get("markers")) if isinstance(p, (str, os.PathLike))]
-    weights = kwargs.get("weights")
-    if isinstance(weights, (str, os.PathLike)) and str(weights) != "auto":
-        paths.append(weights)
+    if weights_file(kwargs.get("weights")) is not None:
+        paths.append(weights_file(kwargs.get("weights")))
     stages = [p for p in (source, target) if not isinstance(p, (str, os.PathLike))]
     write_path = guard_output(output_path, paths, stages, force=force)
     result = run(source, target, write_path, **kwargs)

@@ -9,6 +9,8 @@ automatic weights; a region named with ``{}`` gets no training (plain transfer).
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from ..errors import UsdFaceKeyError
@@ -16,6 +18,14 @@ from .jsonfile import load_json
 
 #: Largest hand weight (``engine.weights.DEFAULT_MAX_WEIGHT``, the clip of the automatic weights).
 MAX_HAND_WEIGHT = 1.0
+
+
+def weights_file(weights) -> str | None:
+    """The WEIGHTS.json path that a ``weights`` option names: a path other than "auto", else None
+    (None, "auto" and a dict of weights name no file)."""
+    if isinstance(weights, (str, os.PathLike)) and os.fspath(weights) != "auto":
+        return os.fspath(weights)
+    return None
 
 
 def _number(value):
