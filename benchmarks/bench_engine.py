@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     # The whole mapped job: generate_shapes builds its own solver and runs the plain transfer.
     mapped_s, result = best_of(args.repeat, lambda: generate_shapes(
         target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
-        regions, face.region_names, options=MethodOptions.published()))
+        regions, face.region_names, options=MethodOptions.paper()))
     default_s, _ = best_of(max(1, args.repeat // 2), lambda: generate_shapes(
         target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
         regions, face.region_names))
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     try:
         single_s, single = best_of(args.repeat, lambda: generate_shapes(
             target, mesh.triangles, face.points, mesh.triangles, face.offsets, face.names, training,
-            regions, face.region_names, options=MethodOptions.published()))
+            regions, face.region_names, options=MethodOptions.paper()))
     finally:
         if previous is None:
             del os.environ["USDFACEKEY_THREADS"]
@@ -102,7 +102,7 @@ def main(argv=None) -> int:
     print(f"  ... with flip repair         {repaired_s * 1000:8.1f} ms   "
           f"({repair_guards['flips_before_repair']} flipped triangles repaired, the default)")
     print(f"  factor + transfer            {(factor_s + transfer_s) * 1000:8.1f} ms   (goal < 400 ms)")
-    print(f"  mapped job, all shapes       {mapped_s * 1000:8.1f} ms   (published blend; goal < 1000 ms; "
+    print(f"  mapped job, all shapes       {mapped_s * 1000:8.1f} ms   (the paper's blend, unmasked; goal < 1000 ms; "
           f"includes factor + transfer; {threads} threads)")
     print(f"  ... on one thread            {single_s * 1000:8.1f} ms   ({single_s / mapped_s:.2f}x the threaded time, "
           "same numbers)")

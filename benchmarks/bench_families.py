@@ -1,7 +1,7 @@
 """Every shared style family and the real pair, one table: is the default honest across characters?
 
     python benchmarks/bench_families.py [--pairs makehuman_stylized,ict_stylized,makehuman_stiff,real]
-                                        [--methods transfer,published,published-local,mapped]
+                                        [--methods transfer,published,mapped]
                                         [--no-curve] [--json OUT.json]
 
 (``transfer`` and ``mapped``, the default, are always run: the ratios are against transfer.)
@@ -33,9 +33,8 @@ on makehuman_stiff, only checked harmless on the other three (not confirmed); th
 on makehuman_stiff and the real pair.
 
 Methods: ``transfer`` (plain deformation transfer with the locality rule),
-``published`` (the paper's method exactly), ``published-local`` (the same with
-the locality rule every other method has) and ``default`` (what ``generate``
-writes).
+``published`` (the paper's method with the locality rule every method has:
+``MethodOptions.published()``) and ``default`` (what ``generate`` writes).
 
 Per pair and method: RMS over all points (mm, mean over held-out shapes),
 ratio to plain transfer, cosine, peak ratio, shapes more than 10% worse than
@@ -71,7 +70,7 @@ PAIRS = {
     "makehuman_stiff": ("makehuman_head.usdc", "makehuman_stiff.usdc", None, "confirmation"),
     "real": ("ict_source.usdc", "makehuman_head.usdc", "markers_ict_makehuman.json", "confirmation"),
 }
-METHODS = ("transfer", "published", "published-local", "mapped")
+METHODS = ("transfer", "published", "mapped")
 
 
 def rest_rms(block, held):

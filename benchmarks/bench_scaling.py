@@ -8,8 +8,8 @@ target is the smoothly warped neutral (``bench_memory.warp``), its 8
 training samples the source's shapes through the warp's Jacobian. Both
 jobs run in the engine (no USD), all 53 shapes, factorization included:
 ``MethodOptions.transfer()`` (plain transfer with flip repair, the
-``--method transfer`` job) and ``MethodOptions.published()``. For each size
-it prints the time, the ratio to the 1x time and the ratio that n log n
+``--method transfer`` job) and ``MethodOptions.paper()`` (the published
+blend without its locality mask). For each size it prints the time, the ratio to the 1x time and the ratio that n log n
 growth predicts; ``within_n_log_n`` is true when every measured ratio is at
 most the predicted one.
 """
@@ -69,7 +69,7 @@ def main(argv=None):
         tp, tris, sp_, off, nm, training, regions, rnames = job(points, quads, names, offsets, region_names,
                                                                  face_regions)
         row = {"points": len(points), "triangles": len(tris)}
-        for label, options in (("transfer", MethodOptions.transfer()), ("published", MethodOptions.published())):
+        for label, options in (("transfer", MethodOptions.transfer()), ("published", MethodOptions.paper())):
             row[label] = round(timed(args.repeat, lambda: generate_shapes(tp, tris, sp_, tris, off, nm, training,
                                                                         regions, rnames, options=options)), 2)
         rows.append(row)

@@ -9,6 +9,7 @@ from hypothesis.extra.numpy import arrays
 from synthetic import bump_offsets, grid_patch, smooth_warp
 
 from usdfacekey.engine.gradients import gradients_between, triangle_frames
+from usdfacekey.engine.locality import mobility, support_weights
 from usdfacekey.engine.mappings import (
     PolarMappings,
     mappings_from_gradients,
@@ -31,7 +32,7 @@ from usdfacekey.engine.mesh import (
     triangulate,
 )
 from usdfacekey.engine.method import generate_shapes
-from usdfacekey.engine.options import MethodOptions
+from usdfacekey.engine.options import GENERATE_PRESETS, VARIANTS, MethodOptions
 from usdfacekey.engine.transfer import TransferSolver, gradients_on_target
 from usdfacekey.engine.weights import authored_region_weights, nonnegative_region_weights, region_vertex_membership
 
@@ -290,6 +291,15 @@ def synthetic_character():
     return source, target_points, names, src, artist, regions
 
 
+def locality_core(points, source_offsets, training_source, training_artist):
+    """``(n,)`` bool: where the locality rule leaves a shape whose (same-mesh) source offsets are
+    ``source_offsets`` (n, 3) untouched: its support weight is 1 and the training shapes pin nothing."""
+    motion = np.linalg.norm(source_offsets, axis=-1)[None]
+    core = support_weights(points, motion)[0] == 1.0
+    free = mobility(points, training_source, training_artist)
+    return core if free is None else core & (free.weights(motion)[0] == 1.0)
+
+
 @pytest.mark.parametrize("same_mesh", [True, False])
 def test_training_shape_with_weight_one_reproduces_the_artist(same_mesh):
     source, target_points, names, src, artist, regions = synthetic_character()
@@ -301,7 +311,7 @@ def test_training_shape_with_weight_one_reproduces_the_artist(same_mesh):
     src_open = src.copy()
     src_open[3] = src[0]
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src_open, names,
-                             artist, regions, ["low", "high"], weights=weights, options=MethodOptions.published())
+                             artist, regions, ["low", "high"], weights=weights, options=MethodOptions.paper())
     diag = np.linalg.norm(np.ptp(target_points, axis=0))
     error = result.offsets[3] - artist["open"]
     if not same_mesh:
@@ -312,11 +322,38 @@ def test_training_shape_with_weight_one_reproduces_the_artist(same_mesh):
     assert np.array_equal(result.offsets[0], artist["open"])    # training shapes are the artist's
 
 
+@pytest.mark.parametrize("same_mesh", [True, False])
+def test_published_is_the_paper_inside_its_locality_mask(same_mesh):
+    """``published`` keeps the paper's arithmetic (weight 1 on a training shape's own mapping gives
+    the artist's shape) wherever the locality rule leaves the shape alone, and moves nothing
+    where the source does not."""
+    source, target_points, names, src, artist, regions = synthetic_character()
+    if same_mesh:
+        target_points = source.points
+        artist = {"open": 1.4 * bump_offsets(target_points, [0, -0.5, 0.3], 0.7, [0.02, -0.2, 0.05])}
+    weights = {"mix": {"low": {"open": 1.0}, "high": {"open": 1.0}}}
+    src_open = src.copy()
+    src_open[3] = src[0]
+    result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src_open, names,
+                             artist, regions, ["low", "high"], weights=weights, options=MethodOptions.published())
+    train = [names.index(n) for n in names if n in artist]
+    core = locality_core(target_points, src_open[3], src_open[train], np.stack([artist[names[e]] for e in train]))
+    moving = np.linalg.norm(artist["open"], axis=1) > 0
+    assert (core & moving).sum() >= 0.5 * moving.sum()          # the core is most of the shape
+    diag = np.linalg.norm(np.ptp(target_points, axis=0))
+    assert np.abs(result.offsets[3][core] - artist["open"][core]).max() < 1e-8 * diag
+    # Where the source does not move, neither does any generated shape.
+    still = np.linalg.norm(src_open, axis=-1) == 0
+    generated = [e for e in range(len(names)) if e not in train]
+    assert np.all(result.offsets[generated][still[generated]] == 0.0)
+    assert np.array_equal(result.offsets[0], artist["open"])
+
+
 def test_zero_weights_return_the_plain_transfer():
     source, target_points, names, src, artist, regions = synthetic_character()
     zero = {name: {} for name in names}
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
-                             artist, regions, ["low", "high"], weights=zero, options=MethodOptions.published())
+                             artist, regions, ["low", "high"], weights=zero, options=MethodOptions.paper())
     assert np.abs(result.offsets[2:] - result.transfer[2:]).max() < 1e-10
 
 
@@ -329,6 +366,15 @@ def test_mapped_differs_from_transfer_and_stays_finite():
     assert set(result.weights) == set(names)
     # "mix" is half open, half smile: the learned exaggeration moves it further than plain transfer.
     assert np.linalg.norm(result.offsets[3]) > np.linalg.norm(result.transfer[3])
+
+
+def test_every_offered_method_is_local():
+    """Issue 15's rest-region goal holds for every method a user can choose: each is local; the
+    unmasked paper is a reference only."""
+    offered = list(GENERATE_PRESETS.values()) + list(VARIANTS.values())
+    assert all(options.localize for options in offered)
+    assert MethodOptions.published() == MethodOptions.paper().with_(localize=True)
+    assert MethodOptions.paper() not in offered
 
 
 def test_bad_method_inputs_are_value_errors():

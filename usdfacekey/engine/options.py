@@ -138,7 +138,22 @@ class MethodOptions:
 
     @classmethod
     def published(cls) -> "MethodOptions":
-        """The published method exactly: Sumner transfer, NNLS weights on hard regions, slerp, no extras."""
+        """The published method with the locality rule every method has: ``paper()`` plus ``localize``.
+
+        Inside the mask the arithmetic is the paper's: the mappings G = T S^-1 of the
+        (localized) transfer, NNLS weights on hard regions, slerp, no style, shrinkage,
+        guards or flip repair; a training shape with weight 1 on itself is the artist's
+        where the mask is 1. Outside it a shape moves only where its source moves
+        (``locality.py``), so the ``rest`` region stays within the zero shape's error.
+        """
+        return cls.paper().with_(localize=True)
+
+    @classmethod
+    def paper(cls) -> "MethodOptions":
+        """The paper's arithmetic alone, unmasked: Sumner transfer, NNLS weights on hard regions,
+        slerp, no extras. A reference for tests and benchmarks (every shape moves a little
+        everywhere: the ``rest`` region misses issue 15's goal), not a method ``generate`` or
+        ``evaluate`` offers."""
         return cls(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False,
                    change_floor=0.0, guard_flips=False, repair_flips=False, rotation_blend="slerp",
                    contacts=False, localize=False, confidence_fallback=False)
@@ -148,10 +163,10 @@ class MethodOptions:
 GENERATE_PRESETS = {"mapped": MethodOptions.default(), "transfer": MethodOptions.transfer()}
 
 #: ``evaluate --variants NAME`` -> options. ``mapped`` is what ``generate``
-#: writes; ``transfer`` the baseline; ``published`` the paper's blend alone;
-#: ``published-local`` the same with the locality rule every other method has
-#: (``locality.py``: a shape moves where its source moves and where the target's
-#: training shapes do not keep it still);
+#: writes; ``transfer`` the baseline; ``published`` the paper's blend alone, with the
+#: locality rule every method has (``locality.py``: a shape moves where its source
+#: moves and where the target's training shapes do not keep it still; the unmasked
+#: ``MethodOptions.paper()`` is no variant: its ``rest`` region misses issue 15's goal);
 #: ``mapped-nocontacts`` / ``transfer-contacts`` switch the contacts off / on.
 VARIANTS = {
     "transfer": MethodOptions.transfer(),
@@ -159,7 +174,6 @@ VARIANTS = {
     "mapped-nocontacts": MethodOptions(contacts=False),
     "transfer-contacts": MethodOptions(method="transfer"),
     "published": MethodOptions.published(),
-    "published-local": MethodOptions.published().with_(localize=True),
     "published-log-soft2": MethodOptions(style="none", weight_model="auto", blend_shrink=False,
                                          soft_rings=2, rotation_blend="log"),
     "mapped-logw": MethodOptions(weight_model="log"),
