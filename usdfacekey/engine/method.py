@@ -958,7 +958,10 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     shapes, e.g. mouthFunnel / mouthPucker) are left out with it, each sample is
     scored scale-free and every region gets its own shrinkage (no pooling,
     ``style.regional_shrinkage``), and the blend acts only where the style
-    stage found a consistent style (``style.consistent``).
+    stage found a consistent style (``style.consistent``). With
+    ``options.blend_scores == "gradients"`` (the default) those regional scores
+    are of the blended gradients per triangle region (``_gradient_scores``); the
+    solved offsets' scores still give the confidence its regional gains.
     """
     points, triangles, triangle_regions = problem.target_points, problem.target_triangles, problem.triangle_regions
     training_index, artist, loo_base = problem.training_index, problem.artist, style.loo_base
@@ -974,8 +977,12 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
             fold_of[members] = f
     num, den = np.zeros((k, count)), np.zeros((k, count))
     fold_num, fold_scale = np.zeros(k), np.zeros(k)
+    # The same scores per triangle region, of the gradients (``_gradient_scores``).
+    by_gradients = grouped and options.blend_scores == "gradients"
+    grad_num, grad_den, grad_scale = np.zeros((k, count)), np.zeros((k, count)), np.zeros(k)
     if k >= 2 and len(np.unique(fold_of)) >= 2:
         loo_grads = model.gradients_of(problem, loo_base)
+        artist_grads = model.gradients_of(problem, artist) if by_gradients else None
 
         def blend_fold(j):
             """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
@@ -987,6 +994,9 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
                                                          options.rotation_blend, right=loo_grads[j])[None]
 
         def score_fold(j, g):
+            if by_gradients:
+                grad_num[j], grad_den[j], grad_scale[j] = _gradient_scores(
+                    g[0], loo_grads[j], artist_grads[j], solver.areas, triangle_regions, count)
             q = solver.solve_components(g, reference_offsets=loo_base[j],
                                         anchor_weights=solver.resting_components(g))[0]
             if not np.all(np.isfinite(q)):
@@ -999,7 +1009,11 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
         # The next fold is blended while this one is solved; folds are scored in order.
         pipelined(blend_fold, score_fold, range(k))
     laplacian = vertex_laplacian(triangles, len(points))
-    if grouped:
+    if by_gradients:
+        inv = np.where(grad_scale > 0, 1.0 / np.maximum(grad_scale, 1e-300), 0.0)[:, None]
+        beta_groups = regional_shrinkage(grad_num * inv, grad_den * inv, style.folds)
+        beta_global = float(np.mean(beta_groups))
+    elif grouped:
         inv = np.where(fold_scale > 0, 1.0 / np.maximum(fold_scale, 1e-300), 0.0)[:, None]
         beta_groups = regional_shrinkage(num * inv, den * inv, style.folds)
         beta_global = float(np.mean(beta_groups))
@@ -1018,6 +1032,35 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
         gain = np.where(residual > 0, (2.0 * applied * num - applied ** 2 * den) / residual, 0.0)
     style.blend_gain = (gain, residual)
     return beta, beta_global
+
+
+def _gradient_scores(blended: np.ndarray, base: np.ndarray, artist: np.ndarray, areas: np.ndarray,
+                     triangle_regions: np.ndarray, count: int):
+    """One fold's blend scored where it acts: per triangle region, on the deformation gradients.
+
+    ``blended``, ``base``, ``artist`` ``(3, 3, m)``: the fold's blended gradients, those of its
+    left-out base and the artist's; ``areas`` (m,). Returns ``num``, ``den`` ``(count,)`` (area
+    weighted ``<c, t>_F`` and ``|c|^2_F`` of the change c = blended - base against the wanted
+    change t = artist - base, per region; regions from ``count`` on are left out) and the
+    sample's scale ``sum area |artist - I|^2_F``.
+
+    Why not on the solved offsets: the solve is global, so a region's offsets also carry what
+    the OTHER regions' blends moved there. On makehuman_stylized with 16 training shapes the
+    two cheekSquint folds' cheek blend spilled into the mouth and its offsets there went against
+    the artist's (scale-free scores -0.24 and -0.14 of the mouth's), which refused the mouth's
+    blend for every shape (K = 16 worse than K = 8); their mouth gradients scored about 0. The
+    scale is the sample's own motion, not its residual after the style: a sample the style
+    already predicts almost exactly would otherwise weigh any small change of it as much as
+    jawOpen's whole fit. Both choices were made on makehuman_stylized's learning curve and
+    confirmed on ict_stylized, makehuman_stiff and the real pair (benchmarks/bench_families.py).
+    """
+    change, wanted = blended - base, artist - base
+    motion = artist - np.eye(3)[:, :, None]
+    keep = triangle_regions < count
+    regions = triangle_regions[keep]
+    num = np.bincount(regions, (areas * np.einsum("abm,abm->m", change, wanted))[keep], minlength=count)
+    den = np.bincount(regions, (areas * np.einsum("abm,abm->m", change, change))[keep], minlength=count)
+    return num, den, float(np.sum(areas * np.einsum("abm,abm->m", motion, motion)))
 
 
 def _automatic_weights(similarity, expr_index, train_index, triangles, triangle_regions, region_count,

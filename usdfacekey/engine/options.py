@@ -25,6 +25,9 @@ WEIGHT_MODELS = ("auto", "log", "source", "auto-r2")
 WEIGHT_BOUNDS = ("clip", "simplex")
 #: How rotations are blended (``mappings.PolarMappings.blend``).
 ROTATION_BLENDS = ("slerp", "log")
+#: What the blend shrinkage's cross-validation scores per region (``method._blend_shrinkage``):
+#: the blended deformation gradients per triangle region, or the solved offsets per vertex region.
+BLEND_SCORES = ("gradients", "offsets")
 
 #: tau of ``guards.change_gate``: a generated shape's change over its transfer
 #: below ~2% of the shape's motion is treated as noise and shrunk toward 0
@@ -65,6 +68,10 @@ class MethodOptions:
         Rings of diffusion of the region indicator across borders (0: hard regions).
     blend_shrink : bool
         Shrink the blend's change per region by leave-one-sample-out cross-validation.
+    blend_scores : one of BLEND_SCORES
+        With ``style="auto"``: what that cross-validation scores per region, the left-out
+        samples' blended gradients (``"gradients"``, where each region's blend acts) or
+        their solved offsets (``"offsets"``, which also carry the other regions' blends).
     change_floor : float >= 0
         Per-shape change gate (0: off).
     guard_flips : bool
@@ -97,6 +104,7 @@ class MethodOptions:
     rotation_blend: str = "slerp"
     soft_rings: int = 2
     blend_shrink: bool = True
+    blend_scores: str = "gradients"
     change_floor: float = DEFAULT_CHANGE_FLOOR
     guard_flips: bool = True
     repair_flips: bool = True
@@ -107,7 +115,8 @@ class MethodOptions:
 
     def __post_init__(self):
         for name, allowed in (("method", METHODS), ("style", STYLES), ("weight_model", WEIGHT_MODELS),
-                              ("weight_bound", WEIGHT_BOUNDS), ("rotation_blend", ROTATION_BLENDS)):
+                              ("weight_bound", WEIGHT_BOUNDS), ("rotation_blend", ROTATION_BLENDS),
+                              ("blend_scores", BLEND_SCORES)):
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"{name.replace('_', ' ')} must be one of {allowed}, got {value!r}")
@@ -167,11 +176,13 @@ GENERATE_PRESETS = {"mapped": MethodOptions.default(), "transfer": MethodOptions
 #: locality rule every method has (``locality.py``: a shape moves where its source
 #: moves and where the target's training shapes do not keep it still; the unmasked
 #: ``MethodOptions.paper()`` is no variant: its ``rest`` region misses issue 15's goal);
-#: ``mapped-nocontacts`` / ``transfer-contacts`` switch the contacts off / on.
+#: ``mapped-nocontacts`` / ``transfer-contacts`` switch the contacts off / on;
+#: ``mapped-offset-scores`` scores the blend's cross-validation on the solved offsets.
 VARIANTS = {
     "transfer": MethodOptions.transfer(),
     "mapped": MethodOptions.default(),
     "mapped-nocontacts": MethodOptions(contacts=False),
+    "mapped-offset-scores": MethodOptions(blend_scores="offsets"),
     "transfer-contacts": MethodOptions(method="transfer"),
     "published": MethodOptions.published(),
     "published-log-soft2": MethodOptions(style="none", weight_model="auto", blend_shrink=False,
