@@ -28,7 +28,10 @@ makehuman_stiff and the real pair; the rest hold (``locality.rest_hold``) on
 the real pair, confirmed on the three stylized pairs;
 the locality pin (``locality.mobility``) on the real pair, confirmed on the
 three stylized pairs; the gain's smoothness ladder (``style.GAIN_SMOOTHNESS_LADDER``)
-on makehuman_stiff, only checked harmless on the other three (not confirmed); the confidence's R^2 and coverage rule
+on makehuman_stiff, only checked harmless on the other three (not confirmed);
+the blend's cross-validation scored on gradients per region
+(``method._gradient_scores``) on makehuman_stylized's learning curve,
+confirmed at K = 8 on the other three (ict_stylized's K = 16: 0.127 -> 0.131 mm); the confidence's R^2 and coverage rule
 (``engine/confidence.py``) on makehuman_stylized and ict_stylized, confirmed
 on makehuman_stiff and the real pair.
 

@@ -1051,8 +1051,10 @@ def _gradient_scores(blended: np.ndarray, base: np.ndarray, artist: np.ndarray, 
     blend for every shape (K = 16 worse than K = 8); their mouth gradients scored about 0. The
     scale is the sample's own motion, not its residual after the style: a sample the style
     already predicts almost exactly would otherwise weigh any small change of it as much as
-    jawOpen's whole fit. Both choices were made on makehuman_stylized's learning curve and
-    confirmed on ict_stylized, makehuman_stiff and the real pair (benchmarks/bench_families.py).
+    jawOpen's whole fit. Both choices were made on makehuman_stylized's learning curve (K = 16:
+    0.219 -> 0.193 mm, K = 8 level) and confirmed at K = 8 on ict_stylized, makehuman_stiff and
+    the real pair (ratios level or better; benchmarks/bench_families.py); ict_stylized's K = 16
+    went 0.127 -> 0.131 mm.
     """
     change, wanted = blended - base, artist - base
     motion = artist - np.eye(3)[:, :, None]
