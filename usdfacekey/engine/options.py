@@ -161,7 +161,7 @@ class MethodOptions:
     def paper(cls) -> "MethodOptions":
         """The paper's arithmetic alone, unmasked: Sumner transfer, NNLS weights on hard regions,
         slerp, no extras. A reference for tests and benchmarks (every shape moves a little
-        everywhere: the ``rest`` region misses issue 15's goal), not a method ``generate`` or
+        everywhere: the ``rest`` region moves more than the zero shape's error allows), not a method ``generate`` or
         ``evaluate`` offers."""
         return cls(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False,
                    change_floor=0.0, guard_flips=False, repair_flips=False, rotation_blend="slerp",
@@ -175,7 +175,7 @@ GENERATE_PRESETS = {"mapped": MethodOptions.default(), "transfer": MethodOptions
 #: writes; ``transfer`` the baseline; ``published`` the paper's blend alone, with the
 #: locality rule every method has (``locality.py``: a shape moves where its source
 #: moves and where the target's training shapes do not keep it still; the unmasked
-#: ``MethodOptions.paper()`` is no variant: its ``rest`` region misses issue 15's goal);
+#: ``MethodOptions.paper()`` is no variant: its ``rest`` region moves more than the zero shape's error allows);
 #: ``mapped-nocontacts`` / ``transfer-contacts`` switch the contacts off / on;
 #: ``mapped-offset-scores`` scores the blend's cross-validation on the solved offsets.
 VARIANTS = {
