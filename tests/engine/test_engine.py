@@ -275,8 +275,8 @@ def test_authored_weights_are_checked():
         authored_region_weights({"mouth": {"smile": 1}}, ["mouth"], ["jawOpen"])
 
 
-def synthetic_character():
-    points, counts, indices = grid_patch(10, 12)
+def synthetic_character(rows=10, columns=12):
+    points, counts, indices = grid_patch(rows, columns)
     source = TriangleMesh.from_polygons(points, counts, indices)
     target_points = smooth_warp(points)
     names = ["open", "smile", "blink", "mix"]
@@ -355,6 +355,30 @@ def test_zero_weights_return_the_plain_transfer():
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src, names,
                              artist, regions, ["low", "high"], weights=zero, options=MethodOptions.paper())
     assert np.abs(result.offsets[2:] - result.transfer[2:]).max() < 1e-10
+
+
+@pytest.mark.parametrize("once", [True, False])
+def test_published_with_zero_weights_is_the_transfer_in_the_falloff_band_too(once):
+    """The locality weight applies once: the mapped methods start from the localized transfer and
+    their last pass fades only their change to it, so zero weights give the transfer everywhere;
+    fading the shape again (``localize_once=False``) squares the weight in the falloff band."""
+    source, target_points, names, src, artist, regions = synthetic_character(40, 48)   # a band of points
+    zero = {name: {} for name in names}
+    options = MethodOptions.published().with_(localize_once=once)
+    args = (target_points, source.triangles, source.points, source.triangles, src, names, artist, regions,
+            ["low", "high"])
+    published = generate_shapes(*args, weights=zero, options=options)
+    transfer = generate_shapes(*args, options=options.with_(method="transfer"))
+    generated = [names.index(n) for n in names if n not in artist]
+    motion = np.linalg.norm(src[generated], axis=-1)
+    band = (support_weights(target_points, motion) > 0) & (support_weights(target_points, motion) < 1)
+    assert band.sum() >= 10                          # the test sees a falloff band
+    error = np.linalg.norm(published.offsets[generated] - transfer.offsets[generated], axis=-1)
+    scale = np.linalg.norm(transfer.offsets[generated], axis=-1).max()
+    if once:
+        assert error.max() < 1e-8 * scale
+    else:
+        assert error[band].max() > 1e-4 * scale
 
 
 def test_mapped_differs_from_transfer_and_stays_finite():

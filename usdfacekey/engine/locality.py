@@ -190,17 +190,21 @@ def ball_average(values: np.ndarray, points: np.ndarray, radius: float) -> np.nd
 
 
 def localize(offsets: np.ndarray, weights: np.ndarray, carried: np.ndarray | None = None,
-             drop: float = DROP_FRACTION) -> np.ndarray:
+             drop: float = DROP_FRACTION, start: np.ndarray | None = None) -> np.ndarray:
     """Offsets that follow ``carried`` (the source's own motion there) where the weight is 0, ``(k, n, 3)``.
 
     ``carried + w (offsets - carried)`` (``carried`` None: 0), then every point whose
     result is below ``drop`` of the shape's peak takes the carried value: exactly 0
     where the source does not move (sparse output), the source's own offset on the
-    source's own mesh (a mesh transferred onto itself stays exact).
+    source's own mesh (a mesh transferred onto itself stays exact). With ``start``
+    (``(k, n, 3)``, a shape already localized, e.g. the transfer a method started from)
+    the weight fades only the change from it, ``start + w (offsets - start)``: a second
+    pass leaves ``start`` as it is (no ``w^2`` in the falloff band).
     """
     offsets = np.asarray(offsets, dtype=np.float64)
     base = np.zeros_like(offsets) if carried is None else np.asarray(carried, dtype=np.float64)
-    out = base + np.asarray(weights, dtype=np.float64)[..., None] * (offsets - base)
+    origin = base if start is None else np.asarray(start, dtype=np.float64)
+    out = origin + np.asarray(weights, dtype=np.float64)[..., None] * (offsets - origin)
     lengths = np.linalg.norm(out, axis=-1)
     peak = lengths.max(axis=-1, keepdims=True) if lengths.size else lengths
     small = lengths < drop * peak

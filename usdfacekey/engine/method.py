@@ -506,16 +506,21 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
     apply_guards(result, problem, options, style)
     apply_contacts(result, problem, options, contacts)
     if options.localize and len(problem.todo):   # the generated shapes stay local, after every step
+        start = transfer[problem.todo] if options.localize_once else None
         result.offsets[problem.todo] = _localized(problem, result.offsets[problem.todo], options, problem.todo,
-                                                  fitted.free)
+                                                  fitted.free, start)
     _held(result, problem, options, fitted.free)
     return result
 
 
 def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, rows=None,
-               free=None) -> np.ndarray:
+               free=None, start=None) -> np.ndarray:
     """``offsets`` (of the expressions ``rows``, default all) made local (``locality.py``),
-    pinned where the training shapes keep the target still (``free``: ``_mobility``'s)."""
+    pinned where the training shapes keep the target still (``free``: ``_mobility``'s).
+
+    ``start`` (len(rows), n_t, 3): the localized transfer the offsets were made from; only
+    the change from it is faded (``locality.localize``'s ``start``), by the pinned weight.
+    """
     if not options.localize:
         return offsets
     rows = np.arange(len(problem.names)) if rows is None else np.asarray(rows)
@@ -524,11 +529,14 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
     motion = np.linalg.norm(carried, axis=-1)
     support = support_weights(problem.target_points, motion)
-    local = localize(offsets, support, carried)
+    local = localize(offsets, support, carried, start=start)
     if free is None:
         return local
     factor = free.weights(motion)[..., None]
-    pinned = localize(offsets * factor, support, carried * factor)
+    if start is None:
+        pinned = localize(offsets * factor, support, carried * factor)
+    else:   # start is pinned already: the change fades by the pin too, the carried motion as the first pass's
+        pinned = localize(offsets, support * factor[..., 0], carried * factor, start=start)
     # The pin never folds what the shape did not fold without it (on ICT -> MakeHuman with the
     # blinks held out, the pin's edge beside the closing lids folded 5 triangles per blink).
     folds = flipped_triangles(problem.target_points, problem.target_triangles, np.stack([local, pinned]))

@@ -88,6 +88,10 @@ class MethodOptions:
         Every generated shape moves only where its source shape moves (through the
         correspondence) plus a smooth falloff, and not where the target's training
         shapes keep the target still; tiny offsets are exactly 0 (``locality.py``).
+    localize_once : bool
+        The mapped methods' final pass fades only their change to the (already localized)
+        transfer, so the falloff band's weight applies once (False: the shape again, w^2 on
+        the transfer there).
     confidence_fallback : bool
         Generated shapes whose cross-validated confidence predicts them worse than
         plain transfer move toward it, all the way from 5% worse (``confidence.py``).
@@ -111,6 +115,7 @@ class MethodOptions:
     contacts: bool = True
     mirror: bool = True
     localize: bool = True
+    localize_once: bool = True
     confidence_fallback: bool = True
 
     def __post_init__(self):
