@@ -967,9 +967,11 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     scored scale-free and every region gets its own shrinkage (no pooling,
     ``style.regional_shrinkage``), and the blend acts only where the style
     stage found a consistent style (``style.consistent``). With
-    ``options.blend_scores == "gradients"`` (the default) those regional scores
-    are of the blended gradients per triangle region (``_gradient_scores``); the
-    solved offsets' scores still give the confidence its regional gains.
+    ``options.blend_scores`` ``"acting"`` (the default) or ``"gradients"`` those
+    regional scores are of the blended gradients (``_gradient_scores``), credited
+    to the regions whose weights act on each triangle (``_acting_shares``,
+    ``_acting_shrinkage``) or per hard triangle region; the solved offsets'
+    scores still give the confidence its regional gains.
     """
     points, triangles, triangle_regions = problem.target_points, problem.target_triangles, problem.triangle_regions
     training_index, artist, loo_base = problem.training_index, problem.artist, style.loo_base
@@ -986,7 +988,8 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     num, den = np.zeros((k, count)), np.zeros((k, count))
     fold_num, fold_scale = np.zeros(k), np.zeros(k)
     # The same scores per triangle region, of the gradients (``_gradient_scores``).
-    by_gradients = grouped and options.blend_scores == "gradients"
+    by_gradients = grouped and options.blend_scores in ("gradients", "acting")
+    acting = by_gradients and options.blend_scores == "acting" and soft is not None
     grad_num, grad_den, grad_scale = np.zeros((k, count)), np.zeros((k, count)), np.zeros(k)
     if k >= 2 and len(np.unique(fold_of)) >= 2:
         loo_grads = model.gradients_of(problem, loo_base)
@@ -998,13 +1001,17 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
             w = _automatic_weights(model.similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points),
                                    options.weight_bound)  # (1, R, K-1)
-            return polar.subset(others).blend_components(_triangle_weights(w[0], soft, triangle_regions),
-                                                         options.rotation_blend, right=loo_grads[j])[None]
+            g = polar.subset(others).blend_components(_triangle_weights(w[0], soft, triangle_regions),
+                                                      options.rotation_blend, right=loo_grads[j])[None]
+            return (g, _acting_shares(w[0], soft, triangle_regions)) if acting else g
 
         def score_fold(j, g):
+            share = None
+            if acting:
+                g, share = g
             if by_gradients:
                 grad_num[j], grad_den[j], grad_scale[j] = _gradient_scores(
-                    g[0], loo_grads[j], artist_grads[j], solver.areas, triangle_regions, count)
+                    g[0], loo_grads[j], artist_grads[j], solver.areas, triangle_regions, count, share)
             q = solver.solve_components(g, reference_offsets=loo_base[j],
                                         anchor_weights=solver.resting_components(g))[0]
             if not np.all(np.isfinite(q)):
@@ -1019,7 +1026,8 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     laplacian = vertex_laplacian(triangles, len(points))
     if by_gradients:
         inv = np.where(grad_scale > 0, 1.0 / np.maximum(grad_scale, 1e-300), 0.0)[:, None]
-        beta_groups = regional_shrinkage(grad_num * inv, grad_den * inv, style.folds)
+        beta_groups = (_acting_shrinkage if acting else regional_shrinkage)(grad_num * inv, grad_den * inv,
+                                                                            style.folds)
         beta_global = float(np.mean(beta_groups))
     elif grouped:
         inv = np.where(fold_scale > 0, 1.0 / np.maximum(fold_scale, 1e-300), 0.0)[:, None]
@@ -1042,8 +1050,48 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     return beta, beta_global
 
 
+def _acting_shrinkage(num: np.ndarray, den: np.ndarray, folds) -> np.ndarray:
+    """``style.regional_shrinkage`` of scores shared by ``_acting_shares`` ``(K, G)``, where a region
+    no fold's weights acted on (``den`` 0 throughout) takes the whole face's (all regions pooled).
+
+    Such a region has no evidence of its own: with hard-region scores it got its neighbours'
+    (their blend spilling across the soft border), and refusing it instead (strength 0) cost
+    makehuman_stylized at K = 8 0.173 -> 0.210 mm (no fold's mouth weights act there).
+    """
+    beta = regional_shrinkage(num, den, folds)
+    empty = den.sum(axis=0) <= 0
+    if empty.any():
+        pooled = regional_shrinkage(num.sum(axis=1, keepdims=True), den.sum(axis=1, keepdims=True), folds)[0]
+        beta = np.where(empty, pooled, beta)
+    return beta
+
+
+def _acting_shares(region_weights: np.ndarray, soft: np.ndarray, triangle_regions: np.ndarray) -> np.ndarray:
+    """Per triangle, how much of its blend each region's weights make, ``(m, R)``, rows summing to 1.
+
+    ``region_weights`` (R, K) reach triangle t through the soft memberships ``soft`` (m, R) as
+    ``sum_r soft[t, r] w_r``; region r's share is ``soft[t, r] |w_r|_1`` over the row's sum (the
+    triangle's own hard region where no region lends). A border triangle of the mouth moved by
+    the cheek's weights is the cheek's evidence, not the mouth's.
+
+    Why: on makehuman_stylized with 16 training shapes the cheekSquintLeft fold's cheek blend
+    spilled over the two soft rings into the mouth's border triangles and scored against the
+    artist there (hard-region score -0.21 of its den, most of its mouth den), which took the
+    mouth's blend strength to 0.56 and the jaw's to 0 (K = 16 0.194 mm against K = 8 0.173).
+    Shared by the acting weights (with ``_acting_shrinkage``): K = 16 0.194 -> 0.181 mm, K = 8
+    level (0.1733). Chosen there; confirmed at K = 8 and 16 on ict_stylized (K = 8 identical,
+    K = 16 0.1307 -> 0.1304), makehuman_stiff (0.0870 -> 0.0871, 0.0868 level) and the real
+    pair (0.8090 -> 0.8098, 0.8303 -> 0.8310: level within 0.1%; benchmarks/bench_families.py).
+    """
+    mass = soft * np.abs(np.asarray(region_weights)).sum(axis=-1)[None]     # (m, R)
+    total = mass.sum(axis=1, keepdims=True)
+    own = np.zeros_like(mass)
+    own[np.arange(len(mass)), np.asarray(triangle_regions, dtype=np.int64)] = 1.0
+    return np.where(total > 0, mass / np.where(total > 0, total, 1.0), own)
+
+
 def _gradient_scores(blended: np.ndarray, base: np.ndarray, artist: np.ndarray, areas: np.ndarray,
-                     triangle_regions: np.ndarray, count: int):
+                     triangle_regions: np.ndarray, count: int, share: np.ndarray | None = None):
     """One fold's blend scored where it acts: per triangle region, on the deformation gradients.
 
     ``blended``, ``base``, ``artist`` ``(3, 3, m)``: the fold's blended gradients, those of its
@@ -1066,6 +1114,11 @@ def _gradient_scores(blended: np.ndarray, base: np.ndarray, artist: np.ndarray, 
     """
     change, wanted = blended - base, artist - base
     motion = artist - np.eye(3)[:, :, None]
+    if share is not None:   # (m, R) shares of the regions acting on each triangle (``_acting_shares``)
+        s = share[:, :count]
+        num = (areas * np.einsum("abm,abm->m", change, wanted)) @ s
+        den = (areas * np.einsum("abm,abm->m", change, change)) @ s
+        return num, den, float(np.sum(areas * np.einsum("abm,abm->m", motion, motion)))
     keep = triangle_regions < count
     regions = triangle_regions[keep]
     num = np.bincount(regions, (areas * np.einsum("abm,abm->m", change, wanted))[keep], minlength=count)

@@ -26,8 +26,10 @@ WEIGHT_BOUNDS = ("clip", "simplex")
 #: How rotations are blended (``mappings.PolarMappings.blend``).
 ROTATION_BLENDS = ("slerp", "log")
 #: What the blend shrinkage's cross-validation scores per region (``method._blend_shrinkage``):
-#: the blended deformation gradients per triangle region, or the solved offsets per vertex region.
-BLEND_SCORES = ("gradients", "offsets")
+#: ``"acting"``, the blended deformation gradients, each triangle's score shared among the
+#: regions whose weights act on it through the soft memberships (``method._acting_shares``);
+#: ``"gradients"``, the same per hard triangle region; ``"offsets"``, the solved offsets per vertex region.
+BLEND_SCORES = ("acting", "gradients", "offsets")
 
 #: tau of ``guards.change_gate``: a generated shape's change over its transfer
 #: below ~2% of the shape's motion is treated as noise and shrunk toward 0
@@ -70,8 +72,10 @@ class MethodOptions:
         Shrink the blend's change per region by leave-one-sample-out cross-validation.
     blend_scores : one of BLEND_SCORES
         With ``style="auto"``: what that cross-validation scores per region, the left-out
-        samples' blended gradients (``"gradients"``, where each region's blend acts) or
-        their solved offsets (``"offsets"``, which also carry the other regions' blends).
+        samples' blended gradients credited to the regions whose weights act on each
+        triangle (``"acting"``), the same per hard region (``"gradients"``: a border
+        triangle moved by its neighbour's weights is its own region's evidence) or their
+        solved offsets (``"offsets"``, which also carry the other regions' blends).
     change_floor : float >= 0
         Per-shape change gate (0: off).
     guard_flips : bool
@@ -108,7 +112,7 @@ class MethodOptions:
     rotation_blend: str = "slerp"
     soft_rings: int = 2
     blend_shrink: bool = True
-    blend_scores: str = "gradients"
+    blend_scores: str = "acting"
     change_floor: float = DEFAULT_CHANGE_FLOOR
     guard_flips: bool = True
     repair_flips: bool = True
@@ -182,12 +186,14 @@ GENERATE_PRESETS = {"mapped": MethodOptions.default(), "transfer": MethodOptions
 #: moves and where the target's training shapes do not keep it still; the unmasked
 #: ``MethodOptions.paper()`` is no variant: its ``rest`` region moves more than the zero shape's error allows);
 #: ``mapped-nocontacts`` / ``transfer-contacts`` switch the contacts off / on;
-#: ``mapped-offset-scores`` scores the blend's cross-validation on the solved offsets.
+#: ``mapped-offset-scores`` / ``mapped-region-scores`` score the blend's cross-validation on the
+#: solved offsets / on the gradients per hard region.
 VARIANTS = {
     "transfer": MethodOptions.transfer(),
     "mapped": MethodOptions.default(),
     "mapped-nocontacts": MethodOptions(contacts=False),
     "mapped-offset-scores": MethodOptions(blend_scores="offsets"),
+    "mapped-region-scores": MethodOptions(blend_scores="gradients"),
     "transfer-contacts": MethodOptions(method="transfer"),
     "published": MethodOptions.published(),
     "published-log-soft2": MethodOptions(style="none", weight_model="auto", blend_shrink=False,
