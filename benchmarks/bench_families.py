@@ -31,7 +31,13 @@ three stylized pairs; the gain's smoothness ladder (``style.GAIN_SMOOTHNESS_LADD
 on makehuman_stiff, only checked harmless on the other three (not confirmed);
 the blend's cross-validation scored on gradients per region
 (``method._gradient_scores``) on makehuman_stylized's learning curve,
-confirmed at K = 8 on the other three (ict_stylized's K = 16: 0.127 -> 0.131 mm); the confidence's R^2 and coverage rule
+confirmed at K = 8 on the other three (ict_stylized's K = 16: 0.127 -> 0.131 mm), and those
+scores credited to the regions whose weights act on each triangle (``method._acting_shares``,
+``_acting_shrinkage``) on makehuman_stylized's curve (K = 16 0.194 -> 0.181 mm, K = 8 level),
+confirmed at K = 8 and 16 on the other three (level within 0.1%; ict_stylized K = 16 0.1307 ->
+0.1304 mm); the locality applied once for the mapped methods (``options.localize_once``) checked
+on all four (ratios within +0.003, every rest region within the zero shape's + 0.01 mm);
+the confidence's R^2 and coverage rule
 (``engine/confidence.py``) on makehuman_stylized and ict_stylized, confirmed
 on makehuman_stiff and the real pair.
 
