@@ -1,6 +1,6 @@
 """Peak memory of ``usdfacekey generate`` on a ~150k-point target (issue 6: < 4 GB).
 
-    PYTHONPATH=. python benchmarks/bench_memory.py [--rounds 2] [--keep DIR] [--method mapped]
+    PYTHONPATH=. python benchmarks/bench_memory.py [--rounds 2] [--keep DIR | --assets DIR] [--method mapped]
 
 Builds, in a temporary folder, a source and a target of the same topology by
 subdividing ``../shared/data/ict_source.usdc`` (9409 points, 9230 quads)
@@ -145,18 +145,35 @@ def build(folder, rounds=2):
     return src, tgt, len(points), len(quads), len(names)
 
 
+def asset_counts(path):
+    """Points, faces and shapes of the first mesh of an asset ``build`` wrote."""
+    from pxr import Usd, UsdGeom, UsdSkel
+    stage = Usd.Stage.Open(path)
+    prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    mesh = UsdGeom.Mesh(prim)
+    names = UsdSkel.BindingAPI(prim).GetBlendShapesAttr().Get() or []
+    return len(mesh.GetPointsAttr().Get()), len(mesh.GetFaceVertexCountsAttr().Get()), len(names)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=2, help="subdivision rounds (2: ~148k points)")
     ap.add_argument("--method", default="mapped", choices=["mapped", "transfer"])
     ap.add_argument("--keep", help="build the assets in this folder and keep them")
+    ap.add_argument("--assets", help="use the source.usdc and target.usdc already built in this folder "
+                                     "(read only; the output goes to a temporary folder)")
     args = ap.parse_args(argv)
     folder = args.keep or tempfile.mkdtemp(prefix="usdfacekey-bench-")
     os.makedirs(folder, exist_ok=True)
     t = time.perf_counter()
-    src, tgt, n, f, k = build(folder, args.rounds)
-    print(f"built {n} points, {f} quads ({2 * f} triangles), {k} source shapes, "
-          f"{len(TRAINING)} training shapes in {time.perf_counter() - t:.1f} s", flush=True)
+    if args.assets:
+        src, tgt = os.path.join(args.assets, "source.usdc"), os.path.join(args.assets, "target.usdc")
+        n, f, k = asset_counts(src)
+        print(f"using {src}, {tgt}: {n} points, {f} quads", flush=True)
+    else:
+        src, tgt, n, f, k = build(folder, args.rounds)
+        print(f"built {n} points, {f} quads ({2 * f} triangles), {k} source shapes, "
+              f"{len(TRAINING)} training shapes in {time.perf_counter() - t:.1f} s", flush=True)
     out = os.path.join(folder, "out.usdc")
     if os.path.exists(out):
         os.remove(out)

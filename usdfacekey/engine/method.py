@@ -38,6 +38,7 @@ from .mesh import degenerate_triangles
 from .metrics import flipped_triangles
 from .options import MethodOptions
 from .parallel import map_threads, pipelined
+from .proxy import build_proxy, wants_proxy
 from .style import (
     DEFAULT_CONFIDENCE,
     fit_shrunk_style,
@@ -663,7 +664,9 @@ def _fit_auto_style(problem: Problem, transfer: np.ndarray, options: MethodOptio
     laplacian = vertex_laplacian(problem.target_triangles, n)
     symmetry = find_symmetry(problem.target_points, problem.target_triangles) if options.mirror \
         else no_symmetry(n)
-    learned = learn_style(transfer[train], problem.artist, laplacian, groups, symmetry)
+    # Dense meshes: the fields are fitted on a coarse proxy and lifted back (``proxy.py``).
+    proxy = build_proxy(laplacian) if options.style_proxy and wants_proxy(n) else None
+    learned = learn_style(transfer[train], problem.artist, laplacian, groups, symmetry, proxy=proxy)
     consistent = np.clip(learned.strength.sum(axis=0), 0.0, 1.0) > 0
     consistent = np.clip(smooth_vertex_field(consistent.astype(np.float64), laplacian, 3), 0.0, 1.0)
     names = problem.region_names

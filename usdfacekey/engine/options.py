@@ -102,6 +102,10 @@ class MethodOptions:
     mirror : bool
         ``style="auto"``: let the style learned on one side teach the other through
         the target's own mirror symmetry (``symmetry.find_symmetry``).
+    style_proxy : bool
+        ``style="auto"`` on meshes of ``proxy.MIN_POINTS`` points or more: fit the style
+        fields on a coarse proxy of about ``proxy.PROXY_POINTS`` nodes and lift them back
+        (``proxy.py``); False fits them on every vertex. Smaller meshes are unaffected.
     """
 
     method: str = "mapped"
@@ -121,6 +125,7 @@ class MethodOptions:
     localize: bool = True
     localize_once: bool = True
     confidence_fallback: bool = True
+    style_proxy: bool = True
 
     def __post_init__(self):
         for name, allowed in (("method", METHODS), ("style", STYLES), ("weight_model", WEIGHT_MODELS),
@@ -135,6 +140,8 @@ class MethodOptions:
             raise ValueError(f"soft rings must be a whole number >= 0, got {self.soft_rings!r}")
         if not self.change_floor >= 0:
             raise ValueError(f"change floor must be >= 0, got {self.change_floor!r}")
+        if not isinstance(self.style_proxy, bool):
+            raise ValueError(f"style proxy must be true or false, got {self.style_proxy!r}")
 
     def as_dict(self) -> dict:
         """JSON-able: every option by name (``style_options`` nested)."""

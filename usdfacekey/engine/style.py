@@ -663,7 +663,7 @@ class LearnedStyle:
 def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix, vertex_groups: np.ndarray,
                 symmetry=None, candidates=CANDIDATES, confidence: float = DEFAULT_CONFIDENCE,
                 alpha_smoothing: int = 3, similar: float = SIMILAR_COSINE,
-                twin_folds: bool = True) -> LearnedStyle:
+                twin_folds: bool = True, proxy=None) -> LearnedStyle:
     """Choose and shrink a style model per region by grouped cross-validation.
 
     For every candidate and every fold (``similarity_folds``: similar shapes are
@@ -687,6 +687,9 @@ def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix
     vertex_groups : (n,) int, region of every vertex
     symmetry : symmetry.Symmetry, optional (its frame and twins; default: no mirror, identity frame)
     candidates : sequence of Candidate
+    proxy : proxy.Proxy, optional
+        Fit the fields on this coarse proxy of the mesh (``proxy.py``) and lift them back;
+        the left-out predictions, their scores and the strengths are the mesh's.
     """
     transfer = np.asarray(transfer, dtype=np.float64)
     artist = np.asarray(artist, dtype=np.float64)
@@ -712,15 +715,28 @@ def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix
     loo = np.zeros((c_count, k, n, 3))
     full = [None] * c_count
 
+    if proxy is None:
+        fit_t, fit_a, fit_laplacian, fit_groups, fit_twins = local_t, local_a, laplacian, groups, twins
+
+        def lift(style):
+            return style
+    else:
+        fit_t, fit_a = proxy.restrict(local_t), proxy.restrict(local_a)
+        fit_laplacian, fit_groups, fit_twins = proxy.laplacian, proxy.majority(groups), proxy.twins(twins)
+
+        def lift(style):
+            return PointStyle(style.model, proxy.lift(style.maps), np.ones(n))
+
     def fit_candidate(c):
         """The candidate on every sample, then without each fold (started from the full fit)."""
         cand = cands[c]
-        full[c] = cand.fit(local_t, local_a, laplacian, groups, None, twins)
+        fitted = cand.fit(fit_t, fit_a, fit_laplacian, fit_groups, None, fit_twins)
+        full[c] = lift(fitted)
         for members in folds:
             w = np.ones(k)
             w[members] = 0.0
-            style = cand.fit(local_t, local_a, laplacian, groups, w, twins, start=full[c])
-            loo[c, members] = style.raw(local_t[members])
+            style = cand.fit(fit_t, fit_a, fit_laplacian, fit_groups, w, fit_twins, start=fitted)
+            loo[c, members] = lift(style).raw(local_t[members])
     map_threads(fit_candidate, range(c_count))
     for c in range(c_count):
         delta = loo[c] - local_t
