@@ -258,6 +258,8 @@ class Problem:
     correspondence: object = None
     vertex_correspondence: object = None
     source_triangle_regions: object = None
+    #: What ``_localized`` computed for a set of rows (the same rows are made local twice per job).
+    locality_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def todo(self) -> np.ndarray:
@@ -527,21 +529,23 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     rows = np.arange(len(problem.names)) if rows is None else np.asarray(rows)
     if not len(rows):
         return offsets
-    carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
-    motion = np.linalg.norm(carried, axis=-1)
-    support = support_weights(problem.target_points, motion)
+    key = (rows.tobytes(), id(free))
+    if key not in problem.locality_cache:     # inputs of the source's rows only: once per job and rows
+        carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
+        motion = np.linalg.norm(carried, axis=-1)
+        factor = None if free is None else free.weights(motion)[..., None]
+        problem.locality_cache = {key: (carried, support_weights(problem.target_points, motion), factor, free)}
+    carried, support, factor, _ = problem.locality_cache[key]
     local = localize(offsets, support, carried, start=start)
     if free is None:
         return local
-    factor = free.weights(motion)[..., None]
     if start is None:
         pinned = localize(offsets * factor, support, carried * factor)
     else:   # start is pinned already: the change fades by the pin too, the carried motion as the first pass's
         pinned = localize(offsets, support * factor[..., 0], carried * factor, start=start)
     # The pin never folds what the shape did not fold without it (on ICT -> MakeHuman with the
     # blinks held out, the pin's edge beside the closing lids folded 5 triangles per blink).
-    folds = flipped_triangles(problem.target_points, problem.target_triangles, np.stack([local, pinned]))
-    folding = folds[1].sum(axis=-1) > folds[0].sum(axis=-1)
+    folding = _folds_more(problem.target_points, problem.target_triangles, local, pinned)
     pinned[folding] = local[folding]
     return pinned
 
@@ -557,11 +561,23 @@ def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) 
         return
     offsets = result.offsets[todo]
     held = offsets * free.held(np.linalg.norm(result.transfer[todo], axis=-1))[..., None]
-    folds = flipped_triangles(problem.target_points, problem.target_triangles, np.stack([offsets, held]))
-    folding = folds[1].sum(axis=-1) > folds[0].sum(axis=-1)
+    folding = _folds_more(problem.target_points, problem.target_triangles, offsets, held)
     held[folding] = offsets[folding]
     result.offsets[todo] = held
     result.guards["rest_held_shapes"] = int(np.sum(~folding))
+
+
+def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """``(k,) bool``: shapes whose offsets ``after`` fold more triangles than ``before`` (both (k, n, 3)).
+
+    Counted on the triangles with a corner where the two differ in some shape: elsewhere both
+    fold alike, so the comparison is that of the whole mesh at a fraction of its cost."""
+    moved = np.any(before != after, axis=(0, 2))                                   # (n,)
+    near = np.flatnonzero(moved[triangles].any(axis=1))
+    if not len(near):
+        return np.zeros(len(before), dtype=bool)
+    folds = flipped_triangles(points, triangles[near], np.stack([before, after]))
+    return folds[1].sum(axis=-1) > folds[0].sum(axis=-1)
 
 
 def _mobility(problem: Problem, options: MethodOptions, transfer: np.ndarray | None = None):
@@ -611,6 +627,8 @@ class FittedStyle:
     consistent: np.ndarray | None = None
     learned: object = None
     blend_gain: tuple | None = None
+    #: Figures of the fit computed once and shared by every ``applied`` copy (``fold_precision``).
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def applied(self, transfer: np.ndarray, training_rows=None) -> FittedStyle:
         """The same style on the expressions of ``transfer`` (k, n_t, 3).
@@ -631,7 +649,7 @@ class FittedStyle:
             if len(others):
                 base[others] = self.model.apply(transfer[others])
         return FittedStyle(base, self.loo_base, self.info, self.model, self.folds, self.consistent, self.learned,
-                           self.blend_gain)
+                           self.blend_gain, self.memo)
 
 
 def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
@@ -884,8 +902,11 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions,
         if options.style == "auto" and not problem.across_topologies and style is not None \
                 and len(style.loo_base) == len(problem.training_index):
             train = problem.training_index
-            precision = learned_fold_precision(problem.target_points, problem.target_triangles, style.loo_base,
-                                               result.transfer[train], problem.artist)
+            if "fold_precision" not in style.memo:      # training inputs only: the same in every batch
+                style.memo["fold_precision"] = learned_fold_precision(
+                    problem.target_points, problem.target_triangles, style.loo_base, result.transfer[train],
+                    problem.artist)
+            precision = style.memo["fold_precision"]
             accepted = accepted_folds(precision, folded_triangles(problem.source_points, problem.source_triangles,
                                                                   problem.source_offsets[todo]))
             result.guards["learned_fold_precision"] = precision if np.isfinite(precision) else -1.0
