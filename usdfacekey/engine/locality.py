@@ -41,6 +41,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .mesh import bounding_box_diagonal
+from .parallel import thread_count
 
 #: A target point "moves" in a shape when the source motion carried to it exceeds
 #: this fraction of the shape's largest carried motion.
@@ -85,20 +86,53 @@ def support_weights(points: np.ndarray, motion: np.ndarray, fraction: float = SU
     """Per shape and point, 1 on the moving points, a smoothstep to 0 within the falloff radius, ``(k, n)``.
 
     A shape that moves nothing gets weight 1 everywhere (nothing to localize against).
+
+    Only the still points near a moving one are looked up in the moving points' KD-tree: a
+    nearest-neighbour query from a point far from the moving set visits more tree leaves the
+    denser the mesh is (the leaves along the set's edge within the falloff radius), so querying
+    every point grew as n^1.5 (0.27 s at 9k, 1.0 s at 37k, 7.5 s at 148k points for the ICT
+    shapes). A moving point's distance is 0 and a point outside the 3 x 3 x 3 block of grid
+    cells (edge >= the radius) around every moving point's cell is farther than the radius:
+    both get the weight the query would give them (1 and 0), the same numbers.
     """
     points = np.asarray(points, dtype=np.float64)
     motion = np.asarray(motion, dtype=np.float64)
-    radius = falloff * bounding_box_diagonal(points)
+    diagonal = bounding_box_diagonal(points)
+    radius = falloff * diagonal
     weights = np.ones(motion.shape)
+    if radius <= 0 or not len(points):
+        return weights
+    # Grid cells of edge >= radius (at most ~100 per axis), padded by one cell on every side.
+    edge = max(radius, diagonal / _MAX_CELLS)
+    cells = np.floor((points - points.min(axis=0)) / edge).astype(np.int64) + 1              # (n, 3)
+    grid = tuple(int(c) for c in cells.max(axis=0) + 2)
+    cell = np.ravel_multi_index(cells.T, grid)                                                 # (n,)
     for e, m in enumerate(motion):
         peak = m.max() if m.size else 0.0
         moving = m > fraction * peak
-        if peak <= 0 or not moving.any() or radius <= 0:
+        if peak <= 0 or not moving.any():
             continue
-        distance, _ = cKDTree(points[moving]).query(points, distance_upper_bound=radius)
+        occupied = np.zeros(grid, dtype=bool)
+        occupied.flat[cell[moving]] = True
+        near = np.zeros(grid, dtype=bool)
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    near[1:-1, 1:-1, 1:-1] |= occupied[1 + dx:grid[0] - 1 + dx, 1 + dy:grid[1] - 1 + dy,
+                                                       1 + dz:grid[2] - 1 + dz]
+        ask = ~moving & near.flat[cell]
+        distance = np.full(len(points), np.inf)
+        distance[moving] = 0.0
+        if ask.any():
+            distance[ask], _ = cKDTree(points[moving]).query(points[ask], distance_upper_bound=radius,
+                                                             workers=thread_count())
         t = np.clip(1.0 - distance / radius, 0.0, 1.0)          # inf beyond the radius -> 0
         weights[e] = t * t * (3.0 - 2.0 * t)
     return weights
+
+
+#: ``support_weights``' grid has at most this many cells along the bounding-box diagonal.
+_MAX_CELLS = 100
 
 
 @dataclass
