@@ -10,6 +10,7 @@ pxr.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -153,6 +154,21 @@ def _gradients_at_rest_where_degenerate(inverse, degenerate, points, offsets, tr
     return grads
 
 
+def source_frames(solver: TransferSolver, source_points: np.ndarray, source_triangles: np.ndarray):
+    """The source's degenerate triangles ``(m_s,) bool`` and inverse rest frames, computed once per
+    source mesh for ``solver`` (a batched job transfers every batch from the same source)."""
+    triangles = np.ascontiguousarray(source_triangles, dtype=np.int64)
+    key = hashlib.sha1(np.ascontiguousarray(source_points).tobytes() + triangles.tobytes()).hexdigest()
+    memo = getattr(solver, "memo", None)
+    if memo is not None and memo.get("source_frames", (None,))[0] == key:
+        return memo["source_frames"][1]
+    degenerate = degenerate_triangles(source_points, triangles)
+    frames = (degenerate, inverse_frames(source_points, triangles, degenerate))
+    if memo is not None:
+        memo["source_frames"] = (key, frames)
+    return frames
+
+
 def plain_transfer(solver: TransferSolver, source_points, source_triangles, source_offsets,
                    correspondence=None, vertex_correspondence=None, repair_flips: bool = True,
                    counted=None):
@@ -177,8 +193,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     """
     source_offsets = np.asarray(source_offsets, dtype=np.float64)
     source_points = np.asarray(source_points, dtype=np.float64)
-    degenerate = degenerate_triangles(source_points, source_triangles)
-    inverse = inverse_frames(source_points, source_triangles, degenerate)
+    degenerate, inverse = source_frames(solver, source_points, source_triangles)
     static = None
     if correspondence is None:
         if len(source_triangles) != solver.triangle_count or len(source_points) != solver.point_count:

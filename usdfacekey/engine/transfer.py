@@ -77,6 +77,8 @@ class TransferSolver:
     def __init__(self, rest_points, triangles, degenerate=None):
         self.rest_points = np.asarray(rest_points, dtype=np.float64)
         self.triangles = np.asarray(triangles, dtype=np.int64)
+        #: Per-source data the transfer reuses for every batch of a job (``method.source_frames``).
+        self.memo = {}
         n = len(self.rest_points)
         if degenerate is None:
             degenerate = degenerate_triangles(self.rest_points, self.triangles)
