@@ -238,11 +238,14 @@ def localize(offsets: np.ndarray, weights: np.ndarray, carried: np.ndarray | Non
     offsets = np.asarray(offsets, dtype=np.float64)
     base = np.zeros_like(offsets) if carried is None else np.asarray(carried, dtype=np.float64)
     origin = base if start is None else np.asarray(start, dtype=np.float64)
-    out = origin + np.asarray(weights, dtype=np.float64)[..., None] * (offsets - origin)
+    # origin + w (offsets - origin), in place (the same numbers without two (k, n, 3) temporaries).
+    out = offsets - origin
+    out *= np.asarray(weights, dtype=np.float64)[..., None]
+    out += origin
     lengths = np.linalg.norm(out, axis=-1)
     peak = lengths.max(axis=-1, keepdims=True) if lengths.size else lengths
     small = lengths < drop * peak
-    out[small] = base[small]
+    np.copyto(out, base, where=small[..., None])
     return out
 
 

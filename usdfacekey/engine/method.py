@@ -35,8 +35,7 @@ from .guards import (
 )
 from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
 from .mappings import PolarMappings, mappings_from_components
-from .mesh import degenerate_triangles
-from .metrics import flipped_triangles
+from .mesh import cross_components, degenerate_triangles, triangle_cross_components
 from .options import MethodOptions
 from .parallel import map_threads, pipelined
 from .proxy import build_proxy, wants_proxy
@@ -585,14 +584,27 @@ def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) 
 def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
     """``(k,) bool``: shapes whose offsets ``after`` fold more triangles than ``before`` (both (k, n, 3)).
 
-    Counted on the triangles with a corner where the two differ in some shape: elsewhere both
-    fold alike, so the comparison is that of the whole mesh at a fraction of its cost."""
-    moved = np.any(before != after, axis=(0, 2))                                   # (n,)
-    near = np.flatnonzero(moved[triangles].any(axis=1))
-    if not len(near):
-        return np.zeros(len(before), dtype=bool)
-    folds = flipped_triangles(points, triangles[near], np.stack([before, after]))
-    return folds[1].sum(axis=-1) > folds[0].sum(axis=-1)
+    Counted per shape on the triangles with a corner where the two differ: elsewhere both fold
+    alike, so the comparison is that of ``metrics.flipped_triangles`` on the whole mesh (the
+    same arithmetic, in the same order) at a fraction of its cost."""
+    k, n = before.shape[:2]
+    tri = np.asarray(triangles, dtype=np.int64)
+    moved = np.any(before != after, axis=2)                                          # (k, n)
+    shape, face = np.nonzero(moved[:, tri].any(axis=2))                              # changed (shape, triangle)
+    if not len(shape):
+        return np.zeros(k, dtype=bool)
+    rest = triangle_cross_components(points, tri)[:, face]                           # (3, p)
+    live = np.any(rest != 0, axis=0)
+    flat = shape[:, None] * n + tri[face]                                            # (p, 3) rows of (k n, 3)
+
+    def folded(offsets):
+        # metrics.flipped_triangles: corners of points + offsets, edges from the first, cross, dot.
+        corners = np.moveaxis(points[tri[face]] + offsets.reshape(k * n, 3)[flat], -1, 0)   # (3, p, 3)
+        deformed = cross_components(corners[:, :, 1] - corners[:, :, 0], corners[:, :, 2] - corners[:, :, 0])
+        return ((deformed[0] * rest[0] + deformed[1] * rest[1] + deformed[2] * rest[2]) < 0) & live
+
+    change = folded(after).astype(np.int64) - folded(before)
+    return np.bincount(shape, change, minlength=k) > 0
 
 
 def _mobility(problem: Problem, options: MethodOptions, transfer: np.ndarray | None = None):
