@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from shared_data import TRAINING, load_face
+
 from usdfacekey.engine import proxy as px
 from usdfacekey.engine.method import plain_transfer
 from usdfacekey.engine.options import MethodOptions

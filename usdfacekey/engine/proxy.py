@@ -26,11 +26,22 @@ mesh subdivided twice gets about the same proxy as once. Everything the fit
 scores (the left-out predictions, the per-region strength, the chosen models)
 is computed on the mesh itself, with the lifted fields.
 
+Why not fit on every vertex: the fit's smoothness term (a combinatorial Laplacian) and its
+data term scale differently with the resolution (subdividing a face 1->4 keeps the first and
+quadruples the second), so on a dense mesh the fields came out rougher than the same face's
+at the resolution its constants were chosen at. ``benchmarks/bench_proxy.py`` (ICT ->
+ict_stylized, 45 held-out shapes, compared on the coarse face's own points): subdivided once
+(37k points), the fit on every point was 0.203 (median) / 4.87 (worst shape) of the coarse
+fit's change away from it, held-out error 0.422x transfer against the coarse face's 0.414x;
+on the proxy (3,135 nodes) 0.151 / 0.728 and 0.419x, and the fit took 4.2 s instead of 33 s.
+
 Constants: ``MIN_POINTS`` is ``multilevel.MIN_POINTS`` (the usual face meshes,
 9k-20k points, keep their exact results); ``PROXY_POINTS`` is about the shared
 ICT face's resolution (9,409 points), at which the style's constants were
-chosen; measured on the ICT face subdivided once and twice
-(``tests/engine/test_proxy.py``, ``benchmarks/bench_memory.py``).
+chosen. The node budget was tried on the ICT face subdivided once and twice
+(the nearest size to 10k instead: 11,762 nodes at 37k points, 0.411x; 12,430 at 148k,
+0.417x with one region's style lost; at most 10k: 3,135 and 6,305 nodes, 0.419x and
+0.413x against the coarse face's 0.414x); ``tests/engine/test_proxy.py`` checks the 37k case.
 """
 
 from __future__ import annotations
