@@ -2,11 +2,12 @@
 
 import numpy as np
 
+from usdfacekey.engine import method
 from usdfacekey.engine.method import _folds_more
 from usdfacekey.engine.metrics import flipped_triangles
 
 
-def test_folds_more_agrees_with_counting_every_triangle():
+def test_folds_more_agrees_with_counting_every_triangle(monkeypatch):
     rng = np.random.default_rng(3)
     x, y = np.meshgrid(np.arange(12.0), np.arange(12.0))
     points = np.stack([x.ravel(), y.ravel(), np.zeros(144)], axis=1)
@@ -24,3 +25,5 @@ def test_folds_more_agrees_with_counting_every_triangle():
     assert got.dtype == bool and np.array_equal(got, expected)
     assert expected.any() and not expected.all()          # the case is not trivial
     assert not _folds_more(points, triangles, before, before.copy()).any()
+    monkeypatch.setattr(method, "_FOLD_PAIRS", 37)         # the same in small chunks of pairs
+    assert np.array_equal(_folds_more(points, triangles, before, after), expected)

@@ -593,18 +593,27 @@ def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, a
     shape, face = np.nonzero(moved[:, tri].any(axis=2))                              # changed (shape, triangle)
     if not len(shape):
         return np.zeros(k, dtype=bool)
-    rest = triangle_cross_components(points, tri)[:, face]                           # (3, p)
-    live = np.any(rest != 0, axis=0)
-    flat = shape[:, None] * n + tri[face]                                            # (p, 3) rows of (k n, 3)
+    rest_all = triangle_cross_components(points, tri)                               # (3, m)
+    before_rows, after_rows = before.reshape(k * n, 3), after.reshape(k * n, 3)
+    change = np.zeros(k)                      # sums of -1, 0, 1: exact
+    for start in range(0, len(shape), _FOLD_PAIRS):       # bounded temporaries: (pairs, 3, 3) each
+        s, f = shape[start:start + _FOLD_PAIRS], face[start:start + _FOLD_PAIRS]
+        rest = rest_all[:, f]                                                        # (3, p)
+        live = np.any(rest != 0, axis=0)
+        corners, flat = points[tri[f]], s[:, None] * n + tri[f]                      # (p, 3, 3), (p, 3)
 
-    def folded(offsets):
-        # metrics.flipped_triangles: corners of points + offsets, edges from the first, cross, dot.
-        corners = np.moveaxis(points[tri[face]] + offsets.reshape(k * n, 3)[flat], -1, 0)   # (3, p, 3)
-        deformed = cross_components(corners[:, :, 1] - corners[:, :, 0], corners[:, :, 2] - corners[:, :, 0])
-        return ((deformed[0] * rest[0] + deformed[1] * rest[1] + deformed[2] * rest[2]) < 0) & live
+        def folded(rows):
+            # metrics.flipped_triangles: corners of points + offsets, edges from the first, cross, dot.
+            c = np.moveaxis(corners + rows[flat], -1, 0)                             # (3, p, 3)
+            deformed = cross_components(c[:, :, 1] - c[:, :, 0], c[:, :, 2] - c[:, :, 0])
+            return ((deformed[0] * rest[0] + deformed[1] * rest[1] + deformed[2] * rest[2]) < 0) & live
 
-    change = folded(after).astype(np.int64) - folded(before)
-    return np.bincount(shape, change, minlength=k) > 0
+        change += np.bincount(s, folded(after_rows).astype(np.int64) - folded(before_rows), minlength=k)
+    return change > 0
+
+
+#: ``_folds_more`` checks this many (shape, triangle) pairs at a time (about 19 MB per temporary).
+_FOLD_PAIRS = 1 << 18
 
 
 def _mobility(problem: Problem, options: MethodOptions, transfer: np.ndarray | None = None):
