@@ -15,16 +15,20 @@ reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
 the wall time and the guards of the JSON summary.
 
 Result (2-core machine shared with other jobs, default mapped method with flip
-repair, 45 shapes in 12 batches of 4, training fitted once): with CHOLMOD
-(scikit-sparse installed, "auto") 183.5-193.8 s wall and peak RSS 2.37-2.42 GiB
-at load ~2.3-3.3 (two runs); with ``USDFACEKEY_SOLVER=superlu`` 193.7 s and 2.59 GiB in the same
-run (the code before that round: 194.6-211.7 s, 2.29 GiB). Under the 4 GB
-limit; the issue's goal of < 30 s and < 2 GiB is not met. (Earlier: 3.00 GiB
+repair, 45 shapes in 12 batches of 4, training fitted once, the style on a coarse
+proxy of the mesh, ``engine/proxy.py``): with CHOLMOD (scikit-sparse installed,
+"auto") 125.1-144.3 s wall and peak RSS 2.00-2.13 GiB at load ~2-3.4 (four runs,
+``--assets`` on the assets built once); the code at the start of that round:
+192.1 s, 2.13 GiB in the same conditions. Under the 4 GB limit; the issue's goal of
+< 30 s and < 2 GiB is not met. (Earlier: 183.5-193.8 s, 2.37-2.42 GiB with CHOLMOD
+and 193.7 s, 2.59 GiB with ``USDFACEKEY_SOLVER=superlu`` before the proxy; 3.00 GiB
 and 128 s on a quiet machine before the style stage compared four models;
 823 s before the engine streamed its expressions, solved the style field by
 conjugate gradients and factored big meshes with COLAMD; without the
 pipeline's batching the same job once passed 11.8 GB.) The JSON's
-``solver`` says which factorization the big systems used.
+``solver`` says which factorization the big systems used. ``--assets DIR`` runs
+on a ``source.usdc`` and ``target.usdc`` built before (``--keep DIR``) and only
+reads them.
 """
 
 from __future__ import annotations
