@@ -78,15 +78,26 @@ class GenerateResult:
 @dataclass
 class Expressions:
     """The engine's input: every expression (shapes and inbetweens, training first),
-    their source offsets ``(k, n_s, 3)`` in the target's frame and units, and the
-    artist's offsets of the training ones."""
+    their source offsets (k arrays ``(n_s, 3)``, in the target's frame and units: in the
+    same units the source's own arrays, not a second copy of them) and the artist's
+    offsets of the training ones."""
 
     names: list
-    offsets: np.ndarray
+    offsets: list
     training: dict
 
     def position(self) -> dict:
         return {e: i for i, e in enumerate(self.names)}
+
+    def stacked(self, names) -> np.ndarray:
+        """The source offsets of the expressions ``names``, ``(len(names), n_s, 3)`` (a new array)."""
+        position = self.position()
+        rows = [self.offsets[position[e]] for e in names]
+        return np.stack(rows) if rows else np.zeros((0, self.point_count, 3))
+
+    @property
+    def point_count(self) -> int:
+        return len(self.offsets[0]) if self.offsets else 0
 
 
 def expressions_of(src: Character, name: str) -> list:
@@ -185,8 +196,7 @@ def collect_expressions(pair: PreparedPair, training, wanted) -> Expressions:
             offsets.append(pair.to_target(ib.offsets))
             if ib.name in artist:
                 train[key] = artist[ib.name].offsets
-    stacked = np.stack(offsets) if offsets else np.zeros((0, src.point_count, 3))
-    return Expressions(names, stacked, train)
+    return Expressions(names, offsets, train)
 
 
 def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, method, engine, say,
@@ -210,7 +220,6 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
             say(f"  {missing}")
         if contact_report is not None:
             contact_report["pair"] = extra["contacts"]
-    position = exprs.position()
     # With several batches the training work (their transfer, the style, the mappings,
     # the blend shrinkage) is fitted once and only applied per batch (same results).
     if engine is None and len(batches) > 1:
@@ -223,7 +232,7 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
         batch_exprs = training_exprs + [e for name in batch for e in expressions_of(src, name)
                                         if e not in exprs.training]
         result = engine(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
-                        exprs.offsets[[position[e] for e in batch_exprs]], batch_exprs, exprs.training,
+                        exprs.stacked(batch_exprs), batch_exprs, exprs.training,
                         tgt.triangle_regions, list(tgt.region_names),
                         weights=weights if isinstance(weights, dict) else "auto",
                         options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
@@ -256,9 +265,8 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
 def batched_engine(pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver):
     """An engine (``generate_shapes``' signature) that reuses one fit of the training samples."""
     src, tgt = pair.source, pair.target
-    position = exprs.position()
     fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
-                          exprs.offsets[[position[e] for e in training_exprs]], training_exprs, exprs.training,
+                          exprs.stacked(training_exprs), training_exprs, exprs.training,
                           tgt.triangle_regions, list(tgt.region_names),
                           weights=weights if isinstance(weights, dict) else "auto",
                           options=GENERATE_PRESETS[method], solver=solver, **pair.engine_correspondence)

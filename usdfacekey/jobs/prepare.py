@@ -70,7 +70,10 @@ class PreparedPair:
     def to_target(self, offsets: np.ndarray) -> np.ndarray:
         """Source offsets ``(..., n_s, 3)`` in the target's frame and units."""
         offsets = np.asarray(offsets, dtype=np.float64)
-        return offsets * self.scale if self.corr is None else self.corr.similarity.apply_offsets(offsets)
+        if self.corr is not None:
+            return self.corr.similarity.apply_offsets(offsets)
+        # Same units: the offsets themselves (x * 1.0 is x), not a second copy of every shape.
+        return offsets if self.scale == 1.0 else offsets * self.scale
 
     @property
     def engine_correspondence(self) -> dict:
