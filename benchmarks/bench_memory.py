@@ -16,11 +16,10 @@ the wall time and the guards of the JSON summary.
 
 Result (2-core machine shared with other jobs, default mapped method with flip
 repair, 45 shapes in 12 batches of 4, training fitted once, the style on a coarse
-proxy of the mesh, ``engine/proxy.py``): with CHOLMOD (scikit-sparse installed,
-"auto") 125.1-144.3 s wall and peak RSS 2.00-2.13 GiB at load ~2-3.4 (four runs,
-``--assets`` on the assets built once); the code at the start of that round:
-192.1 s, 2.13 GiB in the same conditions. Under the 4 GB limit; the issue's goal of
-< 30 s and < 2 GiB is not met. (Earlier: 183.5-193.8 s, 2.37-2.42 GiB with CHOLMOD
+proxy of the mesh, ``engine/proxy.py``, the source offsets held once): with CHOLMOD
+(scikit-sparse installed, "auto") 120.9-127.4 s wall and peak RSS 1.85-1.87 GiB at
+load ~1.6-3.0 (two runs, ``--assets`` on the assets built once). Under the 4 GB limit
+and the issue's 2 GiB; its goal of < 30 s is not met. (Earlier: 183.5-193.8 s, 2.37-2.42 GiB with CHOLMOD
 and 193.7 s, 2.59 GiB with ``USDFACEKEY_SOLVER=superlu`` before the proxy; 3.00 GiB
 and 128 s on a quiet machine before the style stage compared four models;
 823 s before the engine streamed its expressions, solved the style field by
