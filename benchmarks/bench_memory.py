@@ -87,6 +87,27 @@ def subdivide_quads(points, quads, fields=()):
     return lift(points), np.concatenate(new), [lift(x) for x in fields]
 
 
+def subdivided_style_pair(src, tgt, level):
+    """The ICT source and a same-topology target (``shared_data.load_face`` faces) subdivided
+    ``level`` times, with every source shape transferred: ``(target (n, 3), triangles (m, 3),
+    triangle regions (m,), transfer (k, n, 3), artist (k, n, 3))``."""
+    # Imported here: the benchmark's own process stays light (it measures its child's memory).
+    from usdfacekey.engine.method import plain_transfer
+    from usdfacekey.engine.transfer import TransferSolver
+    points, faces, offsets = src.points, src.indices.reshape(-1, 4), list(src.offsets)
+    target, artist, regions = tgt.points, list(tgt.offsets), src.face_regions
+    for _ in range(level):
+        points, next_faces, offsets = subdivide_quads(points, faces, offsets)
+        target, _, artist = subdivide_quads(target, faces, artist)
+        faces, regions = next_faces, np.tile(regions, 4)
+    offsets, artist = np.stack(offsets), np.stack(artist)
+    triangles = np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])
+    solver = TransferSolver(target, triangles)
+    transfer = np.concatenate([plain_transfer(solver, points, triangles, offsets[i:i + 8])[0]
+                               for i in range(0, len(offsets), 8)])
+    return target, triangles, np.concatenate([regions, regions]), transfer, artist
+
+
 def warp(points):
     """A smooth, injective warp (wider lower face, narrower top) and its Jacobian per point."""
     c = points.mean(axis=0)

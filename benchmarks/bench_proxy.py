@@ -29,14 +29,12 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE.parent / "tests"))
 
-from bench_memory import subdivide_quads  # noqa: E402
+from bench_memory import subdivided_style_pair  # noqa: E402
 from shared_data import TRAINING, load_face  # noqa: E402
 
-from usdfacekey.engine.method import plain_transfer  # noqa: E402
 from usdfacekey.engine.proxy import build_proxy  # noqa: E402
 from usdfacekey.engine.style import learn_style, vertex_laplacian, vertex_regions  # noqa: E402
 from usdfacekey.engine.symmetry import find_symmetry  # noqa: E402
-from usdfacekey.engine.transfer import TransferSolver  # noqa: E402
 
 
 def main(argv=None):
@@ -47,25 +45,14 @@ def main(argv=None):
     levels = sorted({0} | {int(x) for x in args.levels.split(",")})
     modes = args.modes.split(",")
     src, tgt = load_face("ict_source.usdc"), load_face("ict_stylized.usdc")
-    quads = src.indices.reshape(-1, 4)
     train = [src.names.index(t) for t in TRAINING]
     held = [i for i in range(len(src.names)) if i not in train]
     n0 = len(src.points)
     reference = None
     for level in levels:
-        points, faces, offsets = src.points, quads, list(src.offsets)
-        target, artist, regions = tgt.points, list(tgt.offsets), src.face_regions
-        for _ in range(level):
-            points, next_faces, offsets = subdivide_quads(points, faces, offsets)
-            target, _, artist = subdivide_quads(target, faces, artist)
-            faces, regions = next_faces, np.tile(regions, 4)
-        offsets, artist = np.stack(offsets), np.stack(artist)
-        triangles = np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])
+        target, triangles, triangle_regions, transfer, artist = subdivided_style_pair(src, tgt, level)
         n = len(target)
-        solver = TransferSolver(target, triangles)
-        transfer = np.concatenate([plain_transfer(solver, points, triangles, offsets[i:i + 8])[0]
-                                   for i in range(0, len(offsets), 8)])
-        groups = vertex_regions(triangles, np.concatenate([regions, regions]), n)
+        groups = vertex_regions(triangles, triangle_regions, n)
         laplacian = vertex_laplacian(triangles, n)
         symmetry = find_symmetry(target, triangles)
         for mode in (["fine"] if level == 0 else modes):

@@ -300,16 +300,22 @@ def locality_core(points, source_offsets, training_source, training_artist):
     return core if free is None else core & (free.weights(motion)[0] == 1.0)
 
 
-@pytest.mark.parametrize("same_mesh", [True, False])
-def test_training_shape_with_weight_one_reproduces_the_artist(same_mesh):
+def _mix_borrows_open(same_mesh):
+    """The synthetic character with "mix" given the source of "open" and weight 1 on it everywhere,
+    so that G^open S^open = T^open: ``(source, target points, names, sources, artist, regions, weights)``."""
     source, target_points, names, src, artist, regions = synthetic_character()
     if same_mesh:
         target_points = source.points
         artist = {"open": 1.4 * bump_offsets(target_points, [0, -0.5, 0.3], 0.7, [0.02, -0.2, 0.05])}
     weights = {"mix": {"low": {"open": 1.0}, "high": {"open": 1.0}}}
-    # Give "mix" the source of "open", so that G^open S^open = T^open.
     src_open = src.copy()
     src_open[3] = src[0]
+    return source, target_points, names, src_open, artist, regions, weights
+
+
+@pytest.mark.parametrize("same_mesh", [True, False])
+def test_training_shape_with_weight_one_reproduces_the_artist(same_mesh):
+    source, target_points, names, src_open, artist, regions, weights = _mix_borrows_open(same_mesh)
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src_open, names,
                              artist, regions, ["low", "high"], weights=weights, options=MethodOptions.paper())
     diag = np.linalg.norm(np.ptp(target_points, axis=0))
@@ -327,13 +333,7 @@ def test_published_is_the_paper_inside_its_locality_mask(same_mesh):
     """``published`` keeps the paper's arithmetic (weight 1 on a training shape's own mapping gives
     the artist's shape) wherever the locality rule leaves the shape alone, and moves nothing
     where the source does not."""
-    source, target_points, names, src, artist, regions = synthetic_character()
-    if same_mesh:
-        target_points = source.points
-        artist = {"open": 1.4 * bump_offsets(target_points, [0, -0.5, 0.3], 0.7, [0.02, -0.2, 0.05])}
-    weights = {"mix": {"low": {"open": 1.0}, "high": {"open": 1.0}}}
-    src_open = src.copy()
-    src_open[3] = src[0]
+    source, target_points, names, src_open, artist, regions, weights = _mix_borrows_open(same_mesh)
     result = generate_shapes(target_points, source.triangles, source.points, source.triangles, src_open, names,
                              artist, regions, ["low", "high"], weights=weights, options=MethodOptions.published())
     train = [names.index(n) for n in names if n in artist]

@@ -8,14 +8,12 @@ import pytest
 from shared_data import TRAINING, load_face
 
 from usdfacekey.engine import proxy as px
-from usdfacekey.engine.method import plain_transfer
 from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.style import learn_style, vertex_laplacian, vertex_regions
 from usdfacekey.engine.symmetry import find_symmetry
-from usdfacekey.engine.transfer import TransferSolver
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from bench_memory import subdivide_quads  # noqa: E402
+from bench_memory import subdivided_style_pair  # noqa: E402
 
 
 def grid(size):
@@ -84,29 +82,18 @@ def test_style_on_the_subdivided_face_stays_that_of_the_coarse_face():
     """ICT -> ict_stylized, and the same pair subdivided once (37k points, fitted on a proxy):
     the styled held-out shapes on the coarse face's own points stay close to the coarse fit."""
     src, tgt = load_face("ict_source.usdc"), load_face("ict_stylized.usdc")
-    quads = src.indices.reshape(-1, 4)
     train = [src.names.index(t) for t in TRAINING]
     held = [i for i in range(len(src.names)) if i not in train]
     n0 = len(src.points)
 
     def styled(level):
-        points, faces, offsets = src.points, quads, list(src.offsets)
-        target, artist, regions = tgt.points, list(tgt.offsets), src.face_regions
-        for _ in range(level):
-            points, next_faces, offsets = subdivide_quads(points, faces, offsets)
-            target, _, artist = subdivide_quads(target, faces, artist)
-            faces, regions = next_faces, np.tile(regions, 4)
-        offsets, artist = np.stack(offsets), np.stack(artist)
-        triangles = np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])
+        target, triangles, triangle_regions, transfer, artist = subdivided_style_pair(src, tgt, level)
         n = len(target)
-        solver = TransferSolver(target, triangles)
-        transfer = np.concatenate([plain_transfer(solver, points, triangles, offsets[i:i + 8])[0]
-                                   for i in range(0, len(offsets), 8)])
         laplacian = vertex_laplacian(triangles, n)
         proxy = px.build_proxy(laplacian) if px.wants_proxy(n) else None
         assert (proxy is not None) == (level > 0)
         learned = learn_style(transfer[train], artist[train], laplacian,
-                              vertex_regions(triangles, np.concatenate([regions, regions]), n),
+                              vertex_regions(triangles, triangle_regions, n),
                               find_symmetry(target, triangles), proxy=proxy)
         return learned.apply(transfer[held])[:, :n0], transfer[held][:, :n0], artist[held][:, :n0]
 
