@@ -27,6 +27,10 @@ from . import tolerances
 from .mesh import degenerate_triangles, vertex_components, vertex_triangle_incidence
 from .spd import factor_spd
 
+# Expressions per sparse product when building right-hand sides: 6 columns, a 42 MB block at
+# 148k points (memory stays within bench_memory's budget); chosen on the subdivided ICT face.
+RHS_BLOCK = 2
+
 
 def gradient_operator(points: np.ndarray, triangles: np.ndarray,
                       degenerate: np.ndarray) -> sp.csr_matrix:
@@ -169,14 +173,20 @@ class TransferSolver:
             # (~6 MB on the ICT face) then stays in cache (a solve measured 2.6 ms
             # between other work and 1.1 ms in a row). Each expression's x, y, z are
             # one 3-column solve: many columns at once are slower per column.
-            rhs = np.empty((3, 3, m))
             b = np.empty((k, 3, len(self.free)))             # b[e].T is the Fortran-ordered (n_free, 3)
-            for e in range(k):
+            # A few expressions' right-hand sides per sparse product (one pass over the
+            # operator for RHS_BLOCK of them: one matvec per column streamed the ~30 MB
+            # operator 3k times at 148k points, 14 ms each). A row-by-row sparse product
+            # adds in the same order for every column, so the bits are those of single matvecs.
+            for first in range(0, k, RHS_BLOCK):
+                rhs = grads[first:first + RHS_BLOCK].reshape(-1, 3, 3 * m)      # (kb, 3, 3m): row c of Q
+                block = np.empty((3 * m, rhs.shape[0] * 3))
+                block.reshape(3 * m, -1, 3)[...] = rhs.transpose(2, 0, 1)
                 # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
-                rhs[...] = grads[e]
+                columns = block.reshape(3, m, -1, 3)                             # (d, m, kb, c)
                 for c in range(3):
-                    rhs[c, c] -= 1.0
-                    b[e, c] = self._free_weighted_transpose @ rhs[c].ravel()
+                    columns[c, :, :, c] -= 1.0
+                b[first:first + RHS_BLOCK] = (self._free_weighted_transpose @ block).T.reshape(-1, 3, len(self.free))
             if getattr(self._lu, "many_columns", False):
                 # CHOLMOD: every column in one solve (its supernodal solve is 1.6x faster per
                 # column with 24 than with 3 at 148k points; the same bits either way).
