@@ -40,7 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .mesh import bounding_box_diagonal
+from .mesh import bounding_box_diagonal, vector_lengths
 from .parallel import thread_count
 
 #: A target point "moves" in a shape when the source motion carried to it exceeds
@@ -78,7 +78,7 @@ def carried_offsets(source_offsets: np.ndarray, vertex_correspondence=None) -> n
 
 def carried_motion(source_offsets: np.ndarray, vertex_correspondence=None) -> np.ndarray:
     """Length of each source shape's motion at every target point, ``(k, n_t)``."""
-    return np.linalg.norm(carried_offsets(source_offsets, vertex_correspondence), axis=-1)
+    return vector_lengths(carried_offsets(source_offsets, vertex_correspondence))
 
 
 def support_weights(points: np.ndarray, motion: np.ndarray, fraction: float = SUPPORT_FRACTION,
@@ -198,8 +198,8 @@ def mobility(points: np.ndarray, training_motion: np.ndarray, artist: np.ndarray
     tent kernel in Euclidean distance, the same on any mesh resolution), so the pin
     fades in and out with no step. Scale-free (fractions of each shape's own peak).
     """
-    motion = np.linalg.norm(np.asarray(training_motion, dtype=np.float64), axis=-1)      # (K, n)
-    target = np.linalg.norm(np.asarray(artist, dtype=np.float64), axis=-1)
+    motion = vector_lengths(np.asarray(training_motion, dtype=np.float64))      # (K, n)
+    target = vector_lengths(np.asarray(artist, dtype=np.float64))
     if not motion.size or motion.max() <= 0:
         return None
     moved = np.any(motion > moving * motion.max(axis=1, keepdims=True), axis=0)
@@ -242,7 +242,7 @@ def localize(offsets: np.ndarray, weights: np.ndarray, carried: np.ndarray | Non
     out = offsets - origin
     out *= np.asarray(weights, dtype=np.float64)[..., None]
     out += origin
-    lengths = np.linalg.norm(out, axis=-1)
+    lengths = vector_lengths(out)
     peak = lengths.max(axis=-1, keepdims=True) if lengths.size else lengths
     small = lengths < drop * peak
     np.copyto(out, base, where=small[..., None])

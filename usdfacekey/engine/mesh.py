@@ -167,6 +167,20 @@ def cross_components(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
+def vector_lengths(vectors: np.ndarray) -> np.ndarray:
+    """Euclidean lengths of ``(..., 3)`` vectors, ``(...)``: the bits of ``np.linalg.norm(axis=-1)``.
+
+    ``(x0 x0 + x1 x1) + x2 x2`` adds in the order numpy's reduction does, with no
+    ``(..., 3)`` temporary and no strided reduction over a length-3 axis: 0.70 -> 0.15 s
+    for 53 shapes at 148k points (the locality pass takes two of these per batch).
+    """
+    vectors = np.asarray(vectors, dtype=np.float64)
+    out = vectors[..., 0] * vectors[..., 0]
+    out += vectors[..., 1] * vectors[..., 1]
+    out += vectors[..., 2] * vectors[..., 2]
+    return np.sqrt(out, out=out) if np.ndim(out) else np.sqrt(out)
+
+
 def triangle_areas(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """Triangle areas, ``(..., m)``."""
     return 0.5 * np.linalg.norm(triangle_cross(points, triangles), axis=-1)

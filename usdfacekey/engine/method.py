@@ -35,7 +35,7 @@ from .guards import (
 )
 from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
 from .mappings import PolarMappings, mappings_from_components
-from .mesh import cross_components, degenerate_triangles, triangle_cross_components
+from .mesh import cross_components, degenerate_triangles, triangle_cross_components, vector_lengths
 from .options import MethodOptions
 from .parallel import map_threads, pipelined
 from .proxy import build_proxy, wants_proxy
@@ -209,7 +209,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             # what the source holds still stays still, rather than the whole covered part
             # matching the source's mean motion.
             covered = np.asarray(vmap.sum(axis=1)).ravel() > 0
-            length = np.linalg.norm(reference, axis=-1)
+            length = vector_lengths(reference)
             static = covered & (length <= STATIC_FRACTION * length.max(axis=-1, keepdims=True))
 
     def carried(index):
@@ -546,7 +546,7 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     key = (rows.tobytes(), id(free))
     if key not in problem.locality_cache:     # inputs of the source's rows only: once per job and rows
         carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
-        motion = np.linalg.norm(carried, axis=-1)
+        motion = vector_lengths(carried)
         factor = None if free is None else free.weights(motion)[..., None]
         problem.locality_cache = {key: (carried, support_weights(problem.target_points, motion), factor, free)}
     carried, support, factor, _ = problem.locality_cache[key]
@@ -574,7 +574,7 @@ def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) 
     if not options.localize or free is None or free.hold is None or not len(todo):
         return
     offsets = result.offsets[todo]
-    held = offsets * free.held(np.linalg.norm(result.transfer[todo], axis=-1))[..., None]
+    held = offsets * free.held(vector_lengths(result.transfer[todo]))[..., None]
     folding = _folds_more(problem.target_points, problem.target_triangles, offsets, held)
     held[folding] = offsets[folding]
     result.offsets[todo] = held
@@ -636,7 +636,7 @@ def _mobility(problem: Problem, options: MethodOptions, transfer: np.ndarray | N
     hold = rest_hold(problem.target_points, transfer[train], problem.artist, rest)
     if hold is None:
         return free
-    reach = np.linalg.norm(transfer[train], axis=-1).max(axis=0)
+    reach = vector_lengths(transfer[train]).max(axis=0)
     if free is None:
         return Mobility(np.zeros(n), np.zeros(n), hold, reach)
     return Mobility(free.pin, free.reach, hold, reach)
