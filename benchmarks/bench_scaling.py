@@ -1,6 +1,6 @@
 """How the engine scales with the mesh: plain transfer and the published method at 1x, 4x, 16x points.
 
-    PYTHONPATH=. python benchmarks/bench_scaling.py [--rounds 2] [--repeat 1]
+    PYTHONPATH=. python benchmarks/bench_scaling.py [--rounds 2] [--repeat 3]
 
 The ICT face of ../shared/data (9409 points, 9230 quads) is subdivided 0, 1
 and 2 times (``bench_memory.subdivide_quads``: 37k and 148k points); the
@@ -8,10 +8,24 @@ target is the smoothly warped neutral (``bench_memory.warp``), its 8
 training samples the source's shapes through the warp's Jacobian. Both
 jobs run in the engine (no USD), all 53 shapes, factorization included:
 ``MethodOptions.transfer()`` (plain transfer with flip repair, the
-``--method transfer`` job) and ``MethodOptions.paper()`` (the published
-blend without its locality mask). For each size it prints the time, the ratio to the 1x time and the ratio that n log n
-growth predicts; ``within_n_log_n`` is true when every measured ratio is at
-most the predicted one.
+``--method transfer`` job) and ``MethodOptions.published()`` (the published
+blend with the locality rule, what users run as the published method; the
+unmasked ``paper()`` is a reference only). Each job runs ``--repeat`` times per
+size, alternating, and the median is kept (a single 9k run ranged 0.89-1.52 s
+on the shared machine). For each size it prints the median time, the ratio
+to the 1x median and the ratio that n log n growth predicts;
+``within_n_log_n`` is true when every measured ratio is at most the predicted
+one. Report the load (``uptime``) with the figures.
+
+What grows faster than n log n, profiled in process (cProfile, transfer job,
+9k -> 148k points): the flip repair (0.16 -> 9.4 s, 58x) because the finer
+subdivided meshes fold more (2 shapes repaired in 3 rounds at 9k, 10 shapes in
+4 rounds at 148k: the per-point work is about linear, there is more of it),
+and memory-bound passes over (53, n, 3) arrays that fit the cache at 9k and
+not at 148k (the transfer's right-hand sides, one sparse matvec per column,
+now a few columns per product; ``np.linalg.norm(axis=-1)`` in the locality
+step, now ``mesh.vector_lengths``; ``any()`` over the short axes of
+``method._folds_more``), all changed with bit-identical results.
 """
 
 from __future__ import annotations
@@ -45,19 +59,16 @@ def job(points, quads, names, offsets, region_names, face_regions):
     return tpoints, mesh.triangles, points, np.stack(offsets), names, training, regions, list(region_names)
 
 
-def timed(repeat, fn):
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+def seconds(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=2, help="subdivision rounds (2: up to 148k points)")
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each job per size (the median is kept)")
     args = ap.parse_args(argv)
     points, quads, names, offsets, _ = read_source()
     region_names, face_regions = read_regions()
@@ -69,9 +80,15 @@ def main(argv=None):
         tp, tris, sp_, off, nm, training, regions, rnames = job(points, quads, names, offsets, region_names,
                                                                  face_regions)
         row = {"points": len(points), "triangles": len(tris)}
-        for label, options in (("transfer", MethodOptions.transfer()), ("published", MethodOptions.paper())):
-            row[label] = round(timed(args.repeat, lambda: generate_shapes(tp, tris, sp_, tris, off, nm, training,
-                                                                        regions, rnames, options=options)), 2)
+        jobs = (("transfer", MethodOptions.transfer()), ("published", MethodOptions.published()))
+        runs = {label: [] for label, _ in jobs}
+        for _ in range(args.repeat):          # alternating, so that a burst of load hits both jobs
+            for label, options in jobs:
+                runs[label].append(seconds(lambda: generate_shapes(tp, tris, sp_, tris, off, nm, training, regions,
+                                                                   rnames, options=options)))
+        for label, _ in jobs:
+            row[label] = round(float(np.median(runs[label])), 2)
+            row[f"{label}_runs"] = [round(t, 2) for t in runs[label]]
         rows.append(row)
         print(json.dumps(row), flush=True)
     n0 = rows[0]["points"]

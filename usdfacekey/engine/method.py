@@ -589,8 +589,13 @@ def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, a
     same arithmetic, in the same order) at a fraction of its cost."""
     k, n = before.shape[:2]
     tri = np.asarray(triangles, dtype=np.int64)
-    moved = np.any(before != after, axis=2)                                          # (k, n)
-    shape, face = np.nonzero(moved[:, tri].any(axis=2))                              # changed (shape, triangle)
+    # Per component and per corner rather than any() over the short last axes (numpy reduces
+    # those slowly: 0.75 s of these tests at 148k points for the same booleans).
+    moved = (before[..., 0] != after[..., 0]) | (before[..., 1] != after[..., 1])
+    moved |= before[..., 2] != after[..., 2]                                         # (k, n)
+    changed = moved[:, tri[:, 0]] | moved[:, tri[:, 1]]
+    changed |= moved[:, tri[:, 2]]                                                   # (k, m)
+    shape, face = np.nonzero(changed)                                                # changed (shape, triangle)
     if not len(shape):
         return np.zeros(k, dtype=bool)
     rest_all = triangle_cross_components(points, tri)                               # (3, m)
