@@ -167,8 +167,12 @@ def _neighbour_max(values: np.ndarray, neighbours: sp.csr_matrix) -> np.ndarray:
 
 
 def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np.ndarray:
-    """Repaired target gradients for a fractional level field (linear between LEVELS)."""
-    out = original.copy()
+    """Repaired target gradients for a fractional level field (linear between LEVELS), in place.
+
+    ``original`` ``(k, m, 3, 3)`` must be the caller's own copy (``repair_flips`` passes
+    ``original[a]``, a fresh array): a second copy cost 0.76 s per job at 148k points.
+    """
+    out = original
     e_idx, j_idx = np.nonzero(level_field > 0)        # the few touched triangles only
     if not len(e_idx):
         return out
