@@ -3,7 +3,14 @@
 import numpy as np
 from synthetic import bump_offsets, grid_patch
 
-from usdfacekey.engine.flips import in_plane_determinant, project_orientation, tangent_frames
+from usdfacekey.engine.flips import (
+    folded_triangles,
+    in_plane_determinant,
+    project_orientation,
+    repair_flips,
+    tangent_frames,
+)
+from usdfacekey.engine.gradients import deformation_gradients, inverse_frames
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.method import generate_shapes, plain_transfer
 from usdfacekey.engine.metrics import flipped_triangles
@@ -84,3 +91,32 @@ def test_training_shapes_stay_exact_with_repair():
     # Same mesh: the source's own fold is reproduced, nothing else flips.
     assert np.array_equal(flipped_triangles(points, tri, res.transfer), flipped_triangles(points, tri, offsets))
     assert res.guards["flips_remaining"] == 0
+
+
+def test_accepted_flips_as_a_callable_are_asked_only_about_folding_shapes():
+    """``repair_flips(accepted=callable)``: the same repair as the full array, asked only about shapes that fold."""
+    points, tri, offsets = _case()
+    solver = TransferSolver(points, tri)
+    plain, _ = plain_transfer(solver, points, tri, offsets, np.arange(len(tri)), repair_flips=False)
+    folds = folded_triangles(points, tri, plain)
+    assert folds[0].sum() > 1 and not folds[1:].any()
+    # Half of shape 0's folds are meant (the rest are repaired), and a made-up one on shape 2, which does not fold.
+    accepted = np.zeros_like(folds)
+    accepted[0, np.flatnonzero(folds[0])[::2]] = True
+    accepted[2, 0] = True
+    asked = []
+
+    def lazy(index):
+        asked.append(np.asarray(index).tolist())
+        return accepted[index]
+
+    inverse = inverse_frames(points, tri, np.zeros(len(tri), dtype=bool))
+    grads = deformation_gradients(inverse, points[None] + plain, tri)
+    solve = lambda g, index: solver.solve(g)   # noqa: E731
+    eager = repair_flips(solve, grads, plain, points, tri, accepted=accepted)
+    called = repair_flips(solve, grads, plain, points, tri, accepted=lazy)
+    assert asked == [[0]]
+    assert np.array_equal(eager[0], called[0])
+    for key in ("flips_before", "flips_after", "repaired_triangles"):
+        assert np.array_equal(eager[1][key], called[1][key])
+    assert eager[1]["flips_before"][0] == folds[0].sum() - accepted[0].sum()

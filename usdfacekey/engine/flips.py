@@ -237,9 +237,10 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     rest_points : (n, 3), triangles : (m, 3)
     live : (m,) bool, optional
         Triangles that count (default: non-degenerate at rest).
-    accepted : (k, m) bool, optional
+    accepted : (k, m) bool, or a callable ``index -> (len(index), m) bool``, optional
         Flips that are meant and must stay, e.g. where a same-mesh source
-        folds that very triangle itself (lips pressed together).
+        folds that very triangle itself (lips pressed together); a callable is
+        asked only about the shapes that fold.
 
     Returns
     -------
@@ -259,8 +260,21 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
                           rest_points[tri[:, 2]] - rest_points[tri[:, 0]])
     if live is None:
         live = np.linalg.norm(rest_cross, axis=1) > 0
-    wanted = live if accepted is None else live & ~np.asarray(accepted, dtype=bool)
-    flips = folded_triangles(rest_points, tri, offsets) & wanted
+    folds = folded_triangles(rest_points, tri, offsets) & live
+    if accepted is None:
+        wanted = live
+    else:
+        if callable(accepted):
+            # Only the shapes that fold need their accepted flips (at 148k points a fold check
+            # of all 53 shapes is ~2 s; a few fold).
+            some = np.flatnonzero(folds.any(axis=1))
+            agreed = np.zeros(folds.shape, dtype=bool)
+            if some.size:
+                agreed[some] = np.asarray(accepted(some), dtype=bool)
+        else:
+            agreed = np.asarray(accepted, dtype=bool)
+        wanted = live & ~agreed
+    flips = folds & wanted
     before = flips.sum(axis=1)
     repaired = offsets.copy()
     after = before.copy()

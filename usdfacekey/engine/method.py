@@ -243,7 +243,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         # On the source's own mesh a fold of the source's shape is the artist's (lips
         # pressed together): it is reproduced, not repaired. Across topologies the
         # source's folds have no counterpart and every flip is repaired.
-        accepted = folded_triangles(source_points, source_triangles, source_offsets) \
+        accepted = (lambda index: folded_triangles(source_points, source_triangles, source_offsets[index])) \
             if correspondence is None else None
         offsets, info = repair_flips_of(solve_matrices, lambda index: np.moveaxis(carried(index), -1, 1), offsets,
                                         solver.rest_points, solver.triangles, ~solver.degenerate, accepted)
