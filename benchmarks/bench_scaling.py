@@ -25,7 +25,9 @@ and memory-bound passes over (53, n, 3) arrays that fit the cache at 9k and
 not at 148k (the transfer's right-hand sides, one sparse matvec per column,
 now a few columns per product; ``np.linalg.norm(axis=-1)`` in the locality
 step, now ``mesh.vector_lengths``; ``any()`` over the short axes of
-``method._folds_more``), all changed with bit-identical results.
+``method._folds_more``), all changed with bit-identical results; the
+same-mesh flip repair now checks the source's own folds only for the shapes
+that fold.
 """
 
 from __future__ import annotations
