@@ -124,6 +124,14 @@ def test_signals_at_any_moment_exit_130_without_a_traceback(tmp_path, sig, entry
         assert _temps(tmp_path) == [], _temps(tmp_path)
 
 
+def _python_in(folder, *args):
+    """``python ARGS`` run in ``folder``, with the modules written there importable."""
+    env = _env()
+    env["PYTHONPATH"] = str(folder) + os.pathsep + env["PYTHONPATH"]
+    return subprocess.run([sys.executable, *args], cwd=folder, env=env, capture_output=True, text=True,
+                          timeout=120)
+
+
 def test_interrupt_inside_code_run_from_a_string_still_exits_130(tmp_path):
     """Under ``python -m``, a KeyboardInterrupt that surfaces inside ``exec``-of-text code (what
     dataclasses and namedtuple run while a module imports) made CPython kill the process with
@@ -135,10 +143,7 @@ def test_interrupt_inside_code_run_from_a_string_still_exits_130(tmp_path):
         "    exec('raise KeyboardInterrupt', {})\n"
         "m._main = interrupted\n"
         "m.console()\n")
-    env = _env()
-    env["PYTHONPATH"] = str(tmp_path) + os.pathsep + env["PYTHONPATH"]
-    proc = subprocess.run([sys.executable, "-m", "interrupted_in_exec"], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=120)
+    proc = _python_in(tmp_path, "-m", "interrupted_in_exec")
     assert proc.returncode == 130, (proc.returncode, proc.stderr)
     assert "interrupted; nothing was written" in proc.stderr and "Traceback" not in proc.stderr
 
@@ -159,10 +164,7 @@ def test_a_signal_inside_the_heavy_imports_waits_for_them(tmp_path):
             "from usdfacekey.cli.main import console\n"
             "sys.argv = ['usdfacekey', 'cat', 'tgt.usda']\n"
             "console()\n")
-    env = _env()
-    env["PYTHONPATH"] = str(tmp_path) + os.pathsep + env["PYTHONPATH"]
-    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=120)
+    proc = _python_in(tmp_path, "-c", code)
     assert proc.returncode == 130, (proc.returncode, proc.stderr)
     assert "interrupted" in proc.stderr and "Traceback" not in proc.stderr
     assert (tmp_path / "imported").read_text() == "whole"

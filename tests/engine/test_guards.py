@@ -57,15 +57,22 @@ def test_change_gate_shrinks_small_changes_only():
     assert np.array_equal(same, transfer + change) and np.all(ones == 1)
 
 
-@pytest.mark.parametrize("options", [{}, {"method": "styled"}, {"change_floor": 0.5}, {"guard_flips": False}])
-def test_guards_leave_training_shapes_exact(options):
+def _grid_job(training_count, options):
+    """``generate_shapes`` on a 10x10 grid, same mesh, 6 expressions of which the first
+    ``training_count`` are trained (the artist's = 1.3 x the source's); returns (result, training)."""
     points, mesh = grid(10)
     offsets = expressions(points, 6)
-    train = {f"e{i}": 1.3 * offsets[i] for i in range(3)}
+    train = {f"e{i}": 1.3 * offsets[i] for i in range(training_count)}
     names = [f"e{i}" for i in range(6)]
     regions = (points[mesh.triangles].mean(axis=1)[:, 0] > 0).astype(np.int64)
     res = generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names, train, regions,
-                          ["right", "left"], options=MethodOptions(**options))
+                          ["right", "left"], options=options)
+    return res, train
+
+
+@pytest.mark.parametrize("options", [{}, {"method": "styled"}, {"change_floor": 0.5}, {"guard_flips": False}])
+def test_guards_leave_training_shapes_exact(options):
+    res, train = _grid_job(3, MethodOptions(**options))
     for i in range(3):
         assert np.array_equal(res.offsets[i], train[f"e{i}"])
     assert np.all(np.isfinite(res.offsets))
@@ -138,14 +145,7 @@ def test_learned_fold_precision_is_the_artists_share_of_the_learned_folds():
 
 
 def test_same_mesh_default_reports_its_fold_rule():
-    points, mesh = grid(10)
-    offsets = expressions(points, 6)
-    train = {f"e{i}": 1.3 * offsets[i] for i in range(4)}
-    names = [f"e{i}" for i in range(6)]
-    regions = (points[mesh.triangles].mean(axis=1)[:, 0] > 0).astype(np.int64)
-    res = generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names, train, regions,
-                          ["right", "left"], options=MethodOptions())
+    res, _ = _grid_job(4, MethodOptions())
     assert "learned_fold_precision" in res.guards and res.guards["source_folds_accepted"] >= 0
-    plain = generate_shapes(points, mesh.triangles, points, mesh.triangles, offsets, names, train, regions,
-                            ["right", "left"], options=MethodOptions(style="none"))
+    plain, _ = _grid_job(4, MethodOptions(style="none"))
     assert "learned_fold_precision" not in plain.guards
