@@ -668,7 +668,8 @@ class FittedStyle:
     consistent: np.ndarray | None = None
     learned: object = None
     blend_gain: tuple | None = None
-    #: Figures of the fit computed once and shared by every ``applied`` copy (``fold_precision``).
+    #: Figures of the fit computed once and shared by every ``applied`` copy (``fold_precision``,
+    #: the target's ``laplacian``).
     memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     def applied(self, transfer: np.ndarray, training_rows=None) -> FittedStyle:
@@ -736,7 +737,8 @@ def _fit_auto_style(problem: Problem, transfer: np.ndarray, options: MethodOptio
             "folds": [[problem.training_names[j] for j in fold] for fold in learned.folds],
             "mirror_paired": symmetry.paired_fraction}
     base = learned.apply(transfer[train] if training_only else transfer)
-    return FittedStyle(base, learned.loo, info, learned, learned.folds, consistent, learned)
+    return FittedStyle(base, learned.loo, info, learned, learned.folds, consistent, learned,
+                       memo={"laplacian": laplacian})   # the blend's shrinkage smooths with it too
 
 
 @dataclass
@@ -1088,7 +1090,9 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
             den[j] = np.bincount(vertex_groups, weights=np.sum(delta * delta, axis=1), minlength=count)
         # The next fold is blended while this one is solved; folds are scored in order.
         pipelined(blend_fold, score_fold, range(k))
-    laplacian = vertex_laplacian(triangles, len(points))
+    laplacian = style.memo.get("laplacian")
+    if laplacian is None:
+        laplacian = vertex_laplacian(triangles, len(points))
     if by_gradients:
         inv = np.where(grad_scale > 0, 1.0 / np.maximum(grad_scale, 1e-300), 0.0)[:, None]
         beta_groups = (_acting_shrinkage if acting else regional_shrinkage)(grad_num * inv, grad_den * inv,
