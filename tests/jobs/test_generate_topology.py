@@ -177,6 +177,13 @@ def test_generate_cli_with_markers_file_and_cache(pair):
     # The units are handled by the similarity alone (cm source, dm target: ~0.1).
     assert 0.05 < c["similarity_scale"] < 0.2
     assert len(s["generated"]) == 24
+    # Across topologies the contact step runs: the sample meshes have neither lid/lip markers
+    # nor holes, which is said once on stderr, and nothing is corrected.
+    contacts = s["contacts"]
+    assert contacts["enabled"] is True and set(contacts["features"]) == {"eyeLeft", "eyeRight", "lips"}
+    missing = {f for side in contacts["missing"].values() for f in side}
+    assert missing == {"eyeLeft", "eyeRight", "lips"} and contacts["corrected"] == []
+    assert sum("contacts not carried over" in line for line in err.splitlines()) == 1
     cache = folder / "out" / ("keys" + pipeline.CACHE_SUFFIX)
     assert cache.exists()
     layer = Sdf.Layer.FindOrOpen(str(out))

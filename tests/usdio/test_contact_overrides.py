@@ -68,7 +68,9 @@ def test_bad_override_is_one_clear_error(tmp_path, values, words):
     assert len(errors) == 1 and words in errors[0]
 
 
-def test_generate_summary_reports_contacts(tmp_path):
+def test_generate_on_the_same_topology_says_why_contacts_are_off(tmp_path):
+    """The sample pair shares one mesh: the contact step is off there, and the job says why
+    instead of listing the lids and lips it did not look for."""
     src, tgt = copy_samples(tmp_path)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     p = subprocess.run([sys.executable, "-m", "usdfacekey.cli.main", "generate", str(src), str(tgt), "-o",
@@ -76,8 +78,5 @@ def test_generate_summary_reports_contacts(tmp_path):
                        check=False, capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stderr
     contacts = json.loads(p.stdout)["contacts"]
-    assert contacts["enabled"] is True and set(contacts["features"]) == {"eyeLeft", "eyeRight", "lips"}
-    # The sample meshes have neither markers nor holes: said once on stderr, nothing corrected.
-    missing = {f for side in contacts["missing"].values() for f in side}
-    assert missing == {"eyeLeft", "eyeRight", "lips"} and contacts["corrected"] == []
-    assert "contacts not carried over" in p.stderr
+    assert contacts == {"enabled": False, "reason": "same topology: the transfer carries the source's contacts"}
+    assert "contacts not carried over" not in p.stderr

@@ -74,6 +74,8 @@ MARGINS = tuple(m for pair in FEATURES.values() for m in pair)
 #: closed, their overlap is counted as crossings), ``median`` for lips (the lip
 #: opening, negative when pressed or rolled; one corner can stay open).
 FIGURE = {"eyeLeft": "min", "eyeRight": "min", "lips": "median"}
+#: Why the contact step is off on the same topology (``method.apply_contacts``; the job's summary says it).
+SAME_TOPOLOGY_CONTACTS = "same topology: the transfer carries the source's contacts"
 
 #: Marker names (markers_ict_makehuman.json / FaceKeySettingsAPI) that hint each feature:
 #: (corner A, corner B, upper centre candidates, lower centre candidates); the first

@@ -978,7 +978,7 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
         # construction (self-transfer is exact). Measured on the three same-mesh pairs
         # (benchmarks/bench_contacts.py), constraints there only pulled the target's own style
         # (stylized lips press further than the source's) back: RMS up to 4.6x worse.
-        result.contacts["_off"] = "same topology: the transfer carries the source's contacts"
+        result.contacts["_off"] = contact_module.SAME_TOPOLOGY_CONTACTS
         result.guards["contact_shapes"] = 0
         return
     if contacts is None:

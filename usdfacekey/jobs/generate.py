@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import __version__
-from ..engine.contacts import summary_in_mm
+from ..engine.contacts import SAME_TOPOLOGY_CONTACTS, summary_in_mm
 from ..engine.memory import release_freed_memory
 from ..engine.method import apply_fitted, fit_training, generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
@@ -212,9 +212,14 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
     extra = {}
     if engine is None and (len(batches) > 1 or pair.corr is not None):
         extra["solver"] = TransferSolver(tgt.points, tgt.mesh.triangles)   # one factorization, every batch
-    if engine is None and GENERATE_PRESETS[method].contacts:
+    if engine is None and GENERATE_PRESETS[method].contacts and pair.corr is None:
+        # Same topology: the engine's contact step is off (the transfer carries the source's
+        # contacts, ``method.apply_contacts``), so there is nothing to find or to report missing.
+        if contact_report is not None:
+            contact_report["off"] = SAME_TOPOLOGY_CONTACTS
+    elif engine is None and GENERATE_PRESETS[method].contacts:
         # Contacts: found once with the markers as hints, carried over by the engine.
-        extra["contacts"] = contacts_for(src, tgt, pair.source_points, pair.markers, pair.corr is None)
+        extra["contacts"] = contacts_for(src, tgt, pair.source_points, pair.markers, same_topology=False)
         missing = missing_message(extra["contacts"])
         if missing:
             say(f"  {missing}")
@@ -451,8 +456,12 @@ def run(source, target, output_path=None, *, method="mapped", weights="auto", ma
     summary = summary_of(pair, generated, training, method, guards, timings, diag, output_path)
     if secondary is not None:
         summary["secondary"] = secondary.summary()
-    summary["contacts"] = summary_in_mm(contact_report["pair"], contact_report.get("shapes", {}),
-                                        tgt.meters_per_unit) if "pair" in contact_report else {"enabled": False}
+    if "pair" in contact_report:
+        summary["contacts"] = summary_in_mm(contact_report["pair"], contact_report.get("shapes", {}),
+                                            tgt.meters_per_unit)
+    else:
+        reason = {"reason": contact_report["off"]} if "off" in contact_report else {}
+        summary["contacts"] = {"enabled": False, **reason}
     summary["name_matches"] = dict(match.by_rule())
     return GenerateResult(layer, summary, list(diag.warnings), src, written_over)
 
