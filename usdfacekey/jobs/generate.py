@@ -25,6 +25,7 @@ from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.transfer import TransferSolver
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..files import remove_created
+from ..usdio.contacts import read_contact_overrides
 from ..usdio.normals import authored_normals
 from ..usdio.read import Character, file_sha256
 from ..usdio.safety import guard_output
@@ -215,6 +216,8 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
     if engine is None and GENERATE_PRESETS[method].contacts and pair.corr is None:
         # Same topology: the engine's contact step is off (the transfer carries the source's
         # contacts, ``method.apply_contacts``), so there is nothing to find or to report missing.
+        # An authored override is still checked: bad input is an error whichever pair it is used with.
+        read_contact_overrides(tgt)
         if contact_report is not None:
             contact_report["off"] = SAME_TOPOLOGY_CONTACTS
     elif engine is None and GENERATE_PRESETS[method].contacts:
