@@ -425,9 +425,13 @@ def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, w
     fitted.style = fit_style(problem, transfer, options, training_only=True)
     if options.method == "styled":
         return fitted
-    fitted.mappings = fit_mappings(problem, transfer, fitted.style, solver, weights, options, training_only=True)
+    # The artist samples' gradients serve the mappings and the blend's shrinkage (computed once).
+    artist_gradients = {} if options.blend_shrink else None
+    fitted.mappings = fit_mappings(problem, transfer, fitted.style, solver, weights, options, training_only=True,
+                                   artist_gradients=artist_gradients)
     if options.blend_shrink:
-        fitted.shrinkage = _blend_shrinkage(problem, fitted.mappings, fitted.style, solver, options, transfer)
+        fitted.shrinkage = _blend_shrinkage(problem, fitted.mappings, fitted.style, solver, options, transfer,
+                                            artist_gradients.get("gradients"))
     return fitted
 
 
@@ -773,11 +777,14 @@ class FittedMappings:
 
 
 def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, solver: TransferSolver,
-                 weights, options: MethodOptions, training_only: bool = False) -> FittedMappings:
+                 weights, options: MethodOptions, training_only: bool = False,
+                 artist_gradients: dict | None = None) -> FittedMappings:
     """Mappings G^M = T^M (S^M)^-1 relative to the styled transfer, and the region weights (METHOD.md 3-4).
 
     ``training_only``: ``style.base`` holds the training rows only and the
     region weights are left for ``FittedMappings.with_expressions``.
+    ``artist_gradients`` (a dict): also keep the artist samples' gradients ``(K, 3, 3, m)`` there,
+    under ``"gradients"``, for ``_blend_shrinkage``.
     """
     inverse = inverse_frames(problem.target_points, problem.target_triangles, solver.degenerate)
 
@@ -789,9 +796,15 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
     # ~10 (3, 3, m) arrays, so all K at once peaked at +1.2 GB on the 295k-triangle face
     # (every step is per sample and triangle: the same numbers).
     parts = []
+    kept = None
+    if artist_gradients is not None:
+        kept = artist_gradients["gradients"] = np.empty((len(problem.artist), 3, 3, len(problem.target_triangles)))
     for j in range(len(problem.artist)):
-        mappings, valid = mappings_from_components(gradients_of(problem.artist[j:j + 1]),
-                                                   gradients_of(styled_training[j:j + 1]))
+        artist_j = gradients_of(problem.artist[j:j + 1])
+        if kept is not None:
+            kept[j] = artist_j[0]
+        mappings, valid = mappings_from_components(artist_j, gradients_of(styled_training[j:j + 1]))
+        del artist_j
         valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
         parts.append(PolarMappings.from_components(mappings, valid))
         del mappings, valid
@@ -1019,8 +1032,18 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
     result.guards["contact_flips_guarded"] = folded_total
 
 
+def _sample_gradients(model: FittedMappings, problem: Problem, offsets: np.ndarray) -> np.ndarray:
+    """``model.gradients_of`` of ``offsets`` (K, n_t, 3) one sample at a time, ``(K, 3, 3, m)``: the
+    same numbers (every step is per sample), without the batch's temporaries (1.87 -> 1.35 s for 8
+    samples at 295k triangles, one thread)."""
+    out = np.empty((len(offsets), 3, 3, len(problem.target_triangles)))
+    for j in range(len(offsets)):
+        out[j] = model.gradients_of(problem, offsets[j:j + 1])[0]
+    return out
+
+
 def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
-                     options: MethodOptions, transfer: np.ndarray):
+                     options: MethodOptions, transfer: np.ndarray, artist_gradients: np.ndarray | None = None):
     """Per-vertex shrinkage of the blend by leave-one-training-sample-out cross-validation.
 
     Each training sample j is predicted by blending the OTHER samples' mappings
@@ -1039,6 +1062,9 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     to the regions whose weights act on each triangle (``_acting_shares``,
     ``_acting_shrinkage``) or per hard triangle region; the solved offsets'
     scores still give the confidence its regional gains.
+
+    ``artist_gradients`` ``(K, 3, 3, m)``: the artist samples' gradients when the caller has
+    them (``fit_method``: ``fit_mappings`` needs them too).
     """
     points, triangles, triangle_regions = problem.target_points, problem.target_triangles, problem.triangle_regions
     training_index, artist, loo_base = problem.training_index, problem.artist, style.loo_base
@@ -1059,17 +1085,27 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     acting = by_gradients and options.blend_scores == "acting" and soft is not None
     grad_num, grad_den, grad_scale = np.zeros((k, count)), np.zeros((k, count)), np.zeros(k)
     if k >= 2 and len(np.unique(fold_of)) >= 2:
-        loo_grads = model.gradients_of(problem, loo_base)
-        artist_grads = model.gradients_of(problem, artist) if by_gradients else None
+        loo_grads = _sample_gradients(model, problem, loo_base)
+        if by_gradients and artist_gradients is None:
+            artist_gradients = _sample_gradients(model, problem, artist)
+        artist_grads = artist_gradients if by_gradients else None
+        # The same for every fold (the automatic weights' regions).
+        membership = region_vertex_membership(triangles, triangle_regions, region_count, len(points)) \
+            if model.similarity[0] in ("offsets", "offsets-r2") else None
 
         def blend_fold(j):
             """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
             others = [i for i in range(k) if fold_of[i] != fold_of[j]]
             w = _automatic_weights(model.similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points),
-                                   options.weight_bound)  # (1, R, K-1)
-            g = polar.subset(others).blend_components(_triangle_weights(w[0], soft, triangle_regions),
-                                                      options.rotation_blend, right=loo_grads[j])[None]
+                                   options.weight_bound, membership=membership)  # (1, R, K-1)
+            # All K samples' mappings with the fold's at weight 0: a sample enters a blend only
+            # where its weight is not 0 (``blend_components``), so this is the blend of the
+            # others alone, without copying their mappings (~165 MB per fold at 295k triangles).
+            weights_k = np.zeros((len(triangles), k))
+            weights_k[:, others] = _triangle_weights(w[0], soft, triangle_regions)
+            g = polar.blend_components(weights_k, options.rotation_blend, right=loo_grads[j])[None]
+            del weights_k
             return (g, _acting_shares(w[0], soft, triangle_regions)) if acting else g
 
         def score_fold(j, g):
@@ -1196,11 +1232,15 @@ def _gradient_scores(blended: np.ndarray, base: np.ndarray, artist: np.ndarray, 
 
 
 def _automatic_weights(similarity, expr_index, train_index, triangles, triangle_regions, region_count,
-                       point_count, bound) -> np.ndarray:
-    """``(E, R, K)`` automatic weights of expressions over training expressions."""
+                       point_count, bound, membership=None) -> np.ndarray:
+    """``(E, R, K)`` automatic weights of expressions over training expressions.
+
+    ``membership``: the target's ``region_vertex_membership`` when the caller has it (offset models).
+    """
     kind, data, extra = similarity
     if kind in ("offsets", "offsets-r2"):
-        membership = region_vertex_membership(triangles, triangle_regions, region_count, point_count)
+        if membership is None:
+            membership = region_vertex_membership(triangles, triangle_regions, region_count, point_count)
         return offset_region_weights(data[expr_index], data[train_index], membership, bound=bound,
                                      explained=kind == "offsets-r2")
     if kind == "source":
