@@ -725,25 +725,33 @@ def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix
         fit_laplacian, fit_groups, fit_twins = proxy.laplacian, proxy.majority(groups), proxy.twins(twins)
 
         def lift(style):
+            if style.model == "gain" and proxy.radius >= 1:
+                # g(v) times the identity: the lift is linear column by column, so lifting g
+                # alone gives the same diagonal, and the off-diagonal zeros come back +0 after
+                # one ring of averaging (a third of the lifted columns of the six candidates).
+                gain = proxy.lift(style.maps[:, 0, :1])[:, 0]
+                maps = np.zeros((n, 3, 3))
+                maps[:, 0, 0] = maps[:, 1, 1] = maps[:, 2, 2] = gain
+                return PointStyle(style.model, maps, np.ones(n))
             return PointStyle(style.model, proxy.lift(style.maps), np.ones(n))
 
     def fit_candidate(c):
-        """The candidate on every sample, then without each fold (started from the full fit)."""
+        """The candidate on every sample, then without each fold (started from the full fit), and
+        its left-out scores. The fit on every sample is lifted to the mesh only if it is chosen."""
         cand = cands[c]
         fitted = cand.fit(fit_t, fit_a, fit_laplacian, fit_groups, None, fit_twins)
-        full[c] = lift(fitted)
+        full[c] = fitted
         for members in folds:
             w = np.ones(k)
             w[members] = 0.0
             style = cand.fit(fit_t, fit_a, fit_laplacian, fit_groups, w, fit_twins, start=fitted)
             loo[c, members] = lift(style).raw(local_t[members])
-    map_threads(fit_candidate, range(c_count))
-    for c in range(c_count):
         delta = loo[c] - local_t
         num[c] = inv[:, None] * np.stack([np.bincount(groups, np.sum(delta[j] * residual[j], axis=1), count)
                                           for j in range(k)])
         den[c] = inv[:, None] * np.stack([np.bincount(groups, np.sum(delta[j] ** 2, axis=1), count)
                                           for j in range(k)])
+    map_threads(fit_candidate, range(c_count))
     # Per fold sums (the folds, not the samples, are the independent draws).
     fold_num = np.stack([num[:, m].sum(axis=1) for m in folds], axis=1)       # (C, F, G)
     alpha = np.zeros((c_count, count))
@@ -761,7 +769,7 @@ def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix
         if np.any(on):
             strength[c] = np.clip(smooth_vertex_field(on[groups], laplacian, alpha_smoothing if count > 1 else 0),
                                   0.0, 1.0)
-    styles = [full[c] if np.any(strength[c]) else None for c in range(c_count)]
+    styles = [lift(full[c]) if np.any(strength[c]) else None for c in range(c_count)]
     styled_loo = transfer.copy()
     for c in range(c_count):
         if np.any(strength[c]):
