@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .mesh import mean_edge_length
+from .parallel import thread_count
 
 #: A vertex whose reflection lies farther than this many mean edge lengths from
 #: every vertex has no twin (chosen on makehuman_head, where the mesh is exactly
@@ -91,11 +92,12 @@ def find_symmetry(points: np.ndarray, triangles: np.ndarray, tolerance: float = 
     points = np.asarray(points, dtype=np.float64)
     edge = mean_edge_length(points, triangles)
     tree = cKDTree(points)
+    workers = thread_count()        # every point's nearest neighbour is its own: the same pairs
     normal = np.array([1.0, 0.0, 0.0])
     offset = float(points.mean(axis=0) @ normal)
     for _ in range(rounds):
         reflected = points - 2.0 * (points @ normal - offset)[:, None] * normal
-        dist, twin = tree.query(reflected)
+        dist, twin = tree.query(reflected, workers=workers)
         # Pairs that agree with the current plane (robust to asymmetric parts).
         keep = dist <= max(np.median(dist) * 3.0, 1e-12)
         a, b = points[keep], points[twin[keep]]
@@ -108,10 +110,14 @@ def find_symmetry(points: np.ndarray, triangles: np.ndarray, tolerance: float = 
             break
         new = d[useful].sum(axis=0)
         new /= np.linalg.norm(new)
-        normal = new
-        offset = float(np.mean(0.5 * (a + b) @ normal))
+        new_offset = float(np.mean(0.5 * (a + b) @ new))
+        # The plane repeats bit for bit: every later round would repeat it too.
+        settled = np.array_equal(new, normal) and new_offset == offset
+        normal, offset = new, new_offset
+        if settled:
+            break
     reflected = points - 2.0 * (points @ normal - offset)[:, None] * normal
-    dist, twin = tree.query(reflected)
+    dist, twin = tree.query(reflected, workers=workers)
     twin = np.where(dist <= tolerance * edge, twin, -1).astype(np.int64)
     return Symmetry(normal, offset, twin, dist, _frame(normal))
 
