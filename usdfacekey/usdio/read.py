@@ -161,8 +161,9 @@ def _read_offsets(attr, point_indices, n, file, path, what):
         if len(off) != len(point_indices):
             raise UsdFaceKeyError(f"{what} has {len(off)} entries but pointIndices has "
                                   f"{len(point_indices)}", file, path, code="offsets")
-        dense = np.zeros((n, 3))
-        np.add.at(dense, point_indices, off)
+        # Summed where indices repeat, in their order, from +0: the numbers of ``np.add.at``
+        # (which took 7 ms per 148k-point shape).
+        dense = np.stack([np.bincount(point_indices, off[:, c], minlength=n) for c in range(3)], axis=1)
     if not np.all(np.isfinite(dense)):
         raise UsdFaceKeyError(f"{what} contains NaN or infinite values", file, path, code="offsets")
     return dense

@@ -373,9 +373,10 @@ def _check_shapes(stage, prim, points, file, report, facts):
             if bad.size:
                 report.error("offsets.point_indices_range", f"'{name}': {bad.size} pointIndices out "
                              f"of range [0, {n})", file, target, locate("pointIndices", pi[bad]))
-            if np.unique(pi).size != pi.size:
+            distinct = _distinct_count(pi, n, bad.size == 0)
+            if distinct != pi.size:
                 report.warning("offsets.duplicate_point_indices", f"'{name}': pointIndices repeat "
-                               f"{pi.size - np.unique(pi).size} point(s); their offsets are summed",
+                               f"{pi.size - distinct} point(s); their offsets are summed",
                                file, target)
         _check_offsets(attribute_value(bs.GetOffsetsAttr()), pi, n, limit, diagonal, file, target,
                        f"'{name}' offsets", report, required=True)
@@ -399,6 +400,16 @@ def _check_shapes(stage, prim, points, file, report, facts):
                 weights.append(w)
             _check_offsets(attribute_value(attr), pi, n, limit, diagonal, file, target, what, report,
                            required=True)
+
+
+def _distinct_count(indices: np.ndarray, n: int, in_range: bool) -> int:
+    """How many distinct values ``indices`` (int64) holds: by marking them in ``[0, n)`` when they all
+    lie there (no sort: 148k-point shapes took 20 ms each in ``np.unique``), else by ``np.unique``."""
+    if in_range:
+        seen = np.zeros(n, dtype=bool)
+        seen[indices] = True
+        return int(np.count_nonzero(seen))
+    return int(np.unique(indices).size)
 
 
 def _check_offsets(value, pi, n, limit, diagonal, file, target, what, report, required):
