@@ -419,7 +419,7 @@ def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, w
     """Fit on the training rows of ``problem`` and ``transfer`` (k, n_t, 3); other rows are not read."""
     options = options or MethodOptions.default()
     train = problem.training_index
-    fitted = FittedMethod(options, solver, weights, list(problem.training_names), transfer[train].copy())
+    fitted = FittedMethod(options, solver, weights, list(problem.training_names), transfer[train])  # a copy
     if options.method == "transfer" or not problem.training_names:
         return fitted
     fitted.style = fit_style(problem, transfer, options, training_only=True)

@@ -77,8 +77,11 @@ DEFAULT_CONFIDENCE = 1.0
 def vertex_laplacian(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
     """Combinatorial graph Laplacian (degree - adjacency) of the mesh edges, ``(n, n)``."""
     tri = np.asarray(triangles, dtype=np.int64)
-    edges = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    edges = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    # The distinct rows in lexicographic order, as np.unique(axis=0) gives them, through one
+    # int64 key per edge (a 1-d sort: 0.6 -> 0.1 s at 148k points).
+    keys = np.unique(edges[:, 0] * np.int64(max(point_count, 1)) + edges[:, 1])
+    edges = np.stack([keys // max(point_count, 1), keys % max(point_count, 1)], axis=1)
     edges = edges[edges[:, 0] != edges[:, 1]]
     adj = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(point_count, point_count))
     adj = (adj + adj.T).tocsr()
@@ -703,16 +706,15 @@ def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix
     folds = similarity_folds(transfer, similar, mirrored) if k >= 2 else []
     cands = list(candidates)
     c_count = len(cands)
-    none = LearnedStyle(frame, cands, [None] * c_count, np.zeros((c_count, n)), -np.ones(count, dtype=np.int64),
-                        np.zeros(count), np.zeros((k, count)), transfer.copy(), folds, np.zeros((k, count)))
     if len(folds) < 2:
-        return none
+        return LearnedStyle(frame, cands, [None] * c_count, np.zeros((c_count, n)), -np.ones(count, dtype=np.int64),
+                            np.zeros(count), np.zeros((k, count)), transfer.copy(), folds, np.zeros((k, count)))
     residual = local_a - local_t
     scale = np.sum(residual ** 2, axis=(1, 2))
     inv = np.where(scale > 0, 1.0 / np.maximum(scale, 1e-300), 0.0)
     num = np.zeros((c_count, k, count))
     den = np.zeros((c_count, k, count))
-    loo = np.zeros((c_count, k, n, 3))
+    loo = np.empty((c_count, k, n, 3))     # every sample is in one fold: all rows are written
     full = [None] * c_count
 
     if proxy is None:

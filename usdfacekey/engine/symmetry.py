@@ -73,11 +73,10 @@ class Symmetry:
         """The mirrored shape ``(..., n, 3)``: at v, the reflection of the twin's offset (0 without twin)."""
         offsets = np.asarray(offsets, dtype=np.float64)
         has = self.twin >= 0
-        out = np.zeros_like(offsets)
-        moved = offsets[..., np.where(has, self.twin, 0), :]
-        moved = moved - 2.0 * (moved @ self.normal)[..., None] * self.normal
-        out[..., has, :] = moved[..., has, :]
-        return out
+        moved = offsets[..., np.where(has, self.twin, 0), :]      # a new array: changed in place
+        moved -= 2.0 * (moved @ self.normal)[..., None] * self.normal
+        moved[..., ~has, :] = 0.0
+        return moved
 
 
 def find_symmetry(points: np.ndarray, triangles: np.ndarray, tolerance: float = MIRROR_TOLERANCE,
