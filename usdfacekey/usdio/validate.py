@@ -30,7 +30,7 @@ import numpy as np
 from pxr import Sdf, UsdGeom, UsdSkel
 
 from ..engine.correspondence import MIN_MARKERS
-from ..engine.mesh import bounding_box_diagonal, degenerate_triangles, triangulate
+from ..engine.mesh import bounding_box_diagonal, degenerate_triangles, triangulate, vector_lengths
 from ..errors import UsdFaceKeyError
 from ..names import check_name_map, match_names
 from .budget import bounded_reads
@@ -424,12 +424,13 @@ def _check_offsets(value, pi, n, limit, diagonal, file, target, what, report, re
                      file, target)
         return
     off = np.asarray(value, dtype=np.float64).reshape(-1, 3)
-    bad = np.flatnonzero(~np.all(np.isfinite(off), axis=1))
+    # The rows only when some value is not finite (a reduction over rows of 3 is slow).
+    bad = np.flatnonzero(~np.all(np.isfinite(off), axis=1)) if not np.isfinite(off).all() else np.zeros(0, int)
     if bad.size:
         report.error("offsets.not_finite", f"{what}: {bad.size} offset(s) are NaN or infinite",
                      file, target, locate("points", bad if pi is None else pi[bad]))
         off = np.where(np.isfinite(off), off, 0.0)
-    length = np.linalg.norm(off, axis=1)
+    length = vector_lengths(off)        # np.linalg.norm's numbers
     huge = np.flatnonzero(length > limit)
     if huge.size and diagonal > 0:
         report.error("offsets.absurd_magnitude", f"{what}: {huge.size} offset(s) longer than "
