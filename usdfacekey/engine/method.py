@@ -1190,9 +1190,12 @@ def _acting_shares(region_weights: np.ndarray, soft: np.ndarray, triangle_region
     """
     mass = soft * np.abs(np.asarray(region_weights)).sum(axis=-1)[None]     # (m, R)
     total = mass.sum(axis=1, keepdims=True)
-    own = np.zeros_like(mass)
-    own[np.arange(len(mass)), np.asarray(triangle_regions, dtype=np.int64)] = 1.0
-    return np.where(total > 0, mass / np.where(total > 0, total, 1.0), own)
+    lent = total > 0
+    shares = np.divide(mass, np.where(lent, total, 1.0), out=mass)
+    alone = np.flatnonzero(~lent[:, 0])         # the rows no region lends to: their own region
+    shares[alone] = 0.0
+    shares[alone, np.asarray(triangle_regions, dtype=np.int64)[alone]] = 1.0
+    return shares
 
 
 def _gradient_scores(blended: np.ndarray, base: np.ndarray, artist: np.ndarray, areas: np.ndarray,
