@@ -186,3 +186,28 @@ def test_choosing_a_mesh(tmp_path):
     with pytest.raises(UsdFaceKeyError, match="not a Mesh"):
         read_character(path, mesh_path="/SampleTarget/Skel")
     copy_samples(tmp_path)
+
+
+def _repeated_index(stage, mesh):
+    """mouthPucker's second point index made its first: that point's two offsets are summed."""
+    bs = UsdSkel.BlendShape(stage.GetPrimAtPath(mesh.GetPath().AppendChild("mouthPucker")))
+    idx = list(bs.GetPointIndicesAttr().Get())
+    idx[1] = idx[0]
+    bs.GetPointIndicesAttr().Set(Vt.IntArray(idx))
+
+
+def test_repeated_point_indices_are_summed_and_reported(tmp_path):
+    from usdfacekey.usdio.validate import check_asset
+    path = edited(tmp_path, _repeated_index, base=SOURCE)
+    stage = Usd.Stage.Open(str(path))
+    mesh = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
+    bs = UsdSkel.BlendShape(stage.GetPrimAtPath(mesh.GetPath().AppendChild("mouthPucker")))
+    idx = np.asarray(bs.GetPointIndicesAttr().Get())
+    raw = np.asarray(bs.GetOffsetsAttr().Get(), dtype=np.float64)
+    offsets = read_character(path, read_regions=False).shape("mouthPucker").offsets
+    assert np.array_equal(offsets[idx[0]], raw[0] + raw[1])          # summed, in order
+    rest = np.setdiff1d(np.arange(len(offsets)), idx)
+    assert np.all(offsets[rest] == 0) and not np.any(np.signbit(offsets[rest]))
+    assert np.array_equal(offsets[idx[2:]], raw[2:])
+    found = [f for f in check_asset(path).warnings if f.code == "offsets.duplicate_point_indices"]
+    assert len(found) == 1 and "repeat 1 point(s)" in found[0].message
