@@ -795,11 +795,13 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
     # One training sample at a time: a sample's gradients, mapping and polar parts are
     # ~10 (3, 3, m) arrays, so all K at once peaked at +1.2 GB on the 295k-triangle face
     # (every step is per sample and triangle: the same numbers).
-    parts = []
+    k, m = len(problem.artist), len(problem.target_triangles)
+    # Filled sample by sample (not a list of parts and their concatenation: 190 MB less at 295k triangles).
+    polar = PolarMappings(np.empty((k, 3, m)), np.empty((k, m)), np.empty((k, 6, m)), np.empty((k, m), dtype=bool))
     kept = None
     if artist_gradients is not None:
-        kept = artist_gradients["gradients"] = np.empty((len(problem.artist), 3, 3, len(problem.target_triangles)))
-    for j in range(len(problem.artist)):
+        kept = artist_gradients["gradients"] = np.empty((k, 3, 3, m))
+    for j in range(k):
         # The sample's two gradients side by side (one is a single chunk of gradient_components).
         artist_j, styled_j = map_threads(gradients_of, (problem.artist[j:j + 1], styled_training[j:j + 1]))
         if kept is not None:
@@ -807,11 +809,11 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
         mappings, valid = mappings_from_components(artist_j, styled_j)
         del artist_j, styled_j
         valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
-        parts.append(PolarMappings.from_components(mappings, valid))
+        part = PolarMappings.from_components(mappings, valid)
         del mappings, valid
-    polar = PolarMappings(*(np.concatenate([getattr(q, f) for q in parts]) for f in
-                            ("rotation_axes", "rotation_angles", "log_stretches", "valid")))
-    del parts
+        for name in ("rotation_axes", "rotation_angles", "log_stretches", "valid"):
+            getattr(polar, name)[j] = getattr(part, name)[0]
+        del part
     soft = soft_region_weights(problem.target_triangles, problem.triangle_regions, len(problem.region_names),
                                options.soft_rings) if options.soft_rings > 0 else None
     model = FittedMappings(polar, None, None, inverse, soft)
