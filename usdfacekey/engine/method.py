@@ -802,12 +802,11 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
     if artist_gradients is not None:
         kept = artist_gradients["gradients"] = np.empty((k, 3, 3, m))
     for j in range(k):
-        # The sample's two gradients side by side (one is a single chunk of gradient_components).
-        artist_j, styled_j = map_threads(gradients_of, (problem.artist[j:j + 1], styled_training[j:j + 1]))
+        artist_j = gradients_of(problem.artist[j:j + 1])
         if kept is not None:
             kept[j] = artist_j[0]
-        mappings, valid = mappings_from_components(artist_j, styled_j)
-        del artist_j, styled_j
+        mappings, valid = mappings_from_components(artist_j, gradients_of(styled_training[j:j + 1]))
+        del artist_j
         valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
         part = PolarMappings.from_components(mappings, valid)
         del mappings, valid
@@ -1036,14 +1035,13 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
 
 
 def _sample_gradients(model: FittedMappings, problem: Problem, offsets: np.ndarray) -> np.ndarray:
-    """``model.gradients_of`` of ``offsets`` (K, n_t, 3) one sample at a time (on the engine's
-    threads), ``(K, 3, 3, m)``: the same numbers (every step is per sample), without the batch's
-    temporaries (1.87 -> 1.35 s for 8 samples at 295k triangles, one thread)."""
+    """``model.gradients_of`` of ``offsets`` (K, n_t, 3) one sample at a time, ``(K, 3, 3, m)``: the
+    same numbers (every step is per sample), without the batch's temporaries (1.87 -> 1.35 s for 8
+    samples at 295k triangles, one thread). Not on threads: two samples' temporaries at once raised
+    the 148k job's peak RSS (2.09 GiB in one run against 2.02 GiB)."""
     out = np.empty((len(offsets), 3, 3, len(problem.target_triangles)))
-
-    def one(j):
+    for j in range(len(offsets)):
         out[j] = model.gradients_of(problem, offsets[j:j + 1])[0]
-    map_threads(one, range(len(offsets)))
     return out
 
 
