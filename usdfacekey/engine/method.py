@@ -419,7 +419,11 @@ def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, w
     """Fit on the training rows of ``problem`` and ``transfer`` (k, n_t, 3); other rows are not read."""
     options = options or MethodOptions.default()
     train = problem.training_index
-    fitted = FittedMethod(options, solver, weights, list(problem.training_names), transfer[train])  # a copy
+    # All rows are training rows (``fit_training``): the array itself, which the mappings' similarity
+    # also holds (28 MB less through the batches at 148k points); else a copy of the training rows.
+    whole = list(train) == list(range(len(transfer)))
+    fitted = FittedMethod(options, solver, weights, list(problem.training_names),
+                          transfer if whole else transfer[train])
     if options.method == "transfer" or not problem.training_names:
         return fitted
     fitted.style = fit_style(problem, transfer, options, training_only=True)
