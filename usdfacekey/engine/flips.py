@@ -48,8 +48,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .gradients import deformation_gradients, inverse_frames
-from .mesh import triangle_cross_components
+from .gradients import gradient_components, inverse_frames
+from .mesh import reversed_normals
 
 #: (margin, pull toward the rest) per repair level; level 0 = untouched.
 LEVELS = ((0.0, 0.0), (0.1, 0.0), (0.25, 0.0), (0.5, 0.0), (0.5, 0.25), (0.5, 0.5), (0.5, 0.75),
@@ -169,8 +169,8 @@ def _neighbour_max(values: np.ndarray, neighbours: sp.csr_matrix) -> np.ndarray:
 def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np.ndarray:
     """Repaired target gradients for a fractional level field (linear between LEVELS), in place.
 
-    ``original`` ``(k, m, 3, 3)`` must be the caller's own copy (``repair_flips`` passes
-    ``original[a]``, a fresh array): a second copy cost 0.76 s per job at 148k points.
+    ``original`` ``(k, 3, 3, m)`` (by component) must be the caller's own copy (``repair_flips``
+    passes ``original[a]``, a fresh array): a second copy cost 0.76 s per job at 148k points.
     """
     out = original
     e_idx, j_idx = np.nonzero(level_field > 0)        # the few touched triangles only
@@ -183,8 +183,8 @@ def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np
     t = np.clip(level - lo, 0.0, 1.0)
     params = table[lo] * (1 - t)[:, None] + table[hi] * t[:, None]       # (touched, 2)
     margin, pull = params[:, 0], params[:, 1]
-    g = (1 - pull)[:, None, None] * original[e_idx, j_idx] + pull[:, None, None] * np.eye(3)
-    out[e_idx, j_idx] = project_orientation(g, basis[j_idx], normal[j_idx], margin)
+    g = (1 - pull)[:, None, None] * original[e_idx, :, :, j_idx] + pull[:, None, None] * np.eye(3)
+    out[e_idx, :, :, j_idx] = project_orientation(g, basis[j_idx], normal[j_idx], margin)
     return out
 
 
@@ -199,30 +199,28 @@ def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
     """
     rest = np.asarray(rest_points, dtype=np.float64)
     offsets = np.asarray(offsets, dtype=np.float64)
-    if len(offsets) > _FOLD_CHUNK:
-        # A few shapes at a time (each shape on its own: the same booleans): the temporaries
-        # are ~20 (k, m) floats, 1.1 GB for 53 shapes on the 295k-triangle face.
-        return np.concatenate([folded_triangles(rest, triangles, offsets[start:start + _FOLD_CHUNK])
-                               for start in range(0, len(offsets), _FOLD_CHUNK)])
+    # The rotations a few shapes at a time, as the fold check always grouped them (the same bits).
+    rotation = np.concatenate([_best_rotations(rest, offsets[start:start + _FOLD_CHUNK])
+                               for start in range(0, len(offsets), _FOLD_CHUNK)] or [np.empty((0, 3, 3))])
+    return reversed_normals(rest, triangles, offsets, rotation)
+
+
+def _best_rotations(rest: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Kabsch rotations ``(k, 3, 3)`` with ``rest + offsets ~ R rest`` for ``(k, n, 3)`` offsets."""
     deformed = rest[None] + offsets
     centred_rest = rest - rest.mean(axis=0)
     centred = deformed - deformed.mean(axis=1, keepdims=True)
     u, _, vt = np.linalg.svd(np.einsum("ni,knj->kij", centred_rest, centred))   # (k, 3, 3)
     d = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
     vt[:, 2, :] *= d[:, None]
-    rotation = np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)                   # deformed ~ R rest
-    rest_normals = triangle_cross_components(rest, triangles)                # (3, m)
-    normals = triangle_cross_components(deformed, triangles)                 # (3, k, m)
-    # n' . (R n) = (R^T n') . n
-    back = np.einsum("kij,ikm->jkm", rotation, normals)
-    alignment = back[0] * rest_normals[0] + back[1] * rest_normals[1] + back[2] * rest_normals[2]
-    return (alignment < 0) & np.any(rest_normals != 0, axis=0)
+    return np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)                        # deformed ~ R rest
 
 
 def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_points: np.ndarray,
                  triangles: np.ndarray, live: np.ndarray | None = None,
                  accepted: np.ndarray | None = None, rings: int = DEFAULT_RINGS,
-                 rounds: int = DEFAULT_ROUNDS, patience: int = DEFAULT_PATIENCE):
+                 rounds: int = DEFAULT_ROUNDS, patience: int = DEFAULT_PATIENCE,
+                 components: bool = False, memo: dict | None = None):
     """Repair the flipped triangles of solved shapes in the gradient domain.
 
     Parameters
@@ -241,6 +239,13 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         Flips that are meant and must stay, e.g. where a same-mesh source
         folds that very triangle itself (lips pressed together); a callable is
         asked only about the shapes that fold.
+    components : bool
+        The gradients of ``solve`` and ``target_gradients`` are laid out by component,
+        ``(k', 3, 3, m)`` (``gradients.gradient_components``, what ``TransferSolver.solve_components``
+        takes): the repair works in that layout, so nothing is transposed.
+    memo : dict, optional
+        Kept by the caller per rest mesh and ``live`` mask (``TransferSolver.memo``): the
+        mesh's tangent frames, neighbours and inverse frames are built once, not per call.
 
     Returns
     -------
@@ -256,10 +261,9 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     tri = np.asarray(triangles, dtype=np.int64)
     offsets = np.asarray(offsets, dtype=np.float64)
     k = len(offsets)
-    rest_cross = np.cross(rest_points[tri[:, 1]] - rest_points[tri[:, 0]],
-                          rest_points[tri[:, 2]] - rest_points[tri[:, 0]])
     if live is None:
-        live = np.linalg.norm(rest_cross, axis=1) > 0
+        live = np.linalg.norm(np.cross(rest_points[tri[:, 1]] - rest_points[tri[:, 0]],
+                                       rest_points[tri[:, 2]] - rest_points[tri[:, 0]]), axis=1) > 0
     folds = folded_triangles(rest_points, tri, offsets) & live
     if accepted is None:
         wanted = live
@@ -284,15 +288,18 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     todo = np.flatnonzero((before > 0) & (before <= MAX_FLIPPED_FRACTION * live.sum()))
     if not todo.size:
         return repaired, info
-    basis, normal = tangent_frames(rest_points, tri)
-    neighbours = _triangle_neighbours(tri, len(rest_points))
+    basis, normal, neighbours, inverse = _rest_data(rest_points, tri, live, memo)
     original = np.asarray(target_gradients(todo) if callable(target_gradients) else
                           np.asarray(target_gradients)[todo], dtype=np.float64)
+    if not components:
+        # The caller's (k', m, 3, 3) matrices: by component here, back for its solve.
+        original = np.ascontiguousarray(np.moveaxis(original, 1, -1))
+        solve_matrices = solve
+        solve = lambda grads, index: solve_matrices(np.moveaxis(grads, -1, 1), index)   # noqa: E731
     level = np.zeros((len(todo), len(tri)), dtype=np.int64)
     current = flips[todo]
     patch = np.zeros_like(current)
     last = offsets[todo].copy()
-    inverse = inverse_frames(rest_points, tri, ~live)
     best = before[todo].copy()
     best_touched = np.zeros(len(todo), dtype=np.int64)
     stall = np.zeros(len(todo), dtype=np.int64)
@@ -310,13 +317,15 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
             patch[a] = _neighbour_max((patch[a] | stuck).astype(np.float64), neighbours) > 0
             level[a] = np.where(patch[a], top, level[a])
         field = _spread(level[a], neighbours, rings)
-        grads = _targets(original[a], field, basis, normal)
+        grads = _targets(original[a], field, basis, normal)                 # (a, 3, 3, m)
         if patch[a].any():
-            # Local step inside the patch: the closest unfolded map to the current solved one.
+            # Local step inside the patch: the closest unfolded map to the current solved one,
+            # with the solved gradients of the shapes that have a patch only.
             e_idx, j_idx = np.nonzero(patch[a])
-            q = deformation_gradients(inverse, rest_points[None] + last[a], tri)
-            grads[e_idx, j_idx] = project_orientation(q[e_idx, j_idx], basis[j_idx], normal[j_idx],
-                                                      np.full(len(j_idx), PATCH_MARGIN))
+            shapes, e_row = np.unique(e_idx, return_inverse=True)
+            q = gradient_components(inverse, rest_points[None] + last[a[shapes]], tri)
+            grads[e_idx, :, :, j_idx] = project_orientation(q[e_row, :, :, j_idx], basis[j_idx], normal[j_idx],
+                                                            np.full(len(j_idx), PATCH_MARGIN))
         solved = solve(grads, todo[a])
         last[a] = solved
         now = folded_triangles(rest_points, tri, solved) & (wanted[todo[a]] if wanted.ndim == 2 else wanted)
@@ -339,3 +348,15 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     info["rounds"] = done
     return repaired, info
 
+
+def _rest_data(rest_points: np.ndarray, triangles: np.ndarray, live: np.ndarray, memo: dict | None):
+    """The repair's per-mesh data: tangent ``basis`` (m, 3, 2), ``normal`` (m, 3), triangle
+    ``neighbours`` (m, m) and inverse rest frames (m, 3, 3), from ``memo`` when it has them."""
+    if memo is not None and "flip_repair" in memo:
+        return memo["flip_repair"]
+    basis, normal = tangent_frames(rest_points, triangles)
+    data = (basis, normal, _triangle_neighbours(triangles, len(rest_points)),
+            inverse_frames(rest_points, triangles, ~live))
+    if memo is not None:
+        memo["flip_repair"] = data
+    return data

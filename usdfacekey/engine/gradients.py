@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import cross_components, edge_components, triangle_corners
+from .mesh import corner_edges, corner_rows, cross_components, triangle_corners
 from .parallel import map_threads
 
 
@@ -77,34 +77,58 @@ def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.nda
     batch = deformed_points.reshape((-1,) + deformed_points.shape[-2:])
     inverse = frame_components(inverse_rest_frames)                        # (3 a, 3 d, m)
     tri = np.asarray(triangles, dtype=np.int64)
-    out = np.empty((len(batch), 3, 3, len(tri)))
+    m = len(tri)
+    out = np.empty((len(batch), 3, 3, m))
+
+    rows = corner_rows(tri)
 
     def chunk(start):
         coords = np.ascontiguousarray(np.moveaxis(batch[start:start + _GRADIENT_CHUNK], -1, 0))  # (3, b, n)
-        columns = frame_columns(coords, tri)                                 # (3 a, 3 c, b, m)
-        q = out[start:start + _GRADIENT_CHUNK]
-        # Q[c, d] = sum_a V'[c, a] V^-1[a, d]
-        for c in range(3):
-            np.multiply(columns[0, c][:, None, :], inverse[0], out=q[:, c])
-            q[:, c] += columns[1, c][:, None, :] * inverse[1]
-            q[:, c] += columns[2, c][:, None, :] * inverse[2]
+        b = coords.shape[1]
+        q = out[start:start + b]
+        # Triangles in blocks, with buffers reused by every block: a few MB that stay in
+        # cache instead of ~30-85 MB of fresh (zeroed) pages per shape chunk at 295k triangles.
+        size = min(m, _TRIANGLE_BLOCK)
+        columns = np.empty((3, 3, b, size))                                 # (3 a, 3 c, b, block)
+        corner = np.empty((3, b, size))
+        term = np.empty((b, 3, size))
+        for first in range(0, m, _TRIANGLE_BLOCK):
+            block = slice(first, min(first + _TRIANGLE_BLOCK, m))
+            cut = block.stop - block.start
+            cols = frame_columns(coords, rows[:, block], out=columns[..., :cut], corner=corner[..., :cut])
+            inv = inverse[..., block]
+            t = term[..., :cut]
+            # Q[c, d] = sum_a V'[c, a] V^-1[a, d], added in this order
+            for c in range(3):
+                qc = q[:, c, :, block]
+                np.multiply(cols[0, c][:, None, :], inv[0], out=qc)
+                np.multiply(cols[1, c][:, None, :], inv[1], out=t)
+                qc += t
+                np.multiply(cols[2, c][:, None, :], inv[2], out=t)
+                qc += t
     # A few shapes at a time keep the temporaries in cache; the chunks run on a few threads.
     map_threads(chunk, range(0, len(batch), _GRADIENT_CHUNK))
-    return out.reshape(lead + (3, 3, len(tri)))
+    return out.reshape(lead + (3, 3, m))
 
 
-def frame_columns(coordinates: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+def frame_columns(coordinates: np.ndarray, rows: np.ndarray, out: np.ndarray | None = None,
+                  corner: np.ndarray | None = None) -> np.ndarray:
     """Sumner's frame columns ``e1, e2, n / sqrt|n|`` by component, ``(3 column, 3 xyz, ..., m)``.
 
-    ``coordinates`` is ``(3, ..., n)`` (x, y, z rows of the points).
+    ``coordinates`` is ``(3, ..., n)`` (x, y, z rows of the points), ``rows`` the
+    triangles' ``mesh.corner_rows`` ``(3, m)``; ``out`` and ``corner`` ``(3, ..., m)``,
+    when given, are the buffers written (no stacked copy).
     """
-    e1, e2 = edge_components(coordinates, triangles)
-    normal = cross_components(e1, e2)
+    if out is None:
+        out = np.empty((3, 3) + coordinates.shape[1:-1] + (rows.shape[1],))
+    e1, e2, normal = out[0], out[1], out[2]
+    corner_edges(coordinates, rows, (e1, e2), corner)
+    cross_components(e1, e2, out=normal)
     # n / sqrt(|n|): divide by |n|^(1/2) = (n.n)^(1/4); degenerate triangles get 0.
     root = np.sqrt(np.sqrt(np.einsum("c...,c...->...", normal, normal)))
     np.divide(normal, root, out=normal, where=root > 0)
     normal[:, root == 0] = 0.0
-    return np.stack([e1, e2, normal])
+    return out
 
 
 def frame_components(frames: np.ndarray) -> np.ndarray:
@@ -113,6 +137,9 @@ def frame_components(frames: np.ndarray) -> np.ndarray:
 
 
 _GRADIENT_CHUNK = 4
+#: Triangles per block of ``gradient_components`` (temporaries of ~1.5 MB per shape chunk);
+#: timed on the subdivided ICT face at 37k and 148k points.
+_TRIANGLE_BLOCK = 8192
 
 
 def gradients_between(rest_points: np.ndarray, deformed_points: np.ndarray,

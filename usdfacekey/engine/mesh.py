@@ -151,20 +151,98 @@ def triangle_cross_components(points: np.ndarray, triangles: np.ndarray) -> np.n
 _CROSS_CHUNK = 4
 
 
-def edge_components(coordinates: np.ndarray, triangles: np.ndarray):
+def edge_components(coordinates: np.ndarray, triangles: np.ndarray, out=None):
     """Edges ``v2 - v1`` and ``v3 - v1`` of every triangle, laid out by component.
 
     ``coordinates`` is ``(3, ..., n)`` (x, y, z rows of the points); returns two
-    ``(3, ..., m)`` arrays.
+    ``(3, ..., m)`` arrays (into ``out``, a pair of them, when given).
     """
-    corner = np.take(coordinates, triangles[:, 0], axis=-1)
-    return (np.take(coordinates, triangles[:, 1], axis=-1) - corner,
-            np.take(coordinates, triangles[:, 2], axis=-1) - corner)
+    return corner_edges(coordinates, corner_rows(triangles), out)
 
 
-def cross_components(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross products of vectors laid out by component, ``(3, ...)`` each."""
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def corner_rows(triangles: np.ndarray) -> np.ndarray:
+    """The triangles' corner indices as contiguous rows, ``(3, m) int64`` (fast gathers)."""
+    return np.ascontiguousarray(np.asarray(triangles, dtype=np.int64).T)
+
+
+def corner_edges(coordinates: np.ndarray, rows: np.ndarray, out=None, corner: np.ndarray | None = None):
+    """``edge_components`` from ``corner_rows`` ``(3, m)``, into ``out`` and ``corner`` buffers when given.
+
+    Gathering into a preallocated buffer is ~4x faster than into a fresh array at 295k
+    triangles (the indices are in range, so ``mode="clip"`` changes nothing and skips the
+    copy numpy makes for ``out`` in its default mode).
+    """
+    shape = coordinates.shape[:-1] + (rows.shape[1],)
+    e1, e2 = (np.empty(shape), np.empty(shape)) if out is None else out
+    corner = np.empty(shape) if corner is None else corner
+    np.take(coordinates, rows[0], axis=-1, out=corner, mode="clip")
+    np.take(coordinates, rows[1], axis=-1, out=e1, mode="clip")
+    e1 -= corner
+    np.take(coordinates, rows[2], axis=-1, out=e2, mode="clip")
+    e2 -= corner
+    return e1, e2
+
+
+def cross_components(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None,
+                     scratch: np.ndarray | None = None) -> np.ndarray:
+    """Cross products of vectors laid out by component, ``(3, ...)`` each (into ``out`` when given)."""
+    if out is None:
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    scratch = np.empty(out.shape[1:]) if scratch is None else scratch
+    for c in range(3):
+        i, j = (c + 1) % 3, (c + 2) % 3
+        np.multiply(a[i], b[j], out=out[c])
+        np.multiply(a[j], b[i], out=scratch)
+        out[c] -= scratch
+    return out
+
+
+def reversed_normals(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray,
+                     rotations: np.ndarray | None = None) -> np.ndarray:
+    """Triangles whose normal points against the neutral's, ``(k, m) bool`` for ``(k, n, 3)`` offsets.
+
+    With ``rotations`` ``(k, 3, 3)`` (deformed ~ R rest), the deformed normal n' is turned
+    back first and compared as ``(R^T n') . n``. Degenerate rest triangles never count.
+    Shapes go a few at a time (on the thread pool) and triangles in blocks, so that the
+    temporaries are a few MB that stay in cache instead of ~20 ``(k, m)`` fresh arrays;
+    every value is computed with the same operations in the same order as on the whole
+    arrays, so the masks are the same bits.
+    """
+    rest = np.asarray(rest_points, dtype=np.float64)
+    offsets = np.asarray(offsets, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    k, m = len(offsets), len(tri)
+    out = np.empty((k, m), dtype=bool)
+    rest_cross = cross_components(*edge_components(np.ascontiguousarray(rest.T), tri))      # (3, m)
+    rest_live = np.any(rest_cross != 0, axis=0)
+
+    rows = corner_rows(tri)
+
+    def chunk(start):
+        shapes = slice(start, min(start + _CROSS_CHUNK, k))
+        coords = np.ascontiguousarray(np.moveaxis(rest[None] + offsets[shapes], -1, 0))    # (3, b, n)
+        # Buffers for one block, reused by every block.
+        size = min(m, _TRIANGLE_BLOCK)
+        e1, e2, corner, normal = (np.empty((3, coords.shape[1], size)) for _ in range(4))
+        scratch = np.empty(normal.shape[1:])
+        for first in range(0, m, _TRIANGLE_BLOCK):
+            block = slice(first, min(first + _TRIANGLE_BLOCK, m))
+            cut = block.stop - block.start
+            edges = corner_edges(coords, rows[:, block], (e1[..., :cut], e2[..., :cut]), corner[..., :cut])
+            turned = cross_components(*edges, out=normal[..., :cut], scratch=scratch[..., :cut])  # (3, b, cut)
+            if rotations is not None:
+                turned = np.einsum("kij,ikm->jkm", rotations[shapes], turned)
+            r = rest_cross[:, block]
+            alignment = turned[0] * r[0]
+            alignment += turned[1] * r[1]
+            alignment += turned[2] * r[2]
+            np.logical_and(alignment < 0, rest_live[block], out=out[shapes, block])
+    map_threads(chunk, range(0, k, _CROSS_CHUNK))
+    return out
+
+
+#: Triangles per block of ``reversed_normals``; timed on the subdivided ICT face (37k, 148k points).
+_TRIANGLE_BLOCK = 8192
 
 
 def vector_lengths(vectors: np.ndarray) -> np.ndarray:

@@ -238,15 +238,14 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
-        def solve_matrices(grads, index):   # the repair's (k', m, 3, 3) layout
-            return solve(np.ascontiguousarray(np.moveaxis(grads, 1, -1)), index)
         # On the source's own mesh a fold of the source's shape is the artist's (lips
         # pressed together): it is reproduced, not repaired. Across topologies the
         # source's folds have no counterpart and every flip is repaired.
         accepted = (lambda index: folded_triangles(source_points, source_triangles, source_offsets[index])) \
             if correspondence is None else None
-        offsets, info = repair_flips_of(solve_matrices, lambda index: np.moveaxis(carried(index), -1, 1), offsets,
-                                        solver.rest_points, solver.triangles, ~solver.degenerate, accepted)
+        offsets, info = repair_flips_of(solve, carried, offsets, solver.rest_points, solver.triangles,
+                                        ~solver.degenerate, accepted, components=True,
+                                        memo=getattr(solver, "memo", None))
         counted = slice(None) if counted is None else np.asarray(counted, dtype=bool)
         guards["flips_before_repair"] = int(info["flips_before"][counted].sum())
         guards["flip_repaired_triangles"] = int(info["repaired_triangles"][counted].sum())

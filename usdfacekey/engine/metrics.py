@@ -25,7 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .mesh import triangle_cross_components
+from .mesh import reversed_normals
 
 #: Points whose true offset is below this many millimetres "do not move".
 MOVING_MM = 0.1
@@ -38,10 +38,10 @@ def flipped_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: n
 
     ``offsets`` is ``(..., n, 3)``. Degenerate rest triangles never count.
     """
-    rest = triangle_cross_components(rest_points, triangles)                 # (3, m)
-    deformed = triangle_cross_components(rest_points + np.asarray(offsets), triangles)   # (3, ..., m)
-    alignment = deformed[0] * rest[0] + deformed[1] * rest[1] + deformed[2] * rest[2]
-    return (alignment < 0) & np.any(rest != 0, axis=0)
+    offsets = np.asarray(offsets, dtype=np.float64)
+    lead = offsets.shape[:-2]
+    flat = offsets.reshape((-1,) + offsets.shape[-2:])
+    return reversed_normals(rest_points, triangles, flat).reshape(lead + (len(triangles),))
 
 
 def shape_metrics(pred: np.ndarray, true: np.ndarray, meters_per_unit: float = 1.0,
