@@ -220,7 +220,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
                  triangles: np.ndarray, live: np.ndarray | None = None,
                  accepted: np.ndarray | None = None, rings: int = DEFAULT_RINGS,
                  rounds: int = DEFAULT_ROUNDS, patience: int = DEFAULT_PATIENCE,
-                 components: bool = False, memo: dict | None = None):
+                 components: bool = False, memo: dict | None = None, overwrite: bool = False):
     """Repair the flipped triangles of solved shapes in the gradient domain.
 
     Parameters
@@ -246,6 +246,9 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     memo : dict, optional
         Kept by the caller per rest mesh and ``live`` mask (``TransferSolver.memo``): the
         mesh's tangent frames, neighbours and inverse frames are built once, not per call.
+    overwrite : bool
+        The repaired shapes are written into ``offsets`` itself (the caller's own array),
+        which is returned: no copy of every shape.
 
     Returns
     -------
@@ -280,7 +283,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         wanted = live & ~agreed
     flips = folds & wanted
     before = flips.sum(axis=1)
-    repaired = offsets.copy()
+    repaired = offsets if overwrite else offsets.copy()
     after = before.copy()
     touched = np.zeros(k, dtype=np.int64)
     info = {"flips_before": before, "flips_after": after, "repaired_triangles": touched, "rounds": 0}
@@ -299,7 +302,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     level = np.zeros((len(todo), len(tri)), dtype=np.int64)
     current = flips[todo]
     patch = np.zeros_like(current)
-    last = offsets[todo].copy()
+    last = offsets[todo]                                    # a copy (fancy index), before any overwrite
     best = before[todo].copy()
     best_touched = np.zeros(len(todo), dtype=np.int64)
     stall = np.zeros(len(todo), dtype=np.int64)

@@ -245,7 +245,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             if correspondence is None else None
         offsets, info = repair_flips_of(solve, carried, offsets, solver.rest_points, solver.triangles,
                                         ~solver.degenerate, accepted, components=True,
-                                        memo=getattr(solver, "memo", None))
+                                        memo=getattr(solver, "memo", None), overwrite=True)
         counted = slice(None) if counted is None else np.asarray(counted, dtype=bool)
         guards["flips_before_repair"] = int(info["flips_before"][counted].sum())
         guards["flip_repaired_triangles"] = int(info["repaired_triangles"][counted].sum())

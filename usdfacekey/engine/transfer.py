@@ -30,6 +30,8 @@ from .spd import factor_spd
 # Expressions per sparse product when building right-hand sides: 6 columns, a 42 MB block at
 # 148k points (memory stays within bench_memory's budget); chosen on the subdivided ICT face.
 RHS_BLOCK = 2
+#: Expressions ``resting_components`` checks at once (two (b, m) float temporaries).
+_RESTING_CHUNK = 4
 
 
 def gradient_operator(points: np.ndarray, triangles: np.ndarray,
@@ -174,13 +176,15 @@ class TransferSolver:
             # between other work and 1.1 ms in a row). Each expression's x, y, z are
             # one 3-column solve: many columns at once are slower per column.
             b = np.empty((k, 3, len(self.free)))             # b[e].T is the Fortran-ordered (n_free, 3)
+            # One buffer for every block of this call (fresh pages are zeroed by the kernel).
+            flat = np.empty(3 * m * 3 * min(k, RHS_BLOCK))
             # A few expressions' right-hand sides per sparse product (one pass over the
             # operator for RHS_BLOCK of them: one matvec per column streamed the ~30 MB
             # operator 3k times at 148k points, 14 ms each). A row-by-row sparse product
             # adds in the same order for every column, so the bits are those of single matvecs.
             for first in range(0, k, RHS_BLOCK):
                 rhs = grads[first:first + RHS_BLOCK].reshape(-1, 3, 3 * m)      # (kb, 3, 3m): row c of Q
-                block = np.empty((3 * m, rhs.shape[0] * 3))
+                block = flat[:3 * m * rhs.shape[0] * 3].reshape(3 * m, -1)
                 block.reshape(3 * m, -1, 3)[...] = rhs.transpose(2, 0, 1)
                 # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
                 columns = block.reshape(3, m, -1, 3)                             # (d, m, kb, c)
@@ -197,7 +201,9 @@ class TransferSolver:
                     offsets[e, self.free] = self._lu.solve(b[e].T)
         for e in range(k):
             difference = offsets[e] if reference is None else offsets[e] - reference[e]
-            offsets[e] -= self._translation(difference, anchors[e])[self.component_labels]
+            shift = self._translation(difference, anchors[e])
+            # One component: every vertex moves by the same row (no (n, 3) gather).
+            offsets[e] -= shift[0] if self.component_count == 1 else shift[self.component_labels]
         return offsets
 
     def resting_vertices(self, target_gradients: np.ndarray) -> np.ndarray:
@@ -208,16 +214,23 @@ class TransferSolver:
     def resting_components(self, target_components: np.ndarray) -> np.ndarray:
         """``resting_vertices`` of gradients laid out by component, ``(k, 3, 3, m)``."""
         grads = np.asarray(target_components, dtype=np.float64)
-        moving = np.empty((len(grads), len(self._live_index)), dtype=bool)   # (k, m_live)
         all_live = len(self._live_index) == self.triangle_count
-        for e in range(len(grads)):
-            live = grads[e] if all_live else grads[e][..., self._live_index]
-            distance = np.zeros(live.shape[-1])
+        moving = np.empty((len(grads), len(self._live_index)), dtype=bool)   # (k, m_live)
+        for first in range(0, len(grads), _RESTING_CHUNK):
+            part = grads[first:first + _RESTING_CHUNK]
+            live = part if all_live else part[..., self._live_index]           # (b, 3, 3, m_live)
+            # |Q - I|_F^2, its nine terms added in this order, a few expressions at once.
+            distance = np.zeros((len(part), live.shape[-1]))
+            delta = np.empty_like(distance)
             for c in range(3):
                 for d in range(3):
-                    delta = live[c, d] - 1.0 if c == d else live[c, d]
-                    distance += delta * delta
-            moving[e] = distance > tolerances.REST_GRADIENT ** 2
+                    if c == d:
+                        np.subtract(live[:, c, d], 1.0, out=delta)
+                    else:
+                        delta[...] = live[:, c, d]
+                    np.multiply(delta, delta, out=delta)
+                    distance += delta
+            np.greater(distance, tolerances.REST_GRADIENT ** 2, out=moving[first:first + len(part)])
         moving_count = self._incidence @ moving.T.astype(np.float64)         # (n, k)
         return (np.asarray(moving_count) == 0).T
 
