@@ -117,9 +117,25 @@ def test_repair_by_component_with_memo_is_the_matrix_repair(case):
         mine = plain.copy()
         by_component = repair_flips(lambda g, index: solver.solve_components(g), lambda index: comps[index], mine,
                                     points, tri, components=True, memo=memo, overwrite=True)
-        assert "flip_repair" in memo
+        assert "flip_neighbours" in memo
         assert by_component[0] is mine
         assert np.array_equal(by_component[0], by_matrix[0])
         for key in ("flips_before", "flips_after", "repaired_triangles"):
             assert np.array_equal(by_component[1][key], by_matrix[1][key])
     assert np.array_equal(by_matrix[0][1:], plain[1:]) or by_matrix[1]["flips_before"][1:].any()
+
+
+def test_frames_of_a_few_triangles_are_rows_of_the_whole_mesh(case):
+    """The repair builds tangent frames, inverse frames and gradients for its touched triangles only."""
+    from usdfacekey.engine.flips import tangent_frames
+    points, tri, offsets = case
+    some = np.array([3, 3, 0, 17, len(tri) - 1])
+    basis, normal = tangent_frames(points, tri)
+    sub_basis, sub_normal = tangent_frames(points, tri[some])
+    assert np.array_equal(sub_basis, basis[some]) and np.array_equal(sub_normal, normal[some])
+    live = np.ones(len(tri), dtype=bool)
+    inverse = inverse_frames(points, tri, ~live)
+    assert np.array_equal(inverse_frames(points, tri[some], ~live[some]), inverse[some])
+    deformed = points[None] + offsets[:2]
+    assert np.array_equal(gradient_components(inverse[some], deformed, tri[some]),
+                          gradient_components(inverse, deformed, tri)[..., some])

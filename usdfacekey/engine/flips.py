@@ -134,7 +134,7 @@ def _triangle_neighbours(triangles: np.ndarray, point_count: int) -> sp.csr_matr
     return adj
 
 
-def _spread(level: np.ndarray, neighbours: sp.csr_matrix, rings: int) -> np.ndarray:
+def _spread(level: np.ndarray, neighbours, rings: int) -> np.ndarray:
     """Per-triangle level field ``(k, m)`` float: max over rings of level * (1 - r/(rings+1))."""
     out = level.astype(np.float64)
     front = out.copy()
@@ -145,10 +145,11 @@ def _spread(level: np.ndarray, neighbours: sp.csr_matrix, rings: int) -> np.ndar
     return out
 
 
-def _neighbour_max(values: np.ndarray, neighbours: sp.csr_matrix) -> np.ndarray:
+def _neighbour_max(values: np.ndarray, neighbours) -> np.ndarray:
     """Max of non-negative ``values`` ``(k, m)`` over each triangle's neighbours.
 
-    ``neighbours`` is symmetric with its diagonal, so each non-zero value is
+    ``neighbours`` (``indptr``, ``indices``: a CSR structure, ``_neighbour_lists``) is
+    symmetric with its diagonal, so each non-zero value is
     scattered to its neighbours: the fields are zero away from the few flipped
     triangles, and this costs what they have, not the mesh.
     """
@@ -166,7 +167,7 @@ def _neighbour_max(values: np.ndarray, neighbours: sp.csr_matrix) -> np.ndarray:
     return out
 
 
-def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np.ndarray:
+def _targets(original: np.ndarray, level_field: np.ndarray, rest_points, triangles) -> np.ndarray:
     """Repaired target gradients for a fractional level field (linear between LEVELS), in place.
 
     ``original`` ``(k, 3, 3, m)`` (by component) must be the caller's own copy (``repair_flips``
@@ -184,7 +185,8 @@ def _targets(original: np.ndarray, level_field: np.ndarray, basis, normal) -> np
     params = table[lo] * (1 - t)[:, None] + table[hi] * t[:, None]       # (touched, 2)
     margin, pull = params[:, 0], params[:, 1]
     g = (1 - pull)[:, None, None] * original[e_idx, :, :, j_idx] + pull[:, None, None] * np.eye(3)
-    out[e_idx, :, :, j_idx] = project_orientation(g, basis[j_idx], normal[j_idx], margin)
+    basis, normal = _frames_at(rest_points, triangles, j_idx)
+    out[e_idx, :, :, j_idx] = project_orientation(g, basis, normal, margin)
     return out
 
 
@@ -244,8 +246,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         ``(k', 3, 3, m)`` (``gradients.gradient_components``, what ``TransferSolver.solve_components``
         takes): the repair works in that layout, so nothing is transposed.
     memo : dict, optional
-        Kept by the caller per rest mesh and ``live`` mask (``TransferSolver.memo``): the
-        mesh's tangent frames, neighbours and inverse frames are built once, not per call.
+        Kept by the caller per rest mesh (``TransferSolver.memo``): the triangles'
+        neighbour lists are built once, not per call.
     overwrite : bool
         The repaired shapes are written into ``offsets`` itself (the caller's own array),
         which is returned: no copy of every shape.
@@ -291,7 +293,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     todo = np.flatnonzero((before > 0) & (before <= MAX_FLIPPED_FRACTION * live.sum()))
     if not todo.size:
         return repaired, info
-    basis, normal, neighbours, inverse = _rest_data(rest_points, tri, live, memo)
+    neighbours = _neighbour_lists(tri, len(rest_points), memo)
     original = np.asarray(target_gradients(todo) if callable(target_gradients) else
                           np.asarray(target_gradients)[todo], dtype=np.float64)
     if not components:
@@ -320,14 +322,17 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
             patch[a] = _neighbour_max((patch[a] | stuck).astype(np.float64), neighbours) > 0
             level[a] = np.where(patch[a], top, level[a])
         field = _spread(level[a], neighbours, rings)
-        grads = _targets(original[a], field, basis, normal)                 # (a, 3, 3, m)
+        grads = _targets(original[a], field, rest_points, tri)              # (a, 3, 3, m)
         if patch[a].any():
-            # Local step inside the patch: the closest unfolded map to the current solved one,
-            # with the solved gradients of the shapes that have a patch only.
+            # Local step inside the patch: the closest unfolded map to the current solved one.
+            # Every quantity is per triangle, so only the patch's shapes and triangles are built.
             e_idx, j_idx = np.nonzero(patch[a])
             shapes, e_row = np.unique(e_idx, return_inverse=True)
-            q = gradient_components(inverse, rest_points[None] + last[a[shapes]], tri)
-            grads[e_idx, :, :, j_idx] = project_orientation(q[e_row, :, :, j_idx], basis[j_idx], normal[j_idx],
+            inside, j_col = np.unique(j_idx, return_inverse=True)
+            inverse = inverse_frames(rest_points, tri[inside], ~live[inside])
+            q = gradient_components(inverse, rest_points[None] + last[a[shapes]], tri[inside])
+            basis, normal = _frames_at(rest_points, tri, j_idx)
+            grads[e_idx, :, :, j_idx] = project_orientation(q[e_row, :, :, j_col], basis, normal,
                                                             np.full(len(j_idx), PATCH_MARGIN))
         solved = solve(grads, todo[a])
         last[a] = solved
@@ -352,14 +357,26 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     return repaired, info
 
 
-def _rest_data(rest_points: np.ndarray, triangles: np.ndarray, live: np.ndarray, memo: dict | None):
-    """The repair's per-mesh data: tangent ``basis`` (m, 3, 2), ``normal`` (m, 3), triangle
-    ``neighbours`` (m, m) and inverse rest frames (m, 3, 3), from ``memo`` when it has them."""
-    if memo is not None and "flip_repair" in memo:
-        return memo["flip_repair"]
-    basis, normal = tangent_frames(rest_points, triangles)
-    data = (basis, normal, _triangle_neighbours(triangles, len(rest_points)),
-            inverse_frames(rest_points, triangles, ~live))
+def _frames_at(rest_points: np.ndarray, triangles: np.ndarray, index: np.ndarray):
+    """``tangent_frames`` of the triangles ``index`` only, ``(N, 3, 2)`` and ``(N, 3)``: every
+    value is computed per triangle, so these are the rows of the whole mesh's frames."""
+    return tangent_frames(rest_points, triangles[index])
+
+
+class _NeighbourLists:
+    """The CSR structure of ``_triangle_neighbours`` without its values (int32 columns):
+    what ``_neighbour_max`` reads, at a third of the memory a per-mesh memo would keep."""
+
+    def __init__(self, matrix: sp.csr_matrix):
+        self.indptr = matrix.indptr.astype(np.int64)
+        self.indices = matrix.indices.astype(np.int32)
+
+
+def _neighbour_lists(triangles: np.ndarray, point_count: int, memo: dict | None) -> _NeighbourLists:
+    """The triangles' neighbour lists, from ``memo`` when it has them."""
+    if memo is not None and "flip_neighbours" in memo:
+        return memo["flip_neighbours"]
+    lists = _NeighbourLists(_triangle_neighbours(triangles, point_count))
     if memo is not None:
-        memo["flip_repair"] = data
-    return data
+        memo["flip_neighbours"] = lists
+    return lists
