@@ -75,7 +75,7 @@ def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.nda
     deformed_points = np.asarray(deformed_points, dtype=np.float64)
     lead = deformed_points.shape[:-2]
     batch = deformed_points.reshape((-1,) + deformed_points.shape[-2:])
-    inverse = frame_components(inverse_rest_frames)                        # (3 a, 3 d, m)
+    inverse = np.asarray(inverse_rest_frames, dtype=np.float64)           # (m, 3 a, 3 d)
     tri = np.asarray(triangles, dtype=np.int64)
     m = len(tri)
     out = np.empty((len(batch), 3, 3, m))
@@ -92,11 +92,15 @@ def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.nda
         columns = np.empty((3, 3, b, size))                                 # (3 a, 3 c, b, block)
         corner = np.empty((3, b, size))
         term = np.empty((b, 3, size))
+        # The inverse frames by component, one block at a time (a whole (3, 3, m) copy per call
+        # was a fresh 21 MB at 295k triangles, 40-200 ms under load).
+        inverse_rows = np.empty((3, 3, size))
         for first in range(0, m, _TRIANGLE_BLOCK):
             block = slice(first, min(first + _TRIANGLE_BLOCK, m))
             cut = block.stop - block.start
             cols = frame_columns(coords, rows[:, block], out=columns[..., :cut], corner=corner[..., :cut])
-            inv = inverse[..., block]
+            inv = inverse_rows[..., :cut]
+            inv[...] = np.moveaxis(inverse[block], 0, -1)                  # (3 a, 3 d, cut)
             t = term[..., :cut]
             # Q[c, d] = sum_a V'[c, a] V^-1[a, d], added in this order
             for c in range(3):
