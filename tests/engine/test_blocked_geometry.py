@@ -139,19 +139,3 @@ def test_frames_of_a_few_triangles_are_rows_of_the_whole_mesh(case):
     deformed = points[None] + offsets[:2]
     assert np.array_equal(gradient_components(inverse[some], deformed, tri[some]),
                           gradient_components(inverse, deformed, tri)[..., some])
-
-
-def test_the_kept_rest_normals_follow_the_mesh_content(case):
-    """``mesh._rest_side`` keeps the last mesh's normals by content: an edited neutral is a new mesh."""
-    points, tri, offsets = case
-    before = flipped_triangles(points, tri, offsets)
-    edited = points.copy()
-    np.testing.assert_array_equal(flipped_triangles(edited, tri, offsets), before)
-    edited[:, 2] *= -1.0                             # in place: mirrored, every rest normal turns over
-    mirrored = flipped_triangles(edited, tri, offsets)
-    rest = triangle_cross(edited, tri)
-    deformed = triangle_cross(edited[None] + offsets, tri)
-    expected = (np.einsum("kmi,mi->km", deformed, rest) < 0) & np.any(rest != 0, axis=1)
-    assert not np.array_equal(mirrored, before)
-    assert np.array_equal(mirrored, expected) or np.abs(np.einsum("kmi,mi->km", deformed, rest)).min() < 1e-12
-    assert np.array_equal(flipped_triangles(points, tri, offsets), before)

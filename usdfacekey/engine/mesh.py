@@ -8,8 +8,6 @@ Hydra does, and every triangle remembers the face it came from.
 
 from __future__ import annotations
 
-import hashlib
-import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -215,7 +213,10 @@ def reversed_normals(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
     tri = np.asarray(triangles, dtype=np.int64)
     k, m = len(offsets), len(tri)
     out = np.empty((k, m), dtype=bool)
-    rest_cross, rest_live, rows = _rest_side(rest, tri)
+    rest_cross = cross_components(*edge_components(np.ascontiguousarray(rest.T), tri))      # (3, m)
+    rest_live = np.any(rest_cross != 0, axis=0)
+
+    rows = corner_rows(tri)
 
     def chunk(start):
         shapes = slice(start, min(start + _CROSS_CHUNK, k))
@@ -242,27 +243,6 @@ def reversed_normals(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
 
 #: Triangles per block of ``reversed_normals``; timed on the subdivided ICT face (37k, 148k points).
 _TRIANGLE_BLOCK = 8192
-_rest_side_memo: dict = {}
-_rest_side_lock = threading.Lock()
-
-
-def _rest_side(rest: np.ndarray, triangles: np.ndarray):
-    """The rest mesh's unnormalised normals ``(3, m)``, their non-zero mask ``(m,)`` and the
-    ``corner_rows``. The normals and the mask of the last mesh are kept, by content: a SHA-1
-    of the points and the triangles takes ~8 ms at 295k triangles, the normals ~19 ms, and
-    the guards check the same target ~100 times per job (one mesh only: 7 MB kept)."""
-    rows = corner_rows(triangles)
-    key = hashlib.sha1(np.ascontiguousarray(rest).tobytes() + rows.tobytes()
-                       + repr((rest.shape, rows.shape)).encode()).hexdigest()
-    with _rest_side_lock:
-        side = _rest_side_memo.get(key)
-    if side is None:
-        rest_cross = cross_components(*corner_edges(np.ascontiguousarray(rest.T), rows))    # (3, m)
-        side = (rest_cross, np.any(rest_cross != 0, axis=0))
-        with _rest_side_lock:
-            _rest_side_memo.clear()
-            _rest_side_memo[key] = side
-    return side + (rows,)
 
 
 def vector_lengths(vectors: np.ndarray) -> np.ndarray:
