@@ -226,9 +226,9 @@ class TransferSolver:
                 for d in range(3):
                     if c == d:
                         np.subtract(live[:, c, d], 1.0, out=delta)
+                        np.multiply(delta, delta, out=delta)
                     else:
-                        delta[...] = live[:, c, d]
-                    np.multiply(delta, delta, out=delta)
+                        np.multiply(live[:, c, d], live[:, c, d], out=delta)
                     distance += delta
             np.greater(distance, tolerances.REST_GRADIENT ** 2, out=moving[first:first + len(part)])
         moving_count = self._incidence @ moving.T.astype(np.float64)         # (n, k)
