@@ -68,3 +68,25 @@ def test_apply_refuses_other_training_samples():
                           {k: training[k] for k in ("e0", "e3")}, regions, ["left", "right"])
     with pytest.raises(ValueError, match="training"):
         apply_fitted(fitted, target, tris, points, tris, offsets, names, training, regions, ["left", "right"])
+
+
+def test_batches_share_the_fits_mesh_figures_only_on_its_mesh_and_regions():
+    target, tris, points, offsets, names, training, regions = _job(2)
+    train = [n for n in names if n in training]
+    index = {n: i for i, n in enumerate(names)}
+    fitted = fit_training(target, tris, points, tris, offsets[[index[n] for n in train]], train, training,
+                          regions, ["left", "right"])
+    assert "mesh" in fitted.memo
+    batch = train + [n for n in names if n not in training][:3]
+    rows = offsets[[index[n] for n in batch]]
+    shared = method.make_problem(target, tris, points, tris, rows, batch, training, regions, ["left", "right"])
+    assert method._same_mesh(shared, fitted.memo)
+    for other in (1 - regions, regions):           # other regions; other points
+        points_of = target if other is not regions else target * 1.01
+        problem = method.make_problem(points_of, tris, points, tris, rows, batch, training, other,
+                                      ["left", "right"])
+        assert not method._same_mesh(problem, fitted.memo)
+    part = apply_fitted(fitted, target, tris, points, tris, rows, batch, training, regions, ["left", "right"])
+    assert {"rest_normals", "vertex_adjacency", "region_membership", "vertex_regions"} <= set(fitted.memo)
+    again = apply_fitted(fitted, target, tris, points, tris, rows, batch, training, regions, ["left", "right"])
+    assert np.array_equal(part.offsets, again.offsets) and part.guards == again.guards

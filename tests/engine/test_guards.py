@@ -7,13 +7,17 @@ from test_style import expressions, grid
 from usdfacekey.engine.guards import (
     DEFAULT_FOLD_PRECISION,
     FINE_STEPS,
-    _vertex_adjacency,
+    _Folds,
+    _smallest_clearing_step,
     accepted_folds,
     change_gate,
     flip_guard,
     learned_fold_precision,
+    ring_spread,
+    vertex_adjacency,
     widened_spread,
 )
+from usdfacekey.engine.mesh import triangle_cross_components
 from usdfacekey.engine.method import generate_shapes
 from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.options import MethodOptions
@@ -94,7 +98,7 @@ def test_widening_rounds_clear_folds_and_never_add_flips():
     # The fade of a widened round: 1 on the folded corners, decreasing outward, 0 beyond.
     adj_bad = np.zeros(len(mesh.triangles), dtype=bool)
     adj_bad[0] = True
-    spread = widened_spread(_vertex_adjacency(mesh.triangles, len(points)), mesh.triangles, adj_bad, len(points), 3)
+    spread = widened_spread(vertex_adjacency(mesh.triangles, len(points)), mesh.triangles, adj_bad, len(points), 3)
     assert np.all(spread[mesh.triangles[0]] == 1.0) and 0 < spread[spread < 1].max() < 1
     assert np.count_nonzero(spread == 0) > 0
 
@@ -149,3 +153,35 @@ def test_same_mesh_default_reports_its_fold_rule():
     assert "learned_fold_precision" in res.guards and res.guards["source_folds_accepted"] >= 0
     plain, _ = _grid_job(4, MethodOptions(style="none"))
     assert "learned_fold_precision" not in plain.guards
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_clearing_step_checks_only_moved_triangles_with_the_whole_meshs_answer(seed):
+    points, mesh = grid(12)
+    transfer = expressions(points, 1)[0]
+    rng = np.random.default_rng(seed)
+    noisy = transfer + rng.normal(scale=0.12, size=transfer.shape) * (rng.random(len(points))[:, None] > 0.9)
+    base = flipped_triangles(points, mesh.triangles, transfer)
+    unguarded = flipped_triangles(points, mesh.triangles, noisy) & ~base
+    assert unguarded.any()
+    n = len(points)
+    spread = ring_spread(vertex_adjacency(mesh.triangles, n), mesh.triangles, unguarded, n, 2, lambda r: 0.5 ** r)
+    folds = _Folds(points, np.asarray(mesh.triangles, dtype=np.int64))
+    for steps in ((0.05,), (0.25, 0.5, 1.0)):
+        weight, shape, now = _smallest_clearing_step(noisy, transfer, np.zeros(n), spread, unguarded, steps,
+                                                     folds, base, unguarded)
+        assert np.array_equal(shape, noisy + weight[:, None] * (transfer - noisy))
+        assert np.array_equal(now, flipped_triangles(points, mesh.triangles, shape) & ~base)
+    assert np.array_equal(folds.all(noisy), flipped_triangles(points, mesh.triangles, noisy))
+
+
+def test_flip_guard_with_the_callers_mesh_figures_gives_the_same_shapes():
+    points, mesh = grid(12)
+    transfer = expressions(points, 3)
+    rng = np.random.default_rng(2)
+    noisy = transfer + rng.normal(scale=0.12, size=transfer.shape) * (rng.random(transfer.shape[:2])[..., None] > 0.9)
+    plain = flip_guard(points, mesh.triangles, noisy, transfer, widen=2)
+    kept = flip_guard(points, mesh.triangles, noisy, transfer, widen=2,
+                      adjacency=vertex_adjacency(mesh.triangles, len(points)),
+                      rest_normals=triangle_cross_components(points, mesh.triangles))
+    assert all(np.array_equal(a, b) for a, b in zip(plain, kept))

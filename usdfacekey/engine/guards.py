@@ -48,6 +48,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .mesh import cross_components, triangle_cross_components
 from .metrics import flipped_triangles
 from .options import DEFAULT_CHANGE_FLOOR
 
@@ -101,7 +102,8 @@ def change_gate(offsets: np.ndarray, transfer: np.ndarray, tau: float = DEFAULT_
     return transfer + factors[:, None, None] * change, factors
 
 
-def _vertex_adjacency(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
+def vertex_adjacency(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
+    """``(n, n)`` 0/1 matrix: vertices sharing a triangle (each vertex with itself too)."""
     tri = np.asarray(triangles, dtype=np.int64)
     rows = np.repeat(tri, 3, axis=1).ravel()
     cols = np.tile(tri, (1, 3)).ravel()
@@ -112,7 +114,8 @@ def _vertex_adjacency(triangles: np.ndarray, point_count: int) -> sp.csr_matrix:
 
 def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray, transfer: np.ndarray,
                rings: int = DEFAULT_FLIP_RINGS, iterations: int = DEFAULT_FLIP_ITERATIONS, widen: int = 0,
-               steps=STEPS, accepted: np.ndarray | None = None):
+               steps=STEPS, accepted: np.ndarray | None = None, adjacency: sp.csr_matrix | None = None,
+               rest_normals: np.ndarray | None = None):
     """Blend shapes back toward the transfer where they flip triangles the transfer does not.
 
     Parameters
@@ -129,6 +132,9 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
     steps : increasing fractions of the fallback tried in turn, the last 1 (``STEPS``, ``FINE_STEPS``)
     accepted : (k, m) bool, optional
         Folds that are meant, counted like the transfer's own (``accepted_folds``).
+    adjacency, rest_normals : optional
+        ``vertex_adjacency(triangles, n)`` and ``mesh.triangle_cross_components(rest_points,
+        triangles)`` (3, m) when the caller keeps them for the mesh (every batch of a job).
 
     Returns
     -------
@@ -141,17 +147,18 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
     offsets = np.asarray(offsets, dtype=np.float64)
     transfer = np.asarray(transfer, dtype=np.float64)
     n = len(rest_points)
-    base_flips = flipped_triangles(rest_points, tri, transfer)                 # (k, m)
+    folds = _Folds(rest_points, tri, rest_normals)
+    base_flips = folds.all(transfer)                                            # (k, m)
     if accepted is not None:
         base_flips = base_flips | np.asarray(accepted, dtype=bool)
-    bad0 = flipped_triangles(rest_points, tri, offsets) & ~base_flips
+    bad0 = folds.all(offsets) & ~base_flips
     before = bad0.sum(axis=1)
     guarded = offsets.copy()
     after = before.copy()
     todo = np.flatnonzero(before > 0)
     if not todo.size:
         return guarded, before, after
-    adj = _vertex_adjacency(tri, n)
+    adj = vertex_adjacency(tri, n) if adjacency is None else adjacency
     for e in todo:
         weight = np.zeros(n)
         bad = bad0[e]
@@ -160,13 +167,13 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
             # Weight 1 on the corners of the offending triangles, halving per ring of edges.
             spread = ring_spread(adj, tri, bad, n, rings, lambda ring: 0.5 ** ring)
             weight, shape, bad = _smallest_clearing_step(offsets[e], transfer[e], weight, spread, bad, steps,
-                                                         rest_points, tri, base_flips[e])
+                                                         folds, base_flips[e], bad0[e])
             if not bad.any():
                 break
         for extra in range(widen if bad.any() else 0):
             spread = widened_spread(adj, tri, bad, n, rings + extra + 1)
             weight, shape, bad = _smallest_clearing_step(offsets[e], transfer[e], weight, spread, bad, steps,
-                                                         rest_points, tri, base_flips[e])
+                                                         folds, base_flips[e], bad0[e])
             if not bad.any():
                 break
         count = int(bad.sum())
@@ -176,21 +183,52 @@ def flip_guard(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarr
     return guarded, before, after
 
 
-def _smallest_clearing_step(offset, transfer, weight, spread, bad, steps, rest_points, triangles, base):
+def _smallest_clearing_step(offset, transfer, weight, spread, bad, steps, folds, base, unguarded):
     """The smallest of ``steps`` toward the transfer, spread by ``spread``, that clears the ``bad``
     triangles (the largest step if none does).
 
-    offset, transfer : (n, 3); weight, spread : (n,); bad, base : (t,) bool (``base``: folds allowed)
+    offset, transfer : (n, 3); weight, spread : (n,); bad, base, unguarded : (t,) bool (``base``:
+    folds allowed; ``unguarded``: what ``offset`` itself folds beyond them); folds : ``_Folds``
 
     Returns the new weight (n,), the shape (n, 3) and the triangles it still folds (t,) bool.
+    Only triangles with a corner the step moves are checked again: elsewhere the shape is
+    ``offset`` and folds as ``unguarded`` says (``metrics.flipped_triangles``' booleans).
     """
+    tri = folds.triangles
     for step in steps:
         trial = np.maximum(weight, step * spread)
         shape = offset + trial[:, None] * (transfer - offset)
-        now = flipped_triangles(rest_points, triangles, shape) & ~base
+        moved = trial > 0
+        faces = np.flatnonzero(moved[tri[:, 0]] | moved[tri[:, 1]] | moved[tri[:, 2]])
+        now = unguarded.copy()
+        now[faces] = folds.some(shape, faces) & ~base[faces]
         if not np.any(now & bad):
             break
     return trial, shape, now
+
+
+class _Folds:
+    """``metrics.flipped_triangles`` on one mesh, its rest normals computed once, on every
+    triangle or on a few (the same arithmetic in the same order: the same booleans)."""
+
+    def __init__(self, rest_points: np.ndarray, triangles: np.ndarray, rest_normals: np.ndarray | None = None):
+        self.points, self.triangles = rest_points, triangles
+        self.rest = triangle_cross_components(rest_points, triangles) if rest_normals is None else rest_normals
+        self.live = np.any(self.rest != 0, axis=0)                                 # (m,)
+
+    def all(self, offsets: np.ndarray) -> np.ndarray:
+        """``(..., m) bool`` for offsets ``(..., n, 3)``."""
+        deformed = triangle_cross_components(self.points + offsets, self.triangles)   # (3, ..., m)
+        rest = self.rest
+        return ((deformed[0] * rest[0] + deformed[1] * rest[1] + deformed[2] * rest[2]) < 0) & self.live
+
+    def some(self, offset: np.ndarray, faces: np.ndarray) -> np.ndarray:
+        """``(f,) bool`` for one shape's offsets ``(n, 3)`` on the triangles ``faces`` (f,)."""
+        corners = self.triangles[faces]                                             # (f, 3)
+        c = np.moveaxis(self.points[corners] + offset[corners], -1, 0)              # (3 xyz, f, 3 corners)
+        deformed = cross_components(c[:, :, 1] - c[:, :, 0], c[:, :, 2] - c[:, :, 0])
+        rest = self.rest[:, faces]
+        return ((deformed[0] * rest[0] + deformed[1] * rest[1] + deformed[2] * rest[2]) < 0) & self.live[faces]
 
 
 def ring_spread(adjacency: sp.csr_matrix, triangles: np.ndarray, bad: np.ndarray, point_count: int,

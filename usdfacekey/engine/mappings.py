@@ -25,6 +25,7 @@ rotation vectors ``(..., 3)`` (axis * angle).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -152,11 +153,20 @@ def mappings_from_components(artist_components: np.ndarray, transfer_components:
     return g, valid
 
 
-def compose_components(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Products ``a @ b`` of matrices laid out by component, ``(..., 3, 3, m)``."""
-    out = a[..., :, 0:1, :] * b[..., 0:1, :, :]
-    out += a[..., :, 1:2, :] * b[..., 1:2, :, :]
-    out += a[..., :, 2:3, :] * b[..., 2:3, :, :]
+def compose_components(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None,
+                       scratch: np.ndarray | None = None) -> np.ndarray:
+    """Products ``a @ b`` of matrices laid out by component, ``(..., 3, 3, m)``.
+
+    ``out`` and ``scratch`` (the product's shape, neither aliasing ``a`` or ``b``): buffers
+    for the result and the terms, for the same numbers without fresh temporaries."""
+    if out is None:
+        out = a[..., :, 0:1, :] * b[..., 0:1, :, :]
+        out += a[..., :, 1:2, :] * b[..., 1:2, :, :]
+        out += a[..., :, 2:3, :] * b[..., 2:3, :, :]
+        return out
+    np.multiply(a[..., :, 0:1, :], b[..., 0:1, :, :], out=out)
+    for k in (1, 2):
+        out += np.multiply(a[..., :, k:k + 1, :], b[..., k:k + 1, :, :], out=scratch)
     return out
 
 
@@ -195,18 +205,22 @@ def symmetric_to_components(matrices: np.ndarray) -> np.ndarray:
     return np.stack([matrices[..., i, j, :] for i, j in SYMMETRIC_PAIRS], axis=-2)
 
 
-def symmetric_product_components(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a @ b`` for commuting symmetric matrices (e.g. powers of one matrix), ``(6, m)`` each."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+def symmetric_product_components(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None,
+                                 scratch: np.ndarray | None = None) -> np.ndarray:
+    """``a @ b`` for commuting symmetric matrices (e.g. powers of one matrix), ``(6, m)`` each.
+
+    ``out`` (6, m), not aliasing ``a`` or ``b``, and ``scratch`` (m,): optional buffers."""
+    if out is None:
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     for row, (i, j) in enumerate(SYMMETRIC_PAIRS):
         ik, kj = _SYMMETRIC_INDEX[i], _SYMMETRIC_INDEX[j]
         np.multiply(a[ik[0]], b[kj[0]], out=out[row])
-        out[row] += a[ik[1]] * b[kj[1]]
-        out[row] += a[ik[2]] * b[kj[2]]
+        out[row] += np.multiply(a[ik[1]], b[kj[1]], out=scratch)
+        out[row] += np.multiply(a[ik[2]], b[kj[2]], out=scratch)
     return out
 
 
-def symmetric_exp_components(log: np.ndarray) -> np.ndarray:
+def symmetric_exp_components(log: np.ndarray, work: "_Workspace | None" = None) -> np.ndarray:
     """Matrix exponential of symmetric matrices as 6 component rows, ``(6, ...) -> (6, ...)``.
 
     Scaling and squaring with a degree-8 Taylor polynomial (Paterson-Stockmeyer,
@@ -214,25 +228,41 @@ def symmetric_exp_components(log: np.ndarray) -> np.ndarray:
     and this is the hot path of blending. Every row is scaled by its own power
     of two, to an infinity norm of at most 1/8 (truncation error below 1e-13
     relative), and squared as often as it needs.
+
+    ``work``: the buffers to compute in (``_Workspace``; the result may be one of them,
+    valid until the workspace is used again); the same numbers as without.
     """
     a = np.asarray(log, dtype=np.float64)
-    absolute = np.abs(a)
-    norm = np.maximum.reduce([absolute[_SYMMETRIC_INDEX[i][0]] + absolute[_SYMMETRIC_INDEX[i][1]] +
-                              absolute[_SYMMETRIC_INDEX[i][2]] for i in range(3)])   # infinity norm
-    squarings = np.ceil(np.log2(np.maximum(norm, 1e-300) / _EXP_SCALED_NORM)).clip(0)
-    x = a * np.exp2(-squarings)
+    work = work or _Workspace()
+    shape, line = a.shape, a.shape[1:]
+    absolute = np.abs(a, out=work.get("exp_abs", shape))
+    norm, term = work.get("exp_norm", line), work.get("exp_term", line)
+    for i in range(3):                                  # infinity norm: the largest row sum
+        row = norm if i == 0 else term
+        np.add(absolute[_SYMMETRIC_INDEX[i][0]], absolute[_SYMMETRIC_INDEX[i][1]], out=row)
+        row += absolute[_SYMMETRIC_INDEX[i][2]]
+        if i:
+            np.maximum(norm, row, out=norm)
+    squarings = np.maximum(norm, 1e-300, out=norm)
+    squarings /= _EXP_SCALED_NORM
+    np.log2(squarings, out=squarings)
+    np.ceil(squarings, out=squarings)
+    squarings.clip(0, out=squarings)
+    scale = np.exp2(np.negative(squarings, out=term), out=term)
+    x = np.multiply(a, scale, out=work.get("exp_x", shape))
     c = _INV_FACTORIALS
-    x2 = symmetric_product_components(x, x)
-    x3 = symmetric_product_components(x2, x)
-    x4 = symmetric_product_components(x2, x2)
-    high = c[8] * x4
-    high += c[7] * x3
-    high += c[6] * x2
-    high += c[5] * x
+    scratch, terms = work.get("exp_scratch", line), work.get("exp_terms", shape)
+    x2 = symmetric_product_components(x, x, work.get("exp_x2", shape), scratch)
+    x3 = symmetric_product_components(x2, x, work.get("exp_x3", shape), scratch)
+    x4 = symmetric_product_components(x2, x2, work.get("exp_x4", shape), scratch)
+    high = np.multiply(x4, c[8], out=work.get("exp_high", shape))
+    high += np.multiply(x3, c[7], out=terms)
+    high += np.multiply(x2, c[6], out=terms)
+    high += np.multiply(x, c[5], out=terms)
     high[:3] += c[4]
-    result = symmetric_product_components(x4, high)
-    result += c[3] * x3
-    result += c[2] * x2
+    result = symmetric_product_components(x4, high, work.get("exp_result", shape), scratch)
+    result += np.multiply(x3, c[3], out=terms)
+    result += np.multiply(x2, c[2], out=terms)
     result += x
     result[:3] += 1.0
     most = int(squarings.max()) if squarings.size else 0
@@ -247,6 +277,22 @@ def symmetric_exp_components(log: np.ndarray) -> np.ndarray:
             part = flat[:, rows]
             flat[:, rows] = symmetric_product_components(part, part)
     return result
+
+
+class _Workspace:
+    """Named scratch arrays reused across the steps of one blend (one per thread): the blend's
+    ~100 temporaries per block of triangles become a fixed set of buffers."""
+
+    def __init__(self):
+        self._arrays = {}
+
+    def get(self, name: str, shape, dtype=np.float64) -> np.ndarray:
+        """The buffer ``name`` of ``shape`` (contents undefined)."""
+        shape = tuple(shape)
+        array = self._arrays.get(name)
+        if array is None or array.shape != shape or array.dtype != dtype:
+            array = self._arrays[name] = np.empty(shape, dtype=dtype)
+        return array
 
 
 @dataclass(frozen=True)
@@ -336,13 +382,15 @@ class PolarMappings:
         return out.reshape(weights.shape[:-1] + (3, 3))
 
     def blend_components(self, weights: np.ndarray, rotation: str = "slerp",
-                         right: np.ndarray | None = None) -> np.ndarray:
+                         right: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """One blend laid out by component: ``(m, K)`` weights -> ``(3, 3, m)``, det > 0.
 
         Triangles whose weights are all 0 keep the identity without work, and a
         sample enters only the triangles where its weight is not 0. With
         ``right`` ``(3, 3, m)`` (e.g. a transfer's gradients) the result is
         ``G @ right``, formed block by block while the blend is in cache.
+        ``out`` ``(3, 3, m)`` float64: where to write the result (it may be ``right``
+        itself); the same numbers as a new array.
         """
         weights = np.asarray(weights, dtype=np.float64)
         k, m = self.sample_count, self.triangle_count
@@ -350,52 +398,79 @@ class PolarMappings:
             raise ValueError(f"weights must be ({m}, {k}), got {weights.shape}")
         if rotation not in ("slerp", "log"):
             raise ValueError(f"rotation blend must be 'slerp' or 'log', got {rotation!r}")
-        active = np.flatnonzero(np.any(weights != 0, axis=1))
-        everywhere = len(active) == m
         by_sample = np.ascontiguousarray(weights.T)                         # (K, m)
+        # Row by row rather than any() over the short last axis of (m, K) (numpy reduces
+        # those slowly): the same booleans.
+        nonzero = np.zeros(m, dtype=bool)
+        for row in by_sample:
+            nonzero |= row != 0
+        active = np.flatnonzero(nonzero)
+        everywhere = len(active) == m
+        if out is None:
+            out = np.empty((3, 3, m))
+        elif out.shape != (3, 3, m) or out.dtype != np.float64:
+            raise ValueError(f"out must be a (3, 3, {m}) float64 array, got {out.shape} {out.dtype}")
         if right is None:
-            out = np.zeros((3, 3, m))
+            out[...] = 0.0
             out[0, 0] = out[1, 1] = out[2, 2] = 1.0
         else:
-            out = np.array(right, dtype=np.float64)
-            if out.shape != (3, 3, m):
-                raise ValueError(f"right must be (3, 3, {m}), got {out.shape}")
+            right = np.asarray(right, dtype=np.float64)
+            if right.shape != (3, 3, m):
+                raise ValueError(f"right must be (3, 3, {m}), got {right.shape}")
+            if right is not out:
+                out[...] = right
+        work = _Workspace()
         # Blocks of rows bound the temporaries on big meshes.
         for start in range(0, len(active), _BLEND_BLOCK):
             rows = slice(start, min(start + _BLEND_BLOCK, m)) if everywhere else active[start:start + _BLEND_BLOCK]
-            blended = self._blend_rows(by_sample[:, rows], rows, rotation)
-            out[..., rows] = blended if right is None else compose_components(blended, out[..., rows])
+            blended = self._blend_rows(by_sample[:, rows], rows, rotation, work)
+            if right is None:
+                out[..., rows] = blended
+            elif everywhere:   # a view: G @ right into a buffer, then back (right's rows are read first)
+                out[..., rows] = compose_components(blended, out[..., rows], work.get("composed", blended.shape),
+                                                    work.get("compose_terms", blended.shape))
+            else:
+                out[..., rows] = compose_components(blended, out[..., rows])
         return out
 
-    def _blend_rows(self, weights: np.ndarray, rows, rotation: str) -> np.ndarray:
-        """Blend ``(K, r)`` weights for the triangles ``rows`` (a slice or an index array), ``(3, 3, r)``."""
+    @cached_property
+    def _angle_peaks(self) -> np.ndarray:
+        """``(K,)`` each sample's largest rotation angle (the slerp's wide-angle test)."""
+        return self.rotation_angles.max(axis=1) if self.rotation_angles.size else np.zeros(self.sample_count)
+
+    def _blend_rows(self, weights: np.ndarray, rows, rotation: str, work: _Workspace | None = None) -> np.ndarray:
+        """Blend ``(K, r)`` weights for the triangles ``rows`` (a slice or an index array), ``(3, 3, r)``.
+
+        ``work``: buffers reused from block to block (the result is one of them)."""
         r = weights.shape[1]
+        work = work or _Workspace()
         samples = [sample for sample in range(self.sample_count) if np.any(weights[sample] != 0)]
-        log_stretch, scratch = np.zeros((6, r)), np.empty((6, r))
+        log_stretch, scratch = work.get("log_stretch", (6, r)), work.get("log_terms", (6, r))
+        log_stretch[...] = 0.0
         for sample in samples:   # a loop over the K samples, vectorized over triangles
             log_stretch += np.multiply(self.log_stretches[sample][:, rows], weights[sample], out=scratch)
-        stretch = symmetric_exp_components(log_stretch)
+        stretch = symmetric_exp_components(log_stretch, work)
         if rotation == "log":
             rotvec = np.zeros((3, r))
             for sample in samples:
                 rotvec += (weights[sample] * self.rotation_angles[sample, rows]) * self.rotation_axes[sample][:, rows]
             angle = np.sqrt(np.einsum("cr,cr->r", rotvec, rotvec))
             scale = np.divide(np.sin(0.5 * angle), angle, out=np.full_like(angle, 0.5), where=angle > 1e-12)
-            q = (np.cos(0.5 * angle), *(rotvec * scale))
+            rotation_matrix = _rotation_components(np.cos(0.5 * angle), *(rotvec * scale))
         else:
-            q = self._slerp_product(weights, samples, rows)
-        rotation_matrix = _rotation_components(*q)
+            rotation_matrix = _rotation_components_into(self._slerp_product(weights, samples, rows, work), work)
         # G = R U with U symmetric.
-        out = np.empty((3, 3, r))
+        out = work.get("blended", (3, 3, r))
+        term = work.get("product_term", (r,))
         u = _SYMMETRIC_INDEX
         for c in range(3):
             for d in range(3):
                 np.multiply(rotation_matrix[c, 0], stretch[u[0][d]], out=out[c, d])
-                out[c, d] += rotation_matrix[c, 1] * stretch[u[1][d]]
-                out[c, d] += rotation_matrix[c, 2] * stretch[u[2][d]]
+                out[c, d] += np.multiply(rotation_matrix[c, 1], stretch[u[1][d]], out=term)
+                out[c, d] += np.multiply(rotation_matrix[c, 2], stretch[u[2][d]], out=term)
         return out
 
-    def _slerp_product(self, weights: np.ndarray, samples, rows):
+    def _slerp_product(self, weights: np.ndarray, samples, rows, work: _Workspace | None = None):
         """prod_M slerp(I, q_M, w_M) in training order, as quaternion components ``4 x (r,)``.
 
         ``slerp(I, q, w) = (cos(w theta / 2), sin(w theta / 2) axis)``. Components
@@ -404,32 +479,76 @@ class PolarMappings:
         weight is 0 its factor is the identity and no sine is evaluated; the
         cosine comes from the sine up to half-angles of pi/4, where that loses
         no precision, which saves the second transcendental call.
+
+        ``work``: buffers for every step (the result is a set of them).
         """
         r = weights.shape[1]
-        q = (np.ones(r), np.zeros(r), np.zeros(r), np.zeros(r))
+        work = work or _Workspace()
+        line = (r,)
+        # Three sets of four components: the product so far, the next factor, the next product.
+        sets = [[work.get(f"quaternion_{s}{c}", line) for c in "wxyz"] for s in range(3)]
+        half, sin_half, term = work.get("half", line), work.get("sin_half", line), work.get("quaternion_term", line)
+        zero, live = work.get("zero", line, bool), work.get("live", line, bool)
+        q, factor, spare = None, sets[0], sets[1]
+        if not samples:
+            q = sets[2]
+            q[0][...] = 1.0
+            for c in q[1:]:
+                c[...] = 0.0
+            return tuple(q)
         for position, sample in enumerate(samples):
             w = weights[sample]
-            half = w * (0.5 * self.rotation_angles[sample, rows])
-            zero = w == 0
-            sin_half = np.sin(half, out=np.zeros(r), where=~zero) if zero.any() else np.sin(half)
-            cos_half = np.sqrt(1.0 - sin_half * sin_half)
-            if np.abs(w).max() * self.rotation_angles[sample].max() > 0.5 * np.pi:   # some half-angle may pass pi/4
-                wide = np.abs(half) > 0.25 * np.pi
-                np.cos(half, out=cos_half, where=wide)
+            np.multiply(self.rotation_angles[sample, rows], 0.5, out=half)
+            np.multiply(w, half, out=half)                                   # w * (theta / 2)
+            np.equal(w, 0, out=zero)
+            if zero.any():
+                sin_half[...] = 0.0
+                np.sin(half, out=sin_half, where=np.logical_not(zero, out=live))
+            else:
+                np.sin(half, out=sin_half)
+            cos_half = factor[0]
+            np.sqrt(np.subtract(1.0, np.multiply(sin_half, sin_half, out=cos_half), out=cos_half), out=cos_half)
+            if np.abs(w).max() * self._angle_peaks[sample] > 0.5 * np.pi:   # some half-angle may pass pi/4
+                np.greater(np.abs(half, out=term), 0.25 * np.pi, out=live)
+                np.cos(half, out=cos_half, where=live)
             ax, ay, az = self.rotation_axes[sample][:, rows]
-            factor = (cos_half, sin_half * ax, sin_half * ay, sin_half * az)
-            q = factor if position == 0 else _quaternion_product(q, factor)
-        return q
+            np.multiply(sin_half, ax, out=factor[1])
+            np.multiply(sin_half, ay, out=factor[2])
+            np.multiply(sin_half, az, out=factor[3])
+            if position == 0:
+                q, factor, spare = factor, spare, sets[2]
+            else:
+                product = _quaternion_product(q, factor, out=spare, scratch=term)
+                q, spare = product, q
+        return tuple(q)
 
 
-def _quaternion_product(a, b):
-    """Hamilton product ``a b`` of quaternions given as (w, x, y, z) component arrays."""
+def _quaternion_product(a, b, out=None, scratch=None):
+    """Hamilton product ``a b`` of quaternions given as (w, x, y, z) component arrays.
+
+    ``out`` (4 arrays, aliasing neither ``a`` nor ``b``) and ``scratch`` (one array): buffers
+    for the result and its terms, summed in the same order (the same numbers)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
+    if out is None:
+        return (aw * bw - ax * bx - ay * by - az * bz,
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw)
+    # Each component: its first term, then (sign, left, right) terms in the formula's order.
+    terms = ((aw, bw, ((-1, ax, bx), (-1, ay, by), (-1, az, bz))),
+             (aw, bx, ((1, ax, bw), (1, ay, bz), (-1, az, by))),
+             (aw, by, ((-1, ax, bz), (1, ay, bw), (1, az, bx))),
+             (aw, bz, ((1, ax, by), (-1, ay, bx), (1, az, bw))))
+    for component, (left, right, rest) in zip(out, terms):
+        np.multiply(left, right, out=component)
+        for sign, p, q in rest:
+            np.multiply(p, q, out=scratch)
+            if sign > 0:
+                component += scratch
+            else:
+                component -= scratch
+    return out
 
 
 def _polar_parts(g: np.ndarray):
@@ -542,6 +661,46 @@ def _quaternion_components(rotation: np.ndarray):
     q /= np.sqrt(np.einsum("cr,cr->r", q, q))
     q *= np.where(q[0] < 0, -1.0, 1.0)
     return q[0], q[1], q[2], q[3]
+
+
+def _rotation_components_into(q, work: _Workspace) -> np.ndarray:
+    """``_rotation_components(*q)`` in ``work``'s buffers, overwriting the 4 arrays of ``q``
+    (the same arithmetic in the same order: the same numbers)."""
+    w, x, y, z = q
+    line = w.shape
+    norm, term = work.get("rotation_norm", line), work.get("rotation_term", line)
+    np.multiply(w, w, out=norm)
+    for c in (x, y, z):
+        norm += np.multiply(c, c, out=term)
+    scale = np.divide(1.0, np.sqrt(norm, out=norm), out=norm)
+    for c in (w, x, y, z):
+        c *= scale
+    xx, yy, zz = (np.multiply(c, c, out=work.get(f"rotation_{name}", line)) for c, name in ((x, "xx"), (y, "yy"),
+                                                                                          (z, "zz")))
+    pairs = {name: np.multiply(a, b, out=work.get(f"rotation_{name}", line))
+             for name, a, b in (("xy", x, y), ("xz", x, z), ("yz", y, z), ("wx", w, x), ("wy", w, y), ("wz", w, z))}
+    xy, xz, yz, wx, wy, wz = (pairs[name] for name in ("xy", "xz", "yz", "wx", "wy", "wz"))
+    out = work.get("rotation", (3, 3) + line)
+
+    def diagonal(cell, a, b):       # 1 - 2 (a + b)
+        np.add(a, b, out=cell)
+        np.multiply(2, cell, out=cell)
+        np.subtract(1, cell, out=cell)
+
+    def off(cell, a, b, sign):      # 2 (a - b) or 2 (a + b)
+        (np.add if sign > 0 else np.subtract)(a, b, out=cell)
+        np.multiply(2, cell, out=cell)
+
+    diagonal(out[0, 0], yy, zz)
+    off(out[0, 1], xy, wz, -1)
+    off(out[0, 2], xz, wy, 1)
+    off(out[1, 0], xy, wz, 1)
+    diagonal(out[1, 1], xx, zz)
+    off(out[1, 2], yz, wx, -1)
+    off(out[2, 0], xz, wy, -1)
+    off(out[2, 1], yz, wx, 1)
+    diagonal(out[2, 2], xx, yy)
+    return out
 
 
 def _rotation_components(w, x, y, z) -> np.ndarray:

@@ -32,6 +32,7 @@ from .guards import (
     change_gate,
     flip_guard,
     learned_fold_precision,
+    vertex_adjacency,
 )
 from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
 from .mappings import PolarMappings, mappings_from_components
@@ -273,6 +274,9 @@ class Problem:
     source_triangle_regions: object = None
     #: What ``_localized`` computed for a set of rows (the same rows are made local twice per job).
     locality_cache: dict = field(default_factory=dict, repr=False, compare=False)
+    #: Figures of the target mesh alone (``_mesh_figure``), shared by every batch of a job
+    #: (``FittedMethod.memo``).
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def todo(self) -> np.ndarray:
@@ -411,6 +415,8 @@ class FittedMethod:
     mappings: FittedMappings | None = None
     shrinkage: tuple | None = None
     free: object = None
+    #: ``Problem.memo`` of the fit, handed to every batch's problem (``apply_fitted``).
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
 
 
 def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, weights="auto",
@@ -418,11 +424,12 @@ def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, w
     """Fit on the training rows of ``problem`` and ``transfer`` (k, n_t, 3); other rows are not read."""
     options = options or MethodOptions.default()
     train = problem.training_index
+    problem.memo.setdefault("mesh", _mesh_key(problem))
     # All rows are training rows (``fit_training``): the array itself, which the mappings' similarity
     # also holds (28 MB less through the batches at 148k points); else a copy of the training rows.
     whole = list(train) == list(range(len(transfer)))
     fitted = FittedMethod(options, solver, weights, list(problem.training_names),
-                          transfer if whole else transfer[train])
+                          transfer if whole else transfer[train], memo=problem.memo)
     if options.method == "transfer" or not problem.training_names:
         return fitted
     fitted.style = fit_style(problem, transfer, options, training_only=True)
@@ -482,6 +489,8 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
                            vertex_correspondence, source_triangle_regions)
     if problem.training_names != fitted.training:
         raise ValueError("the batch's training expressions differ from the fitted ones")
+    if _same_mesh(problem, fitted.memo):
+        problem.memo = fitted.memo
     todo = problem.todo
     transfer = np.empty((len(problem.names),) + problem.target_points.shape)
     transfer[problem.training_index] = fitted.transfer
@@ -537,6 +546,35 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
     return result
 
 
+def _mesh_key(problem: Problem) -> tuple:
+    return problem.target_points, problem.target_triangles, problem.triangle_regions, list(problem.region_names)
+
+
+def _same_mesh(problem: Problem, memo: dict) -> bool:
+    """Whether ``problem`` has the target mesh and regions of the fit whose memo is ``memo``
+    (the memo's figures then apply to it)."""
+    if "mesh" not in memo:
+        return False
+    points, triangles, regions, names = memo["mesh"]
+    return names == list(problem.region_names) and all(
+        a.shape == b.shape and np.array_equal(a, b) for a, b in
+        ((points, problem.target_points), (triangles, problem.target_triangles), (regions, problem.triangle_regions)))
+
+
+def _mesh_figure(problem: Problem, key: str, make):
+    """``make()``, a figure of the target mesh (and regions) alone, computed once per job:
+    kept in ``problem.memo``, which every batch of a fitted job shares."""
+    if key not in problem.memo:
+        problem.memo[key] = make()
+    return problem.memo[key]
+
+
+def _rest_normals(problem: Problem) -> np.ndarray:
+    """``(3, m)`` the target's rest triangle normals (``mesh.triangle_cross_components``), once per job."""
+    return _mesh_figure(problem, "rest_normals",
+                        lambda: triangle_cross_components(problem.target_points, problem.target_triangles))
+
+
 def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, rows=None,
                free=None, start=None) -> np.ndarray:
     """``offsets`` (of the expressions ``rows``, default all) made local (``locality.py``),
@@ -566,7 +604,7 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
         pinned = localize(offsets, support * factor[..., 0], carried * factor, start=start)
     # The pin never folds what the shape did not fold without it (on ICT -> MakeHuman with the
     # blinks held out, the pin's edge beside the closing lids folded 5 triangles per blink).
-    folding = _folds_more(problem.target_points, problem.target_triangles, local, pinned)
+    folding = _folds_more(problem.target_points, problem.target_triangles, local, pinned, _rest_normals(problem))
     pinned[folding] = local[folding]
     return pinned
 
@@ -582,14 +620,16 @@ def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) 
         return
     offsets = result.offsets[todo]
     held = offsets * free.held(vector_lengths(result.transfer[todo]))[..., None]
-    folding = _folds_more(problem.target_points, problem.target_triangles, offsets, held)
+    folding = _folds_more(problem.target_points, problem.target_triangles, offsets, held, _rest_normals(problem))
     held[folding] = offsets[folding]
     result.offsets[todo] = held
     result.guards["rest_held_shapes"] = int(np.sum(~folding))
 
 
-def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
-    """``(k,) bool``: shapes whose offsets ``after`` fold more triangles than ``before`` (both (k, n, 3)).
+def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, after: np.ndarray,
+                rest_normals: np.ndarray | None = None) -> np.ndarray:
+    """``(k,) bool``: shapes whose offsets ``after`` fold more triangles than ``before`` (both (k, n, 3));
+    ``rest_normals`` (3, m): ``triangle_cross_components(points, triangles)`` if the caller has it.
 
     Counted per shape on the triangles with a corner where the two differ: elsewhere both fold
     alike, so the comparison is that of ``metrics.flipped_triangles`` on the whole mesh (the
@@ -605,7 +645,7 @@ def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, a
     shape, face = np.nonzero(changed)                                                # changed (shape, triangle)
     if not len(shape):
         return np.zeros(k, dtype=bool)
-    rest_all = triangle_cross_components(points, tri)                               # (3, m)
+    rest_all = triangle_cross_components(points, tri) if rest_normals is None else rest_normals   # (3, m)
     before_rows, after_rows = before.reshape(k * n, 3), after.reshape(k * n, 3)
     change = np.zeros(k)                      # sums of -1, 0, 1: exact
     for start in range(0, len(shape), _FOLD_PAIRS):       # bounded temporaries: (pairs, 3, 3) each
@@ -775,7 +815,8 @@ class FittedMappings:
         region_weights = _region_weights(weights, transfer, problem.training_index, problem.names,
                                          problem.training_names, problem.region_names, problem.target_triangles,
                                          problem.triangle_regions, len(problem.target_points),
-                                         similarity=similarity, bound=options.weight_bound)
+                                         similarity=similarity, bound=options.weight_bound,
+                                         membership=_region_membership(problem))
         return FittedMappings(self.polar, similarity, region_weights, self.inverse, self.soft)
 
 
@@ -854,9 +895,11 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
 
         def blend(i):
             e = todo[batch[i]]
-            grads[i] = model.polar.blend_components(
-                _triangle_weights(model.region_weights[e], model.soft, problem.triangle_regions),
-                options.rotation_blend, right=model.gradients_of(problem, base[e][None])[0])
+            # The styled base's gradients become G @ them in place: no second (3, 3, m) copy.
+            grads[i] = model.gradients_of(problem, base[e][None])[0]
+            model.polar.blend_components(_triangle_weights(model.region_weights[e], model.soft,
+                                                           problem.triangle_regions),
+                                         options.rotation_blend, right=grads[i], out=grads[i])
         map_threads(blend, range(len(batch)))
         return grads
 
@@ -896,6 +939,12 @@ def _batches(count: int, triangles: int = 0) -> list:
     return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
+def _region_membership(problem: Problem):
+    """``weights.region_vertex_membership`` of the target's regions, once per job."""
+    return _mesh_figure(problem, "region_membership", lambda: region_vertex_membership(
+        problem.target_triangles, problem.triangle_regions, len(problem.region_names), len(problem.target_points)))
+
+
 def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle, model, options: MethodOptions):
     """Per generated shape, the cross-validated prediction of its error against transfer, in place;
     shapes predicted worse than transfer fall back toward it (``confidence.kept_fraction``)."""
@@ -904,7 +953,8 @@ def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle,
     if learned is None or not len(todo):
         return
     n = len(problem.target_points)
-    groups = vertex_regions(problem.target_triangles, problem.triangle_regions, n)
+    groups = _mesh_figure(problem, "vertex_regions",
+                          lambda: vertex_regions(problem.target_triangles, problem.triangle_regions, n))
     count = learned.fold_gain.shape[1]
     shares = regional_shares(result.transfer[todo], groups, count)
     k_train = len(problem.training_index)
@@ -912,8 +962,7 @@ def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle,
     blend_gain = style.blend_gain
     explained = None
     if model is not None:   # how much of each shape's transferred motion the region weights' fit explains
-        membership = region_vertex_membership(problem.target_triangles, problem.triangle_regions,
-                                              len(problem.region_names), n)
+        membership = _region_membership(problem)
         explained = explained_fraction(result.transfer[todo], result.transfer[problem.training_index], membership,
                                        model.region_weights[todo])[:, :count]
     ratios = predicted_ratio(shares, similarity, [(learned.fold_gain, learned.fold_residual), blend_gain], explained)
@@ -972,9 +1021,12 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions,
                                                                   problem.source_offsets[todo]))
             result.guards["learned_fold_precision"] = precision if np.isfinite(precision) else -1.0
             result.guards["source_folds_accepted"] = int(accepted.sum())
+        adjacency = _mesh_figure(problem, "vertex_adjacency", lambda: vertex_adjacency(
+            problem.target_triangles, len(problem.target_points)))
         offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
                                             iterations=rounds, widen=DEFAULT_WIDEN_ROUNDS if full else 0,
-                                            steps=FINE_STEPS if full else STEPS, accepted=accepted)
+                                            steps=FINE_STEPS if full else STEPS, accepted=accepted,
+                                            adjacency=adjacency, rest_normals=_rest_normals(problem))
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
@@ -1282,8 +1334,10 @@ def _similarity(weight_model, transfer, gradients_of, source_offsets, source_tri
 
 
 def _region_weights(weights, transfer, training_index, names, training_names, region_names,
-                    triangles, triangle_regions, point_count, similarity=None, bound="clip") -> np.ndarray:
-    """``(k, R, K)`` weights: authored where given, automatic elsewhere, 1 on self for training."""
+                    triangles, triangle_regions, point_count, similarity=None, bound="clip",
+                    membership=None) -> np.ndarray:
+    """``(k, R, K)`` weights: authored where given, automatic elsewhere, 1 on self for training
+    (``membership``: ``_automatic_weights``')."""
     k, r, n_train = len(names), len(region_names), len(training_names)
     authored = {} if isinstance(weights, str) else dict(weights)
     if isinstance(weights, str) and weights != "auto":
@@ -1301,7 +1355,7 @@ def _region_weights(weights, transfer, training_index, names, training_names, re
     if automatic:
         similarity = similarity if similarity is not None else ("offsets", transfer, None)
         out[automatic] = _automatic_weights(similarity, automatic, list(training_index), triangles,
-                                            triangle_regions, r, point_count, bound)
+                                            triangle_regions, r, point_count, bound, membership)
     for e, name in enumerate(names):
         if name in authored:
             given = [i for i, region in enumerate(region_names) if region in authored[name]]
