@@ -10,6 +10,7 @@ from usdfacekey.engine.guards import (
     _Folds,
     _smallest_clearing_step,
     accepted_folds,
+    accepts_source_folds,
     change_gate,
     flip_guard,
     learned_fold_precision,
@@ -145,6 +146,9 @@ def test_learned_fold_precision_is_the_artists_share_of_the_learned_folds():
     assert np.array_equal(accepted_folds(share, source, share), source)
     assert not accepted_folds(share, source, share + 1e-9).any()
     assert not accepted_folds(float("nan"), source).any()
+    # The lazy test the job asks before looking for the source's folds says the same.
+    assert accepts_source_folds(share, share) and not accepts_source_folds(share, share + 1e-9)
+    assert not accepts_source_folds(float("nan"))
     assert 0.0 < DEFAULT_FOLD_PRECISION < 1.0
 
 

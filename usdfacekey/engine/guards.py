@@ -275,6 +275,12 @@ def accepted_folds(precision: float, source_folds: np.ndarray, threshold: float 
     itself (same mesh), if the learned folds are the artist's often enough on the training
     shapes (``learned_fold_precision`` at least ``threshold``); none otherwise."""
     source_folds = np.asarray(source_folds, dtype=bool)
-    if not np.isfinite(precision) or precision < threshold:
+    if not accepts_source_folds(precision, threshold):
         return np.zeros_like(source_folds)
     return source_folds
+
+
+def accepts_source_folds(precision: float, threshold: float = DEFAULT_FOLD_PRECISION) -> bool:
+    """Whether ``accepted_folds`` lets any of the source's folds stand at this ``learned_fold_precision``
+    (if not, the caller need not find them)."""
+    return bool(np.isfinite(precision) and precision >= threshold)

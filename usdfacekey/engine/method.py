@@ -29,6 +29,7 @@ from .guards import (
     FINE_STEPS,
     STEPS,
     accepted_folds,
+    accepts_source_folds,
     change_gate,
     flip_guard,
     learned_fold_precision,
@@ -1017,10 +1018,12 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions,
                     problem.target_points, problem.target_triangles, style.loo_base, result.transfer[train],
                     problem.artist)
             precision = style.memo["fold_precision"]
+            # The source's folds are looked for only when they would be accepted (none are otherwise).
             accepted = accepted_folds(precision, folded_triangles(problem.source_points, problem.source_triangles,
-                                                                  problem.source_offsets[todo]))
+                                                                  problem.source_offsets[todo])) \
+                if accepts_source_folds(precision) else None
             result.guards["learned_fold_precision"] = precision if np.isfinite(precision) else -1.0
-            result.guards["source_folds_accepted"] = int(accepted.sum())
+            result.guards["source_folds_accepted"] = 0 if accepted is None else int(accepted.sum())
         adjacency = _mesh_figure(problem, "vertex_adjacency", lambda: vertex_adjacency(
             problem.target_triangles, len(problem.target_points)))
         offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
