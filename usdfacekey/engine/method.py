@@ -513,8 +513,11 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
     """The generated shapes of ``problem`` (k expressions, its training rows those of ``fitted``);
     ``contacts`` as ``generate_shapes`` takes them."""
     options, solver = fitted.options, fitted.solver
-    result = MethodResult(problem.names, transfer.copy(), transfer, {}, problem.training_names, guards)
-    if options.method == "transfer" or not problem.training_names:
+    plain = options.method == "transfer" or not problem.training_names
+    # The other methods set the offsets below: no (k, n_t, 3) copy of the transfer for them.
+    result = MethodResult(problem.names, transfer.copy() if plain else None, transfer, {}, problem.training_names,
+                          guards)
+    if plain:
         result.offsets[problem.training_index] = problem.artist
         guards["invalid_mappings"] = 0
         apply_contacts(result, problem, options, contacts)
