@@ -398,13 +398,7 @@ class PolarMappings:
             raise ValueError(f"weights must be ({m}, {k}), got {weights.shape}")
         if rotation not in ("slerp", "log"):
             raise ValueError(f"rotation blend must be 'slerp' or 'log', got {rotation!r}")
-        by_sample = np.ascontiguousarray(weights.T)                         # (K, m)
-        # Row by row rather than any() over the short last axis of (m, K) (numpy reduces
-        # those slowly): the same booleans.
-        nonzero = np.zeros(m, dtype=bool)
-        for row in by_sample:
-            nonzero |= row != 0
-        active = np.flatnonzero(nonzero)
+        active = np.flatnonzero(np.any(weights != 0, axis=1))
         everywhere = len(active) == m
         if out is None:
             out = np.empty((3, 3, m))
@@ -423,7 +417,12 @@ class PolarMappings:
         # Blocks of rows bound the temporaries on big meshes.
         for start in range(0, len(active), _BLEND_BLOCK):
             rows = slice(start, min(start + _BLEND_BLOCK, m)) if everywhere else active[start:start + _BLEND_BLOCK]
-            blended = self._blend_rows(by_sample[:, rows], rows, rotation, work)
+            # The block's weights by sample (K, r), contiguous rows: transposed a block at a time,
+            # in cache, rather than the whole (m, K) array at once.
+            part = weights[rows]
+            by_sample = work.get("weights", (k, len(part)))
+            by_sample[...] = part.T
+            blended = self._blend_rows(by_sample, rows, rotation, work)
             if right is None:
                 out[..., rows] = blended
             elif everywhere:   # a view: G @ right into a buffer, then back (right's rows are read first)

@@ -900,10 +900,11 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         def blend(i):
             e = todo[batch[i]]
             # The styled base's gradients become G @ them in place: no second (3, 3, m) copy.
-            grads[i] = model.gradients_of(problem, base[e][None])[0]
+            mapped_gradients = grads[i]
+            mapped_gradients[...] = model.gradients_of(problem, base[e][None])[0]
             model.polar.blend_components(_triangle_weights(model.region_weights[e], model.soft,
                                                            problem.triangle_regions),
-                                         options.rotation_blend, right=grads[i], out=grads[i])
+                                         options.rotation_blend, right=mapped_gradients, out=mapped_gradients)
         map_threads(blend, range(len(batch)))
         return grads
 
