@@ -11,14 +11,17 @@ of ``apply_method`` and for the whole batch, the median over runs and batches of
 CPU time (single-threaded, so that CPU time is the stage's own work and other jobs on a
 shared machine disturb it less than wall time), and the load average.
 
-The locality's support is computed once per batch and reused by the repeats
-(``Problem.locality_cache``), as in the job; the first run of each batch counts it.
+Every run builds its batch's problem afresh (``make_problem``), so every stage, the
+locality's support included, is timed as the job runs it.
 
-Result (CHOLMOD, the 148k pair, 3 batches of 4 shapes, medians of 3 repeats, load ~2.5-3):
-``apply_method`` 3.08 -> 2.68 s per batch from main's buffers to the in-place blend, the
-guard's re-check of the triangles a step moves and the job-wide mesh figures
-(``apply_guards`` 0.60 -> 0.21 s, ``apply_confidence`` 0.14 -> 0.08 s, ``with_expressions``
-0.17 -> 0.12 s, ``apply_mappings`` 1.59 -> 1.48 s); the 148k layer byte-identical.
+Result (CHOLMOD, the 148k pair, ``--batches 3 --repeats 3``, this code then main's, load
+~4.1-4.2): ``batch`` (the whole ``apply_fitted``) 4.66 -> 3.80 s; ``apply_guards`` 0.76 -> 0.25 s
+(the source's folds only looked for when they would be accepted, the clearing steps re-checking
+only the triangles they move), ``apply_confidence`` 0.15 -> 0.09 s and ``with_expressions``
+0.18 -> 0.13 s (region memberships once per job), ``_localized`` 0.43 -> 0.31 s (the support's
+KD-tree unbalanced), ``apply_mappings`` level (1.75 / 1.78 s: the blend's reused buffers and
+in-place product save allocations, no measurable time); an earlier pair at load ~4.5-4.9 gave
+the same picture. The 148k layer is byte-identical.
 """
 
 from __future__ import annotations
