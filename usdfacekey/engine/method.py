@@ -599,18 +599,31 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
         factor = None if free is None else free.weights(motion)[..., None]
         problem.locality_cache = {key: (carried, support_weights(problem.target_points, motion), factor, free)}
     carried, support, factor, _ = problem.locality_cache[key]
-    local = localize(offsets, support, carried, start=start)
     if free is None:
-        return local
-    if start is None:
-        pinned = localize(offsets * factor, support, carried * factor)
-    else:   # start is pinned already: the change fades by the pin too, the carried motion as the first pass's
-        pinned = localize(offsets, support * factor[..., 0], carried * factor, start=start)
-    # The pin never folds what the shape did not fold without it (on ICT -> MakeHuman with the
-    # blinks held out, the pin's edge beside the closing lids folded 5 triangles per blink).
-    folding = _folds_more(problem.target_points, problem.target_triangles, local, pinned, _rest_normals(problem))
-    pinned[folding] = local[folding]
-    return pinned
+        return localize(offsets, support, carried, start=start)
+    rest_normals = _rest_normals(problem)
+    out = np.empty(np.shape(offsets))
+    # A few shapes at a time: every step is per shape, so the numbers are those of the whole
+    # stack, and the temporaries stay a few MB instead of (k, n, 3) arrays of fresh pages
+    # (53 shapes at 148k points: 189 MB each).
+    for first in range(0, len(rows), _LOCAL_CHUNK):
+        s = slice(first, first + _LOCAL_CHUNK)
+        begun = None if start is None else start[s]
+        local = localize(offsets[s], support[s], carried[s], start=begun)
+        if start is None:
+            pinned = localize(offsets[s] * factor[s], support[s], carried[s] * factor[s])
+        else:   # start is pinned already: the change fades by the pin too, the carried motion as the first pass's
+            pinned = localize(offsets[s], support[s] * factor[s, ..., 0], carried[s] * factor[s], start=begun)
+        # The pin never folds what the shape did not fold without it (on ICT -> MakeHuman with the
+        # blinks held out, the pin's edge beside the closing lids folded 5 triangles per blink).
+        folding = _folds_more(problem.target_points, problem.target_triangles, local, pinned, rest_normals)
+        pinned[folding] = local[folding]
+        out[s] = pinned
+    return out
+
+
+#: Shapes made local at a time (``_localized``).
+_LOCAL_CHUNK = 4
 
 
 def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) -> None:
