@@ -17,9 +17,11 @@ the wall time and the guards of the JSON summary.
 Result (2-core machine shared with other jobs, default mapped method with flip
 repair, 45 shapes in 12 batches of 4, training fitted once, the style on a coarse
 proxy of the mesh, ``engine/proxy.py``, the source offsets held once): with CHOLMOD
-(scikit-sparse installed, "auto") 102.5 s wall and peak RSS 1.94 GiB at load ~1.0-1.4
-(``--assets`` on the assets built once; 120.9-127.4 s and 1.85-1.87 GiB at load ~1.6-3.0
-before main's locality-once and acting blend scores). Under the 4 GB limit
+(scikit-sparse installed, "auto") 86.3 s wall and peak RSS 1.78 GiB at load ~1.2-1.3
+(``--assets`` on the assets built once), after the blocked geometry passes, the flip repair
+by component and the fit's and batches' repeated work done once (before them: 102.5 s and
+1.94 GiB at load ~1.0-1.4; 120.9-127.4 s and 1.85-1.87 GiB at load ~1.6-3.0 before main's
+locality-once and acting blend scores). Under the 4 GB limit
 and the issue's 2 GiB; its goal of < 30 s is not met. (Earlier: 183.5-193.8 s, 2.37-2.42 GiB with CHOLMOD
 and 193.7 s, 2.59 GiB with ``USDFACEKEY_SOLVER=superlu`` before the proxy; 3.00 GiB
 and 128 s on a quiet machine before the style stage compared four models;
