@@ -49,7 +49,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .gradients import gradient_components, inverse_frames
-from .mesh import reversed_normals
+from .mesh import reversed_normals, triangle_cross_components
 
 #: (margin, pull toward the rest) per repair level; level 0 = untouched.
 LEVELS = ((0.0, 0.0), (0.1, 0.0), (0.25, 0.0), (0.5, 0.0), (0.5, 0.25), (0.5, 0.5), (0.5, 0.75),
@@ -190,21 +190,23 @@ def _targets(original: np.ndarray, level_field: np.ndarray, rest_points, triangl
     return out
 
 
-def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray,
+                     rest_cross: np.ndarray | None = None) -> np.ndarray:
     """Triangles whose normal opposes the neutral's once the shape's overall rotation is removed.
 
     ``offsets`` is ``(k, n, 3)``; returns ``(k, m) bool``. The best-fitting
     rotation of each whole shape (Kabsch) turns the neutral's normals first, so
     a rigid turn of the head folds nothing while a lip rolled inside out does.
     For facial expressions the rotation is close to the identity and this is
-    the "normal reversed against the neutral" count.
+    the "normal reversed against the neutral" count. ``rest_cross`` ``(3, m)``: the
+    neutral's ``mesh.triangle_cross_components`` when the caller keeps it.
     """
     rest = np.asarray(rest_points, dtype=np.float64)
     offsets = np.asarray(offsets, dtype=np.float64)
     # The rotations a few shapes at a time, as the fold check always grouped them (the same bits).
     rotation = np.concatenate([_best_rotations(rest, offsets[start:start + _FOLD_CHUNK])
                                for start in range(0, len(offsets), _FOLD_CHUNK)] or [np.empty((0, 3, 3))])
-    return reversed_normals(rest, triangles, offsets, rotation)
+    return reversed_normals(rest, triangles, offsets, rotation, rest_cross)
 
 
 def _best_rotations(rest: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -269,7 +271,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     if live is None:
         live = np.linalg.norm(np.cross(rest_points[tri[:, 1]] - rest_points[tri[:, 0]],
                                        rest_points[tri[:, 2]] - rest_points[tri[:, 0]]), axis=1) > 0
-    folds = folded_triangles(rest_points, tri, offsets) & live
+    rest_cross = triangle_cross_components(rest_points, tri)      # (3, m): every round's fold check
+    folds = folded_triangles(rest_points, tri, offsets, rest_cross) & live
     if accepted is None:
         wanted = live
     else:
@@ -336,7 +339,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
                                                             np.full(len(j_idx), PATCH_MARGIN))
         solved = solve(grads, todo[a])
         last[a] = solved
-        now = folded_triangles(rest_points, tri, solved) & (wanted[todo[a]] if wanted.ndim == 2 else wanted)
+        now = folded_triangles(rest_points, tri, solved, rest_cross) & (wanted[todo[a]] if wanted.ndim == 2 else wanted)
         count = now.sum(axis=1)
         done = round_ + 1
         better = count < best[a]

@@ -218,9 +218,7 @@ class _Folds:
 
     def all(self, offsets: np.ndarray) -> np.ndarray:
         """``(..., m) bool`` for offsets ``(..., n, 3)``."""
-        deformed = triangle_cross_components(self.points + offsets, self.triangles)   # (3, ..., m)
-        rest = self.rest
-        return ((deformed[0] * rest[0] + deformed[1] * rest[1] + deformed[2] * rest[2]) < 0) & self.live
+        return flipped_triangles(self.points, self.triangles, offsets, self.rest)
 
     def some(self, offset: np.ndarray, faces: np.ndarray) -> np.ndarray:
         """``(f,) bool`` for one shape's offsets ``(n, 3)`` on the triangles ``faces`` (f,)."""

@@ -198,11 +198,13 @@ def cross_components(a: np.ndarray, b: np.ndarray, out: np.ndarray | None = None
 
 
 def reversed_normals(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray,
-                     rotations: np.ndarray | None = None) -> np.ndarray:
+                     rotations: np.ndarray | None = None, rest_cross: np.ndarray | None = None) -> np.ndarray:
     """Triangles whose normal points against the neutral's, ``(k, m) bool`` for ``(k, n, 3)`` offsets.
 
     With ``rotations`` ``(k, 3, 3)`` (deformed ~ R rest), the deformed normal n' is turned
     back first and compared as ``(R^T n') . n``. Degenerate rest triangles never count.
+    ``rest_cross`` ``(3, m)``: ``triangle_cross_components(rest_points, triangles)`` when the
+    caller keeps it for the mesh.
     Shapes go a few at a time (on the thread pool) and triangles in blocks, so that the
     temporaries are a few MB that stay in cache instead of ~20 ``(k, m)`` fresh arrays;
     every value is computed with the same operations in the same order as on the whole
@@ -213,7 +215,8 @@ def reversed_normals(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
     tri = np.asarray(triangles, dtype=np.int64)
     k, m = len(offsets), len(tri)
     out = np.empty((k, m), dtype=bool)
-    rest_cross = cross_components(*edge_components(np.ascontiguousarray(rest.T), tri))      # (3, m)
+    if rest_cross is None:
+        rest_cross = cross_components(*edge_components(np.ascontiguousarray(rest.T), tri))  # (3, m)
     rest_live = np.any(rest_cross != 0, axis=0)
 
     rows = corner_rows(tri)

@@ -33,15 +33,17 @@ MOVING_MM = 0.1
 METRICS = ("rms", "moving", "leak", "cosine", "peak", "flips")
 
 
-def flipped_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+def flipped_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np.ndarray,
+                      rest_cross: np.ndarray | None = None) -> np.ndarray:
     """Mask of triangles whose normal points against the neutral's, ``(..., m) bool``.
 
-    ``offsets`` is ``(..., n, 3)``. Degenerate rest triangles never count.
+    ``offsets`` is ``(..., n, 3)``. Degenerate rest triangles never count. ``rest_cross``
+    ``(3, m)``: the neutral's ``mesh.triangle_cross_components`` when the caller keeps it.
     """
     offsets = np.asarray(offsets, dtype=np.float64)
     lead = offsets.shape[:-2]
     flat = offsets.reshape((-1,) + offsets.shape[-2:])
-    return reversed_normals(rest_points, triangles, flat).reshape(lead + (len(triangles),))
+    return reversed_normals(rest_points, triangles, flat, rest_cross=rest_cross).reshape(lead + (len(triangles),))
 
 
 def shape_metrics(pred: np.ndarray, true: np.ndarray, meters_per_unit: float = 1.0,
