@@ -65,14 +65,36 @@ def _plain_slerp(polar, weights, samples, rows):
             np.cos(half, out=cos_half, where=np.abs(half) > 0.25 * np.pi)
         ax, ay, az = polar.rotation_axes[sample][:, rows]
         factor = (cos_half, sin_half * ax, sin_half * ay, sin_half * az)
-        q = factor if position == 0 else _quaternion_product(q, factor)
+        q = factor if position == 0 else _plain_quaternion_product(q, factor)
     return q
+
+
+def _plain_quaternion_product(a, b):
+    """The Hamilton product as plain numpy expressions."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _plain_rotation(w, x, y, z):
+    """Rotation matrices from quaternion components as plain numpy expressions."""
+    scale = 1.0 / np.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * scale, x * scale, y * scale, z * scale
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    return np.array([[1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)],
+                     [2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)],
+                     [2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)]])
 
 
 def test_buffered_products_match_the_plain_ones():
     rng = np.random.default_rng(3)
     a, b = rng.normal(size=(4, 50)), rng.normal(size=(4, 50))
-    plain = _quaternion_product(tuple(a), tuple(b))
+    plain = _plain_quaternion_product(tuple(a), tuple(b))
+    assert all(np.array_equal(p, q) for p, q in zip(plain, _quaternion_product(tuple(a), tuple(b))))
     buffered = _quaternion_product(tuple(a), tuple(b), out=[np.empty(50) for _ in range(4)], scratch=np.empty(50))
     assert all(np.array_equal(p, q) for p, q in zip(plain, buffered))
     s, t = rng.normal(size=(6, 50)), rng.normal(size=(6, 50))
@@ -80,8 +102,14 @@ def test_buffered_products_match_the_plain_ones():
                           symmetric_product_components(s, t, np.empty((6, 50)), np.empty(50)))
     g, h = rng.normal(size=(3, 3, 50)), rng.normal(size=(3, 3, 50))
     assert np.array_equal(compose_components(g, h), compose_components(g, h, np.empty_like(g), np.empty_like(g)))
-    expected = _rotation_components(*a)
+    expected = _plain_rotation(*a)
+    assert np.array_equal(_rotation_components(*a), expected)
     assert np.array_equal(_rotation_components_into([row.copy() for row in a], _Workspace()), expected)
+    q = rng.normal(size=(2, 5, 4))                        # leading axes, the input left as it was
+    kept = q.copy()
+    assert np.array_equal(mappings.rotation_from_quaternion(q),
+                          np.moveaxis(_plain_rotation(*np.moveaxis(q, -1, 0)), (0, 1), (-2, -1)))
+    assert np.array_equal(q, kept)
 
 
 @pytest.mark.parametrize("scale", [0.1, 3.0, 40.0])      # no squaring, a few rows squared, all of them

@@ -530,10 +530,8 @@ def _quaternion_product(a, b, out=None, scratch=None):
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     if out is None:
-        return (aw * bw - ax * bx - ay * by - az * bz,
-                aw * bx + ax * bw + ay * bz - az * by,
-                aw * by - ax * bz + ay * bw + az * bx,
-                aw * bz + ax * by - ay * bx + az * bw)
+        shape = np.broadcast_shapes(*(np.shape(c) for c in (*a, *b)))
+        out, scratch = [np.empty(shape) for _ in range(4)], np.empty(shape)
     # Each component: its first term, then (sign, left, right) terms in the formula's order.
     terms = ((aw, bw, ((-1, ax, bx), (-1, ay, by), (-1, az, bz))),
              (aw, bx, ((1, ax, bw), (1, ay, bz), (-1, az, by))),
@@ -690,24 +688,20 @@ def _rotation_components_into(q, work: _Workspace) -> np.ndarray:
         (np.add if sign > 0 else np.subtract)(a, b, out=cell)
         np.multiply(2, cell, out=cell)
 
-    diagonal(out[0, 0], yy, zz)
-    off(out[0, 1], xy, wz, -1)
-    off(out[0, 2], xz, wy, 1)
-    off(out[1, 0], xy, wz, 1)
-    diagonal(out[1, 1], xx, zz)
-    off(out[1, 2], yz, wx, -1)
-    off(out[2, 0], xz, wy, -1)
-    off(out[2, 1], yz, wx, 1)
-    diagonal(out[2, 2], xx, yy)
+    # out[c, d, ...]: views also when the components are 0-d (one quaternion).
+    diagonal(out[0, 0, ...], yy, zz)
+    off(out[0, 1, ...], xy, wz, -1)
+    off(out[0, 2, ...], xz, wy, 1)
+    off(out[1, 0, ...], xy, wz, 1)
+    diagonal(out[1, 1, ...], xx, zz)
+    off(out[1, 2, ...], yz, wx, -1)
+    off(out[2, 0, ...], xz, wy, -1)
+    off(out[2, 1, ...], yz, wx, 1)
+    diagonal(out[2, 2, ...], xx, yy)
     return out
 
 
 def _rotation_components(w, x, y, z) -> np.ndarray:
-    """Rotation matrices ``(3, 3, r)`` from quaternion components (normalised here)."""
-    scale = 1.0 / np.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w * scale, x * scale, y * scale, z * scale
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
-    return np.array([[1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)],
-                     [2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)],
-                     [2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)]])
+    """Rotation matrices ``(3, 3, r)`` from quaternion components (normalised here), components of
+    one shape: ``_rotation_components_into`` on copies of them."""
+    return _rotation_components_into([np.array(c, dtype=np.float64) for c in (w, x, y, z)], _Workspace())
