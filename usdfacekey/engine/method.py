@@ -11,7 +11,7 @@ pxr.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -538,6 +538,8 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
         result.weights = {name: weights_as_mapping(model.region_weights[e], problem.region_names,
                                                    problem.training_names)
                           for e, name in enumerate(problem.names)}
+    # The styled transfer is in the offsets now: the later steps do not read it.
+    style = replace(style, base=None)
     result.offsets[problem.training_index] = problem.artist
     apply_confidence(result, problem, style, model, options)
     apply_guards(result, problem, options, style)
@@ -899,10 +901,9 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
     Returns the ``(k, n_t, 3)`` offsets (training rows still the styled transfer).
     """
     base, todo = style.base, problem.todo
-    mapped = base.copy()
     result.guards["non_finite_shapes"] = 0
     if not len(todo):
-        return mapped
+        return base.copy()
     triangles = problem.target_triangles
     solved = np.empty((len(todo),) + base.shape[1:])
 
@@ -928,15 +929,23 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
                                                 anchor_weights=solver.resting_components(grads))
     # The next batch is blended while this one is solved.
     pipelined(blend_batch, solve_batch, _batches(len(todo), len(triangles)))
+    start = base[todo]
     bad = ~np.all(np.isfinite(solved), axis=(1, 2))
-    solved[bad] = base[todo][bad]
+    solved[bad] = start[bad]
     result.guards["non_finite_shapes"] = int(bad.sum())
     if options.blend_shrink:
         beta, beta_global = shrinkage if shrinkage is not None else \
             _blend_shrinkage(problem, model, style, solver, options, result.transfer)
-        solved = base[todo] + beta[None, :, None] * (solved - base[todo])
+        # start + beta (solved - start), in place: the same operations in the same order.
+        np.subtract(solved, start, out=solved)
+        np.multiply(beta[None, :, None], solved, out=solved)
+        np.add(start, solved, out=solved)
         result.learned["blend_beta_global"] = beta_global
         result.guards["blend_beta_global"] = beta_global
+    del start
+    # Made after the solves, so that it is not alive beside their gradients.
+    mapped = np.empty_like(base)
+    mapped[problem.training_index] = base[problem.training_index]
     mapped[todo] = solved
     return mapped
 

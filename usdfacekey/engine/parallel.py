@@ -9,14 +9,18 @@ overlapped, 435 ms one after the other). Every piece computes the same
 numbers whatever the thread count: results do not depend on it.
 
 The thread count is ``USDFACEKEY_THREADS`` when set (1 runs everything
-inline), else the machine's cores, at most ``MAX_THREADS``.
+inline), else the machine's cores, at most ``MAX_THREADS``. ``map_ahead`` runs
+whole pieces side by side instead (a job's batches), each single-threaded
+inside: a thread working on one of them counts 1.
 """
 
 from __future__ import annotations
 
 import os
+import threading
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from typing import Callable, Iterable, Sequence, TypeVar
+from typing import Callable, Iterable, Iterator, Sequence, TypeVar
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -24,9 +28,15 @@ R = TypeVar("R")
 #: Beyond a few threads the Python-level steps between numpy calls dominate.
 MAX_THREADS = 4
 
+#: ``single`` is set on the threads of ``map_ahead``: their work runs inline.
+_piece = threading.local()
+
 
 def thread_count() -> int:
-    """Threads to use: ``USDFACEKEY_THREADS`` or the cores, capped at ``MAX_THREADS``."""
+    """Threads to use: ``USDFACEKEY_THREADS`` or the cores, capped at ``MAX_THREADS``; 1 on a
+    thread of ``map_ahead`` (the other pieces use the other cores)."""
+    if getattr(_piece, "single", False):
+        return 1
     value = os.environ.get("USDFACEKEY_THREADS", "").strip()
     if value:
         try:
@@ -68,3 +78,45 @@ def pipelined(produce: Callable[[T], R], consume: Callable[[T, R], None], items:
             if position + 1 < len(items):
                 upcoming = pool.submit(produce, items[position + 1])
             consume(item, produced)
+
+
+def _single_threaded(function: Callable[[T], R]) -> Callable[[T], R]:
+    """``function`` with ``thread_count()`` 1 on the thread that runs it."""
+    def run(item):
+        _piece.single = True
+        try:
+            return function(item)
+        finally:
+            _piece.single = False
+    return run
+
+
+def map_ahead(function: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
+    """``function(item)`` for every item, yielded in order.
+
+    With more than one thread, ``thread_count()`` items are computed at once,
+    each on its own thread and single-threaded inside (its ``map_threads`` and
+    ``pipelined`` run inline): for big pieces of mostly sequential work, such
+    as a job's batches, side by side. The next item starts when a result has
+    been taken (the generator resumed), so at most ``thread_count()`` items are
+    computed or held at once, besides the one the caller holds.
+    """
+    items = list(items)
+    threads = min(thread_count(), len(items))
+    if threads <= 1:
+        for item in items:
+            yield function(item)
+        return
+    run = _single_threaded(function)
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        pending = deque(pool.submit(run, item) for item in items[:threads])
+        upcoming = threads
+        try:
+            while pending:
+                yield pending.popleft().result()
+                if upcoming < len(items):
+                    pending.append(pool.submit(run, items[upcoming]))
+                    upcoming += 1
+        finally:
+            for future in pending:      # the caller stopped (an error): start nothing more
+                future.cancel()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import closing
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,6 +23,7 @@ from ..engine.contacts import SAME_TOPOLOGY_CONTACTS, summary_in_mm
 from ..engine.memory import release_freed_memory
 from ..engine.method import apply_fitted, fit_training, generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
+from ..engine.parallel import map_ahead
 from ..engine.transfer import TransferSolver
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..files import remove_created
@@ -230,20 +232,37 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
             contact_report["pair"] = extra["contacts"]
     # With several batches the training work (their transfer, the style, the mappings,
     # the blend shrinkage) is fitted once and only applied per batch (same results).
-    if engine is None and len(batches) > 1:
+    side_by_side = engine is None and len(batches) > 1
+    if side_by_side:
         engine = batched_engine(pair, exprs, training_exprs, weights, method, extra.pop("solver"))
     engine = engine or generate_shapes
-    generated, guards = [], {}
-    for b, batch in enumerate(batches):
-        if len(batches) > 1:
-            say(f"  batch {b + 1}/{len(batches)}: {', '.join(batch)}")
+
+    def run_batch(batch):
         batch_exprs = training_exprs + [e for name in batch for e in expressions_of(src, name)
                                         if e not in exprs.training]
-        result = engine(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
-                        exprs.stacked(batch_exprs), batch_exprs, exprs.training,
-                        tgt.triangle_regions, list(tgt.region_names),
-                        weights=weights if isinstance(weights, dict) else "auto",
-                        options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
+        return engine(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
+                      exprs.stacked(batch_exprs), batch_exprs, exprs.training,
+                      tgt.triangle_regions, list(tgt.region_names),
+                      weights=weights if isinstance(weights, dict) else "auto",
+                      options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
+    # The fitted job's batches run side by side, each on one core (``parallel.map_ahead``): a
+    # batch's steps are mostly one after the other, so two whole batches keep both cores busier
+    # than one batch's inner threads do. Each batch's numbers are the same either way; a
+    # caller's engine runs one batch at a time.
+    with closing(map_ahead(run_batch, batches) if side_by_side else (run_batch(b) for b in batches)) as results:
+        return _collect_batches(pair, exprs, batches, results, method, say, fade_uncovered, contact_report)
+
+
+def _collect_batches(pair: PreparedPair, exprs: Expressions, batches, results, method, say, fade_uncovered,
+                     contact_report):
+    """``(generated shapes, merged guards)`` from the engine's ``results`` of ``batches`` (an iterator,
+    in order; each result is dropped before the next is asked for: the next batch may start then)."""
+    src, tgt = pair.source, pair.target
+    generated, guards = [], {}
+    for b, batch in enumerate(batches):
+        result = next(results)
+        if len(batches) > 1:
+            say(f"  batch {b + 1}/{len(batches)}: {', '.join(batch)}")
         index = {n: i for i, n in enumerate(result.names)}
         offsets = np.asarray(result.offsets, dtype=np.float64)
         if not np.all(np.isfinite(offsets)):
