@@ -39,7 +39,7 @@ from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, 
 from .mappings import PolarMappings, mappings_from_components
 from .mesh import cross_components, degenerate_triangles, triangle_cross_components, vector_lengths
 from .options import MethodOptions
-from .parallel import map_threads, pipelined
+from .parallel import map_threads, pipelined, side_by_side
 from .proxy import build_proxy, wants_proxy
 from .style import (
     DEFAULT_CONFIDENCE,
@@ -960,9 +960,10 @@ def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.nda
 def _batches(count: int, triangles: int = 0) -> list:
     """Index arrays of consecutive expressions covering ``range(count)``: ``_EXPRESSION_CHUNK``, fewer
     on big meshes so that a chunk's gradients stay within ``_CHUNK_BYTES`` (two chunks are alive at
-    once: one solved while the next is built). Every expression is solved on its own: the chunking
-    does not change the numbers."""
-    size = int(np.clip(_CHUNK_BYTES // max(1, 72 * triangles), 1, _EXPRESSION_CHUNK))
+    once: one solved while the next is built), and a share of that beside other batches of the job
+    (``parallel.side_by_side``). Every expression is solved on its own: the chunking does not change
+    the numbers."""
+    size = int(np.clip(_CHUNK_BYTES // side_by_side() // max(1, 72 * triangles), 1, _EXPRESSION_CHUNK))
     return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 

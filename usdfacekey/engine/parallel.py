@@ -28,14 +28,14 @@ R = TypeVar("R")
 #: Beyond a few threads the Python-level steps between numpy calls dominate.
 MAX_THREADS = 4
 
-#: ``single`` is set on the threads of ``map_ahead``: their work runs inline.
+#: ``share`` is set on the threads of ``map_ahead``: the pieces run side by side (their work runs inline).
 _piece = threading.local()
 
 
 def thread_count() -> int:
     """Threads to use: ``USDFACEKEY_THREADS`` or the cores, capped at ``MAX_THREADS``; 1 on a
     thread of ``map_ahead`` (the other pieces use the other cores)."""
-    if getattr(_piece, "single", False):
+    if side_by_side() > 1:
         return 1
     value = os.environ.get("USDFACEKEY_THREADS", "").strip()
     if value:
@@ -47,6 +47,12 @@ def thread_count() -> int:
             raise ValueError(f"USDFACEKEY_THREADS must be a whole number of at least 1, got {value!r}")
         return count
     return max(1, min(MAX_THREADS, os.cpu_count() or 1))
+
+
+def side_by_side() -> int:
+    """How many pieces of work ``map_ahead`` runs at once beside the calling thread's (itself
+    included; 1 outside ``map_ahead``): a piece's share of a memory budget is that fraction."""
+    return getattr(_piece, "share", 1)
 
 
 def map_threads(function: Callable[[T], R], items: Iterable[T]) -> list:
@@ -80,34 +86,35 @@ def pipelined(produce: Callable[[T], R], consume: Callable[[T, R], None], items:
             consume(item, produced)
 
 
-def _single_threaded(function: Callable[[T], R]) -> Callable[[T], R]:
-    """``function`` with ``thread_count()`` 1 on the thread that runs it."""
+def _side_by_side(function: Callable[[T], R], share: int) -> Callable[[T], R]:
+    """``function`` with ``side_by_side()`` ``share`` (and so ``thread_count()`` 1) on the thread that runs it."""
     def run(item):
-        _piece.single = True
+        _piece.share = share
         try:
             return function(item)
         finally:
-            _piece.single = False
+            _piece.share = 1
     return run
 
 
-def map_ahead(function: Callable[[T], R], items: Sequence[T]) -> Iterator[R]:
+def map_ahead(function: Callable[[T], R], items: Sequence[T], at_most: int | None = None) -> Iterator[R]:
     """``function(item)`` for every item, yielded in order.
 
-    With more than one thread, ``thread_count()`` items are computed at once,
+    With more than one thread, ``thread_count()`` items (at most ``at_most``) are computed at once,
     each on its own thread and single-threaded inside (its ``map_threads`` and
-    ``pipelined`` run inline): for big pieces of mostly sequential work, such
-    as a job's batches, side by side. The next item starts when a result has
-    been taken (the generator resumed), so at most ``thread_count()`` items are
-    computed or held at once, besides the one the caller holds.
+    ``pipelined`` run inline; ``side_by_side()`` says how many share the
+    memory): for big pieces of mostly sequential work, such as a job's
+    batches, side by side. The next item starts when a result has
+    been taken (the generator resumed), so at most that many items are computed
+    or held at once, besides the one the caller holds.
     """
     items = list(items)
-    threads = min(thread_count(), len(items))
+    threads = min(thread_count(), len(items), at_most or len(items))
     if threads <= 1:
         for item in items:
             yield function(item)
         return
-    run = _single_threaded(function)
+    run = _side_by_side(function, threads)
     with ThreadPoolExecutor(max_workers=threads) as pool:
         pending = deque(pool.submit(run, item) for item in items[:threads])
         upcoming = threads
