@@ -4,6 +4,9 @@ The fast paths of the engine keep 3x3 matrices as ``(3, 3, m)`` rows; every
 function here is checked against the plain ``(m, 3, 3)`` numpy formulation.
 """
 
+import threading
+import time
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -220,6 +223,67 @@ def test_pipelined_consumes_in_order_and_raises(monkeypatch, threads):
     with pytest.raises(ValueError, match="boom"):
         parallel.pipelined(produce, lambda x, produced: consumed.append(x), range(6))
     assert consumed == [0, 1, 2]
+
+
+@pytest.mark.parametrize("threads", ["1", "2", "3"])
+def test_map_ahead_yields_in_order_with_a_bounded_number_in_flight(monkeypatch, threads):
+    monkeypatch.setenv("USDFACEKEY_THREADS", threads)
+    lock, running, seen = threading.Lock(), [0], []
+
+    def piece(x):
+        with lock:
+            running[0] += 1
+            seen.append((x, running[0], parallel.thread_count(), parallel.side_by_side(),
+                         threading.current_thread() is threading.main_thread()))
+        time.sleep(0.01)
+        with lock:
+            running[0] -= 1
+        return x * x
+
+    out = []
+    for value in parallel.map_ahead(piece, range(7), at_most=2):
+        with lock:    # the next piece starts only once this result is taken: at most 2 in flight
+            out.append((value, running[0]))
+    assert [v for v, _ in out] == [x * x for x in range(7)]
+    alongside = min(int(threads), 2)
+    assert all(now <= alongside - 1 for _, now in out)
+    assert all(count <= alongside for _, count, _, _, _ in seen)
+    # Inside a piece its own work runs inline, and it knows its memory share.
+    assert {(inner, share) for _, _, inner, share, _ in seen} == \
+        ({(1, 2)} if alongside == 2 else {(1, 1)})
+    assert all(main for *_, main in seen) == (alongside == 1)
+    assert parallel.side_by_side() == 1 and parallel.thread_count() == int(threads)
+
+
+def test_map_ahead_raises_the_first_failure_and_starts_nothing_after(monkeypatch):
+    monkeypatch.setenv("USDFACEKEY_THREADS", "2")
+    started = []
+
+    def piece(x):
+        started.append(x)
+        if x == 2:
+            raise ValueError("boom")
+        return x
+    taken = []
+    with pytest.raises(ValueError, match="boom"):
+        for value in parallel.map_ahead(piece, range(8)):
+            taken.append(value)
+    assert taken == [0, 1]
+    assert sorted(started) == list(range(len(started))) and len(started) <= 4
+
+
+def test_expression_chunks_share_the_budget_side_by_side(monkeypatch):
+    """Side by side, each batch's gradient chunks are its share of ``_CHUNK_BYTES``."""
+    from usdfacekey.engine import method
+    monkeypatch.setenv("USDFACEKEY_THREADS", "2")
+    triangles = 295_000                  # the 148k-point face: 3 expressions a chunk alone
+    alone = method._batches(10, triangles)
+    beside = next(iter(parallel.map_ahead(lambda _: method._batches(10, triangles), range(2))))
+    for chunks in (alone, beside):
+        assert np.array_equal(np.concatenate(chunks), np.arange(10))
+    assert max(map(len, alone)) == 3 and max(map(len, beside)) == 1
+    small = next(iter(parallel.map_ahead(lambda _: method._batches(10, 18_000), range(2))))
+    assert max(map(len, small)) == max(map(len, method._batches(10, 18_000))) == 8   # small faces: 8 either way
 
 
 def test_symmetric_pairs_cover_the_upper_triangle():
