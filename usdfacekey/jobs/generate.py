@@ -60,6 +60,11 @@ BATCH_MEMORY_BYTES = 3 << 29
 #: 148k-point face (295k triangles) the generate process peaked at 2.87 GiB with
 #: batches of 4 shapes and 3.87 GiB with batches of 29 (~150 bytes each).
 BYTES_PER_EXPRESSION_TRIANGLE = 440
+#: A fitted job's batches computed at once (``parallel.map_ahead``, at most the threads), each
+#: single-threaded inside, with its share of the gradient chunks (``parallel.side_by_side``). On
+#: the 148k-point face (12 batches of 4 shapes, 2 cores) the job peaked at 1.84 GiB this way,
+#: against 1.77 GiB one batch at a time and 1.91 GiB with whole chunks per batch.
+BATCHES_AT_ONCE = 2
 #: Guards that count generated shapes (or their triangles): summed over batches.
 #: The others describe the target or the training samples, the same in every batch.
 SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard",
@@ -247,9 +252,11 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
                       options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
     # The fitted job's batches run side by side, each on one core (``parallel.map_ahead``): a
     # batch's steps are mostly one after the other, so two whole batches keep both cores busier
-    # than one batch's inner threads do. Each batch's numbers are the same either way; a
-    # caller's engine runs one batch at a time.
-    with closing(map_ahead(run_batch, batches) if side_by_side else (run_batch(b) for b in batches)) as results:
+    # than one batch's inner threads do (the 148k job's main thread waited ~20 s on its workers).
+    # Each batch's numbers are the same either way; a caller's engine runs one batch at a time.
+    ahead = map_ahead(run_batch, batches, at_most=BATCHES_AT_ONCE) if side_by_side else \
+        (run_batch(batch) for batch in batches)
+    with closing(ahead) as results:
         return _collect_batches(pair, exprs, batches, results, method, say, fade_uncovered, contact_report)
 
 
