@@ -171,7 +171,7 @@ def _targets(original: np.ndarray, level_field: np.ndarray, rest_points, triangl
     """Repaired target gradients for a fractional level field (linear between LEVELS), in place.
 
     ``original`` ``(k, 3, 3, m)`` (by component) must be the caller's own copy (``repair_flips``
-    passes ``original[a]``, a fresh array): a second copy cost 0.76 s per job at 148k points.
+    passes its round's buffer): a second copy cost 0.76 s per job at 148k points.
     """
     out = original
     e_idx, j_idx = np.nonzero(level_field > 0)        # the few touched triangles only
@@ -304,6 +304,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         original = np.ascontiguousarray(np.moveaxis(original, 1, -1))
         solve_matrices = solve
         solve = lambda grads, index: solve_matrices(np.moveaxis(grads, -1, 1), index)   # noqa: E731
+    work = np.empty(original.shape)
     level = np.zeros((len(todo), len(tri)), dtype=np.int64)
     current = flips[todo]
     patch = np.zeros_like(current)
@@ -325,7 +326,10 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
             patch[a] = _neighbour_max((patch[a] | stuck).astype(np.float64), neighbours) > 0
             level[a] = np.where(patch[a], top, level[a])
         field = _spread(level[a], neighbours, rings)
-        grads = _targets(original[a], field, rest_points, tri)              # (a, 3, 3, m)
+        # The active shapes' originals copied into one buffer kept for every round (a fresh
+        # copy per round was 212 MB of pages to zero for 10 shapes at 148k points).
+        grads = np.take(original, a, axis=0, out=work[:len(a)], mode="clip")
+        grads = _targets(grads, field, rest_points, tri)                    # (a, 3, 3, m)
         if patch[a].any():
             # Local step inside the patch: the closest unfolded map to the current solved one.
             # Every quantity is per triangle, so only the patch's shapes and triangles are built.

@@ -65,12 +65,14 @@ def deformation_gradients(inverse_rest_frames: np.ndarray, deformed_points: np.n
 
 
 def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.ndarray,
-                        triangles: np.ndarray) -> np.ndarray:
+                        triangles: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``deformation_gradients`` laid out by component, ``(..., 3, 3, m)``.
 
     Entry ``[..., c, d, j]`` is ``Q_j[c, d]``. Every step is an elementwise
     operation on contiguous ``(m,)`` rows (structure of arrays), which numpy
-    runs several times faster than stacks of 3x3 matrix products.
+    runs several times faster than stacks of 3x3 matrix products. ``out``: a
+    C-contiguous ``(..., 3, 3, m)`` float buffer to write (every entry is
+    written), e.g. one kept from an earlier batch.
     """
     deformed_points = np.asarray(deformed_points, dtype=np.float64)
     lead = deformed_points.shape[:-2]
@@ -78,7 +80,12 @@ def gradient_components(inverse_rest_frames: np.ndarray, deformed_points: np.nda
     inverse = np.asarray(inverse_rest_frames, dtype=np.float64)           # (m, 3 a, 3 d)
     tri = np.asarray(triangles, dtype=np.int64)
     m = len(tri)
-    out = np.empty((len(batch), 3, 3, m))
+    if out is None:
+        out = np.empty((len(batch), 3, 3, m))
+    elif out.shape != lead + (3, 3, m) or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous float64 {lead + (3, 3, m)} array, got {out.dtype} {out.shape}")
+    else:
+        out = out.reshape((len(batch), 3, 3, m))
 
     rows = corner_rows(tri)
 

@@ -147,9 +147,10 @@ def source_gradients(source_points: np.ndarray, source_triangles: np.ndarray,
     return np.ascontiguousarray(np.moveaxis(grads, -1, 1)), degenerate
 
 
-def _gradients_at_rest_where_degenerate(inverse, degenerate, points, offsets, triangles) -> np.ndarray:
-    """``gradient_components`` of ``points + offsets``, the identity on degenerate triangles, ``(k, 3, 3, m)``."""
-    grads = gradient_components(inverse, points[None] + offsets, triangles)
+def _gradients_at_rest_where_degenerate(inverse, degenerate, points, offsets, triangles, out=None) -> np.ndarray:
+    """``gradient_components`` of ``points + offsets``, the identity on degenerate triangles, ``(k, 3, 3, m)``
+    (into ``out`` when given)."""
+    grads = gradient_components(inverse, points[None] + offsets, triangles, out=out)
     if degenerate.any():
         grads[..., degenerate] = np.eye(3)[None, :, :, None]
     return grads
@@ -214,10 +215,10 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             length = vector_lengths(reference)
             static = covered & (length <= STATIC_FRACTION * length.max(axis=-1, keepdims=True))
 
-    def carried(index):
-        """Target gradients ``(b, 3, 3, m_t)`` of the expressions ``index``."""
+    def carried(index, out=None):
+        """Target gradients ``(b, 3, 3, m_t)`` of the expressions ``index`` (the source's into ``out``)."""
         grads = _gradients_at_rest_where_degenerate(inverse, degenerate, source_points, source_offsets[index],
-                                                    source_triangles)
+                                                    source_triangles, out)
         return grads if correspondence is None else components_on_target(correspondence, grads,
                                                                           solver.triangle_count)
 
@@ -233,10 +234,25 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     # (all 53 ICT shapes' gradients at once are 70 MB of fresh memory); the next
     # batch's gradients are built while this one is solved.
     offsets = np.empty((len(source_offsets), solver.point_count, 3))
+    batches = _batches(len(source_offsets), solver.triangle_count)
+    # On the same mesh the gradients of a solved batch are written over by a later one: a fresh
+    # buffer per batch was 64 MB of pages the kernel zeroes at 148k points. Two are alive at once,
+    # as before (across topologies the source's gradients are dropped once carried over).
+    spare = []
 
-    def solve_batch(index, grads):
+    def produce(index):
+        if correspondence is not None:
+            return carried(index), None
+        buffer = spare.pop() if spare else np.empty((len(batches[0]), 3, 3, len(source_triangles)))
+        return carried(index, buffer[:len(index)]), buffer
+
+    def solve_batch(index, produced):
+        grads, buffer = produced
         offsets[index] = solve(grads, index)
-    pipelined(carried, solve_batch, _batches(len(source_offsets), solver.triangle_count))
+        if buffer is not None:
+            spare.append(buffer)
+    pipelined(produce, solve_batch, batches)
+    spare.clear()                       # not kept through the flip repair
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
@@ -637,12 +653,19 @@ def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) 
     todo = problem.todo
     if not options.localize or free is None or free.hold is None or not len(todo):
         return
-    offsets = result.offsets[todo]
-    held = offsets * free.held(vector_lengths(result.transfer[todo]))[..., None]
-    folding = _folds_more(problem.target_points, problem.target_triangles, offsets, held, _rest_normals(problem))
-    held[folding] = offsets[folding]
-    result.offsets[todo] = held
-    result.guards["rest_held_shapes"] = int(np.sum(~folding))
+    rest_normals, kept = _rest_normals(problem), 0
+    # A few shapes at a time, as ``_localized`` (every step is per shape: the same numbers as on
+    # the whole stack, without (k, n, 3) temporaries of fresh pages: 160 MB each for 45 shapes
+    # at 148k points).
+    for first in range(0, len(todo), _LOCAL_CHUNK):
+        rows = todo[first:first + _LOCAL_CHUNK]
+        offsets = result.offsets[rows]
+        held = offsets * free.held(vector_lengths(result.transfer[rows]))[..., None]
+        folding = _folds_more(problem.target_points, problem.target_triangles, offsets, held, rest_normals)
+        held[folding] = offsets[folding]
+        result.offsets[rows] = held
+        kept += int(np.sum(~folding))
+    result.guards["rest_held_shapes"] = kept
 
 
 def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, after: np.ndarray,

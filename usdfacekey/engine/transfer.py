@@ -113,6 +113,16 @@ class TransferSolver:
         self._lu = factor_spd(reduced) if len(self.free) else None
         self._incidence = vertex_triangle_incidence(live, n)
         self._live_index = np.flatnonzero(~self.degenerate)
+        #: Right-hand-side buffers of finished solves (``_rhs_buffer``).
+        self._spare_rhs = []
+
+    def _rhs_buffer(self) -> np.ndarray:
+        """A ``(9 m RHS_BLOCK,)`` float buffer for ``solve_components``' right-hand sides, a kept one when
+        free (``list.pop`` and ``append`` are atomic: two threads solving at once get two buffers)."""
+        try:
+            return self._spare_rhs.pop()
+        except IndexError:
+            return np.empty(9 * self.triangle_count * RHS_BLOCK)
 
     @property
     def point_count(self) -> int:
@@ -176,8 +186,9 @@ class TransferSolver:
             # between other work and 1.1 ms in a row). Each expression's x, y, z are
             # one 3-column solve: many columns at once are slower per column.
             b = np.empty((k, 3, len(self.free)))             # b[e].T is the Fortran-ordered (n_free, 3)
-            # One buffer for every block of this call (fresh pages are zeroed by the kernel).
-            flat = np.empty(3 * m * 3 * min(k, RHS_BLOCK))
+            # One buffer for every block, kept for the solver's next calls: a fresh one was
+            # 42 MB of pages the kernel zeroes per call at 148k points (20-280 ms under load).
+            flat = self._rhs_buffer()
             # A few expressions' right-hand sides per sparse product (one pass over the
             # operator for RHS_BLOCK of them: one matvec per column streamed the ~30 MB
             # operator 3k times at 148k points, 14 ms each). A row-by-row sparse product
@@ -191,6 +202,7 @@ class TransferSolver:
                 for c in range(3):
                     columns[c, :, :, c] -= 1.0
                 b[first:first + RHS_BLOCK] = (self._free_weighted_transpose @ block).T.reshape(-1, 3, len(self.free))
+            self._spare_rhs.append(flat)
             if getattr(self._lu, "many_columns", False):
                 # CHOLMOD: every column in one solve (its supernodal solve is 1.6x faster per
                 # column with 24 than with 3 at 148k points; the same bits either way).

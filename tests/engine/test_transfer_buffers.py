@@ -1,0 +1,130 @@
+"""The transfer job's reused buffers change no bit.
+
+``TransferSolver`` keeps its right-hand-side buffer between solves, the plain
+transfer writes each batch's source gradients over a solved batch's
+(``gradient_components(out=...)``), the flip repair copies its active shapes into
+one buffer per call and ``method._held`` goes a few shapes at a time. Each test
+compares against fresh arrays (or one shape at a time), with stale values left
+in the buffers, with the thread count 1 and 2.
+"""
+
+import numpy as np
+import pytest
+from synthetic import bump_offsets, grid_patch
+
+from usdfacekey.engine import method
+from usdfacekey.engine.flips import repair_flips
+from usdfacekey.engine.gradients import gradient_components, inverse_frames
+from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.method import generate_shapes, plain_transfer
+from usdfacekey.engine.options import MethodOptions
+from usdfacekey.engine.parallel import map_threads
+from usdfacekey.engine.transfer import RHS_BLOCK, TransferSolver
+
+
+@pytest.fixture
+def case():
+    points, counts, indices = grid_patch(12, 14, quads=False)
+    tri = TriangleMesh.from_polygons(points, counts, indices).triangles
+    rng = np.random.default_rng(11)
+    offsets = 0.08 * rng.normal(size=(7,) + points.shape)
+    offsets[0] += bump_offsets(points, (0.0, 0.0, 0.3), 0.6, (0.6, 0.0, 0.0))   # folds through itself
+    offsets[3] += bump_offsets(points, (0.2, 0.1, 0.0), 0.5, (0.0, 0.5, 0.0))
+    return points, tri, offsets
+
+
+def test_gradients_into_a_stale_buffer_are_the_fresh_bits(case):
+    points, tri, offsets = case
+    inverse = inverse_frames(points, tri)
+    fresh = gradient_components(inverse, points[None] + offsets, tri)
+    buffer = np.full(fresh.shape, np.nan)
+    got = gradient_components(inverse, points[None] + offsets, tri, out=buffer)
+    assert got.base is buffer or got is buffer
+    assert np.array_equal(got, fresh)
+    lead = np.full((2, 3) + fresh.shape[1:], 7.0)          # leading axes of the points, kept in out
+    two = gradient_components(inverse, points[None, None] + offsets[:6].reshape(2, 3, -1, 3), tri, out=lead)
+    assert two.shape == (2, 3, 3, 3, len(tri)) and np.array_equal(two.reshape(fresh[:6].shape), fresh[:6])
+    for bad in (np.empty(fresh.shape[:-1] + (len(tri) + 1,)), np.empty(fresh.shape, dtype=np.float32),
+                np.empty(fresh.shape[::-1]).T):
+        with pytest.raises(ValueError, match="out must be"):
+            gradient_components(inverse, points[None] + offsets, tri, out=bad)
+
+
+def test_solves_with_a_kept_buffer_are_a_fresh_solvers_bits(case):
+    points, tri, offsets = case
+    inverse = inverse_frames(points, tri)
+    comps = gradient_components(inverse, points[None] + offsets, tri)
+    solver = TransferSolver(points, tri)
+    # Odd and even counts (a partial last block of RHS_BLOCK), big then small, so stale columns stay behind.
+    for index in ([0, 1, 2, 3, 4, 5, 6], [2], [6, 0, 4], list(range(2 * RHS_BLOCK))):
+        fresh = TransferSolver(points, tri).solve_components(comps[index])
+        assert np.array_equal(solver.solve_components(comps[index]), fresh)
+    assert len(solver._spare_rhs) == 1                      # one buffer, kept and reused
+    # Two threads solving at once on the same solver take two buffers: the same bits.
+    expected = [TransferSolver(points, tri).solve_components(comps[[e]]) for e in range(len(comps))]
+    for _ in range(3):
+        got = map_threads(lambda e: solver.solve_components(comps[[e]]), range(len(comps)))
+        assert all(np.array_equal(a, b) for a, b in zip(got, expected))
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_batched_transfer_with_reused_gradients_is_one_shape_at_a_time(case, monkeypatch, threads):
+    """Batches of 3 shapes (7 shapes: a short last batch) reuse the gradients of solved ones; each
+    shape is solved and repaired on its own, so the result is the one-shape batches' bit for bit."""
+    points, tri, offsets = case
+    monkeypatch.setenv("USDFACEKEY_THREADS", threads)
+    target = points * np.array([1.1, 0.95, 1.0])
+    solver = TransferSolver(target, tri)
+    monkeypatch.setattr(method, "_CHUNK_BYTES", 72 * len(tri) * 3)
+    assert [len(b) for b in method._batches(len(offsets), len(tri))] == [3, 3, 1]
+    batched, guards = plain_transfer(solver, points, tri, offsets)
+    assert guards["flips_before_repair"] > 0
+    monkeypatch.setattr(method, "_CHUNK_BYTES", 72 * len(tri))
+    single, single_guards = plain_transfer(TransferSolver(target, tri), points, tri, offsets)
+    assert np.array_equal(batched, single) and guards == single_guards
+
+
+def test_repair_of_many_shapes_is_each_shape_repaired_alone(case):
+    """Shapes leave the repair at different rounds, so later rounds copy a few into the buffer
+    that held all of them: each shape's repair is still the one it gets alone."""
+    points, tri, offsets = case
+    solver = TransferSolver(points, tri)
+    inverse = inverse_frames(points, tri)
+    flips = offsets.copy()
+    flips[1] = -2.0 * offsets[0]                              # folds the other way, more
+    comps = gradient_components(inverse, points[None] + flips, tri)
+    plain = solver.solve_components(comps)
+    rounds = []
+
+    def solve(g, index):
+        rounds.append(len(index))
+        return solver.solve_components(g)
+    together, info = repair_flips(solve, lambda index: comps[index], plain.copy(), points, tri, components=True)
+    assert (info["flips_before"] > 0).sum() >= 2
+    assert len(set(rounds)) > 1                              # some rounds had fewer shapes than the first
+    for e in range(len(flips)):
+        alone, alone_info = repair_flips(lambda g, index: solver.solve_components(g), lambda index: comps[[e]][index],
+                                         plain[[e]].copy(), points, tri, components=True)
+        assert np.array_equal(alone[0], together[e])
+        assert alone_info["flips_after"][0] == info["flips_after"][e]
+
+
+def test_rest_hold_a_few_shapes_at_a_time_is_the_whole_stack(monkeypatch):
+    """``_held`` goes ``_LOCAL_CHUNK`` shapes at a time; one chunk of all gives the same offsets and count."""
+    points, counts, indices = grid_patch(10, 10, quads=False)
+    mesh = TriangleMesh.from_polygons(points, counts, indices)
+    rng = np.random.default_rng(3)
+    names = [f"s{i}" for i in range(7)]
+    offsets = np.stack([bump_offsets(points, (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0), 0.4,
+                                     0.2 * rng.normal(size=3)) for _ in names])
+    target = points * 1.05
+    training = {names[0]: 0.5 * offsets[0], names[1]: 1.1 * offsets[1]}
+    regions = (points[mesh.triangles].mean(axis=1)[:, 1] < -0.3).astype(int)     # a "rest" strip
+    runs = []
+    for chunk in (1, 3, 10 ** 6):
+        monkeypatch.setattr(method, "_LOCAL_CHUNK", chunk)
+        runs.append(generate_shapes(target, mesh.triangles, points, mesh.triangles, offsets, names, training, regions,
+                                    ["face", "rest"], options=MethodOptions.transfer()))
+    assert runs[0].guards["rest_held_shapes"] > 0
+    for run in runs[1:]:
+        assert np.array_equal(run.offsets, runs[0].offsets) and run.guards == runs[0].guards
