@@ -50,6 +50,7 @@ import scipy.sparse as sp
 
 from .gradients import gradient_components, inverse_frames
 from .mesh import reversed_normals, triangle_cross_components
+from .parallel import map_threads
 
 #: (margin, pull toward the rest) per repair level; level 0 = untouched.
 LEVELS = ((0.0, 0.0), (0.1, 0.0), (0.25, 0.0), (0.5, 0.0), (0.5, 0.25), (0.5, 0.5), (0.5, 0.75),
@@ -170,8 +171,8 @@ def _neighbour_max(values: np.ndarray, neighbours) -> np.ndarray:
 def _targets(original: np.ndarray, level_field: np.ndarray, rest_points, triangles) -> np.ndarray:
     """Repaired target gradients for a fractional level field (linear between LEVELS), in place.
 
-    ``original`` ``(k, 3, 3, m)`` (by component) must be the caller's own copy (``repair_flips``
-    passes its round's buffer): a second copy cost 0.76 s per job at 148k points.
+    ``original`` ``(k, 3, 3, m)`` (by component) is changed in place (``repair_flips`` puts the
+    touched entries back after each round's solve): a copy cost 0.76 s per job at 148k points.
     """
     out = original
     e_idx, j_idx = np.nonzero(level_field > 0)        # the few touched triangles only
@@ -203,9 +204,10 @@ def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
     """
     rest = np.asarray(rest_points, dtype=np.float64)
     offsets = np.asarray(offsets, dtype=np.float64)
-    # The rotations a few shapes at a time, as the fold check always grouped them (the same bits).
-    rotation = np.concatenate([_best_rotations(rest, offsets[start:start + _FOLD_CHUNK])
-                               for start in range(0, len(offsets), _FOLD_CHUNK)] or [np.empty((0, 3, 3))])
+    # The rotations a few shapes at a time, as the fold check always grouped them (the same bits),
+    # the groups on the thread pool.
+    rotation = np.concatenate(map_threads(lambda start: _best_rotations(rest, offsets[start:start + _FOLD_CHUNK]),
+                                          range(0, len(offsets), _FOLD_CHUNK)) or [np.empty((0, 3, 3))])
     return reversed_normals(rest, triangles, offsets, rotation, rest_cross)
 
 
@@ -234,7 +236,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         same solve (translation fix, fades) that produced ``offsets`` for those shapes.
     target_gradients : (k, m, 3, 3), or a callable ``index -> (len(index), m, 3, 3)``
         The target gradients ``offsets`` were solved from (a callable builds
-        them only for the shapes that need a repair).
+        them only for the shapes that need a repair, as a fresh array: the
+        repair writes over it).
     offsets : (k, n, 3)
     rest_points : (n, 3), triangles : (m, 3)
     live : (m,) bool, optional
@@ -304,7 +307,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         original = np.ascontiguousarray(np.moveaxis(original, 1, -1))
         solve_matrices = solve
         solve = lambda grads, index: solve_matrices(np.moveaxis(grads, -1, 1), index)   # noqa: E731
-    work = np.empty(original.shape)
+    held = np.arange(len(todo))           # the shape whose original each leading row of ``original`` holds
     level = np.zeros((len(todo), len(tri)), dtype=np.int64)
     current = flips[todo]
     patch = np.zeros_like(current)
@@ -326,9 +329,18 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
             patch[a] = _neighbour_max((patch[a] | stuck).astype(np.float64), neighbours) > 0
             level[a] = np.where(patch[a], top, level[a])
         field = _spread(level[a], neighbours, rings)
-        # The active shapes' originals copied into one buffer kept for every round (a fresh
-        # copy per round was 212 MB of pages to zero for 10 shapes at 148k points).
-        grads = np.take(original, a, axis=0, out=work[:len(a)], mode="clip")
+        # A shape that left never comes back: the active shapes' originals move to the leading
+        # rows (in order, each from a row at or after its new one), where the round changes them
+        # in place and puts the touched entries back after its solve. A copy of the active shapes
+        # per round was 212 MB of fresh pages for 10 shapes at 148k points.
+        if len(a) < len(held) or (held != a).any():
+            for i, row in enumerate(np.searchsorted(held, a)):
+                if row != i:
+                    original[i] = original[row]
+            held = a
+        grads = original[:len(a)]
+        touched_e, touched_j = np.nonzero((field > 0) | patch[a])
+        saved = grads[touched_e, :, :, touched_j]                           # (touched, 3, 3)
         grads = _targets(grads, field, rest_points, tri)                    # (a, 3, 3, m)
         if patch[a].any():
             # Local step inside the patch: the closest unfolded map to the current solved one.
@@ -342,6 +354,7 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
             grads[e_idx, :, :, j_idx] = project_orientation(q[e_row, :, :, j_col], basis, normal,
                                                             np.full(len(j_idx), PATCH_MARGIN))
         solved = solve(grads, todo[a])
+        grads[touched_e, :, :, touched_j] = saved
         last[a] = solved
         now = folded_triangles(rest_points, tri, solved, rest_cross) & (wanted[todo[a]] if wanted.ndim == 2 else wanted)
         count = now.sum(axis=1)
