@@ -2,8 +2,9 @@
 
 ``TransferSolver`` keeps its right-hand-side buffer between solves, the plain
 transfer writes each batch's source gradients over a solved batch's
-(``gradient_components(out=...)``), the flip repair copies its active shapes into
-one buffer per call and ``method._held`` goes a few shapes at a time. Each test
+(``gradient_components(out=...)``), the flip repair changes its shapes' target
+gradients in place and puts them back after each round, and ``method._localized``
+and ``method._held`` go a few shapes at a time on the thread pool. Each test
 compares against fresh arrays (or one shape at a time), with stale values left
 in the buffers, with the thread count 1 and 2.
 """
@@ -109,8 +110,9 @@ def test_repair_of_many_shapes_is_each_shape_repaired_alone(case):
         assert alone_info["flips_after"][0] == info["flips_after"][e]
 
 
-def test_rest_hold_a_few_shapes_at_a_time_is_the_whole_stack(monkeypatch):
-    """``_held`` goes ``_LOCAL_CHUNK`` shapes at a time; one chunk of all gives the same offsets and count."""
+def test_locality_a_few_shapes_at_a_time_is_the_whole_stack(monkeypatch):
+    """``_localized`` and ``_held`` go ``_LOCAL_CHUNK`` shapes at a time on the thread pool; one chunk
+    of all on one thread gives the same offsets and count."""
     points, counts, indices = grid_patch(10, 10, quads=False)
     mesh = TriangleMesh.from_polygons(points, counts, indices)
     rng = np.random.default_rng(3)
@@ -121,8 +123,9 @@ def test_rest_hold_a_few_shapes_at_a_time_is_the_whole_stack(monkeypatch):
     training = {names[0]: 0.5 * offsets[0], names[1]: 1.1 * offsets[1]}
     regions = (points[mesh.triangles].mean(axis=1)[:, 1] < -0.3).astype(int)     # a "rest" strip
     runs = []
-    for chunk in (1, 3, 10 ** 6):
+    for chunk, threads in ((10 ** 6, "1"), (1, "1"), (1, "2"), (3, "2")):
         monkeypatch.setattr(method, "_LOCAL_CHUNK", chunk)
+        monkeypatch.setenv("USDFACEKEY_THREADS", threads)
         runs.append(generate_shapes(target, mesh.triangles, points, mesh.triangles, offsets, names, training, regions,
                                     ["face", "rest"], options=MethodOptions.transfer()))
     assert runs[0].guards["rest_held_shapes"] > 0

@@ -621,10 +621,11 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
         return localize(offsets, support, carried, start=start)
     rest_normals = _rest_normals(problem)
     out = np.empty(np.shape(offsets))
-    # A few shapes at a time: every step is per shape, so the numbers are those of the whole
-    # stack, and the temporaries stay a few MB instead of (k, n, 3) arrays of fresh pages
-    # (53 shapes at 148k points: 189 MB each).
-    for first in range(0, len(rows), _LOCAL_CHUNK):
+
+    # A few shapes at a time (on the thread pool): every step is per shape, so the numbers are
+    # those of the whole stack, and the temporaries stay a few MB instead of (k, n, 3) arrays of
+    # fresh pages (53 shapes at 148k points: 189 MB each).
+    def chunk(first):
         s = slice(first, first + _LOCAL_CHUNK)
         begun = None if start is None else start[s]
         local = localize(offsets[s], support[s], carried[s], start=begun)
@@ -637,6 +638,7 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
         folding = _folds_more(problem.target_points, problem.target_triangles, local, pinned, rest_normals)
         pinned[folding] = local[folding]
         out[s] = pinned
+    map_threads(chunk, range(0, len(rows), _LOCAL_CHUNK))
     return out
 
 
@@ -653,19 +655,20 @@ def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) 
     todo = problem.todo
     if not options.localize or free is None or free.hold is None or not len(todo):
         return
-    rest_normals, kept = _rest_normals(problem), 0
-    # A few shapes at a time, as ``_localized`` (every step is per shape: the same numbers as on
-    # the whole stack, without (k, n, 3) temporaries of fresh pages: 160 MB each for 45 shapes
-    # at 148k points).
-    for first in range(0, len(todo), _LOCAL_CHUNK):
+    rest_normals = _rest_normals(problem)
+
+    # A few shapes at a time on the thread pool, as ``_localized`` (every step is per shape: the
+    # same numbers as on the whole stack, without (k, n, 3) temporaries of fresh pages: 160 MB
+    # each for 45 shapes at 148k points).
+    def chunk(first):
         rows = todo[first:first + _LOCAL_CHUNK]
         offsets = result.offsets[rows]
         held = offsets * free.held(vector_lengths(result.transfer[rows]))[..., None]
         folding = _folds_more(problem.target_points, problem.target_triangles, offsets, held, rest_normals)
         held[folding] = offsets[folding]
         result.offsets[rows] = held
-        kept += int(np.sum(~folding))
-    result.guards["rest_held_shapes"] = kept
+        return int(np.sum(~folding))
+    result.guards["rest_held_shapes"] = sum(map_threads(chunk, range(0, len(todo), _LOCAL_CHUNK)))
 
 
 def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, after: np.ndarray,
