@@ -4,7 +4,8 @@
 transfer writes each batch's source gradients over a solved batch's
 (``gradient_components(out=...)``), the flip repair changes its shapes' target
 gradients in place and puts them back after each round, and ``method._localized``
-and ``method._held`` go a few shapes at a time on the thread pool. Each test
+and ``method._held`` go a few shapes at a time on the thread pool. The transfer's
+solves go by groups of expressions, prepared on the worker. Each test
 compares against fresh arrays (or one shape at a time), with stale values left
 in the buffers, with the thread count 1 and 2.
 """
@@ -70,8 +71,8 @@ def test_solves_with_a_kept_buffer_are_a_fresh_solvers_bits(case):
 
 @pytest.mark.parametrize("threads", ["1", "2"])
 def test_batched_transfer_with_reused_gradients_is_one_shape_at_a_time(case, monkeypatch, threads):
-    """Batches of 3 shapes (7 shapes: a short last batch) reuse the gradients of solved ones; each
-    shape is solved and repaired on its own, so the result is the one-shape batches' bit for bit."""
+    """Gradients by 3 shapes (7 shapes: a short last batch) reuse one buffer, solves go by groups;
+    each shape is solved and repaired on its own, so the result is the one-shape batches' bit for bit."""
     points, tri, offsets = case
     monkeypatch.setenv("USDFACEKEY_THREADS", threads)
     target = points * np.array([1.1, 0.95, 1.0])
@@ -80,9 +81,13 @@ def test_batched_transfer_with_reused_gradients_is_one_shape_at_a_time(case, mon
     assert [len(b) for b in method._batches(len(offsets), len(tri))] == [3, 3, 1]
     batched, guards = plain_transfer(solver, points, tri, offsets)
     assert guards["flips_before_repair"] > 0
+    monkeypatch.setattr(method, "_EXPRESSION_CHUNK", 5)         # groups of 5 and 2 solves, gradients by 3
+    grouped, grouped_guards = plain_transfer(TransferSolver(target, tri), points, tri, offsets)
     monkeypatch.setattr(method, "_CHUNK_BYTES", 72 * len(tri))
+    monkeypatch.setattr(method, "_EXPRESSION_CHUNK", 1)
     single, single_guards = plain_transfer(TransferSolver(target, tri), points, tri, offsets)
     assert np.array_equal(batched, single) and guards == single_guards
+    assert np.array_equal(grouped, single) and grouped_guards == single_guards
 
 
 def test_repair_of_many_shapes_is_each_shape_repaired_alone(case):

@@ -222,37 +222,49 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         return grads if correspondence is None else components_on_target(correspondence, grads,
                                                                           solver.triangle_count)
 
-    def solve(components, index):
-        """Offsets of the expressions ``index`` from their target gradients ``(b, 3, 3, m_t)``."""
+    def anchors(components, index):
+        """Anchor weights ``(b, n_t)`` of the expressions ``index`` from their target gradients."""
         # Where the source rests the transfer rests too, at the source's own offsets there.
         resting = solver.resting_components(components)
-        return solver.solve_components(
-            components, reference_offsets=None if reference is None else reference[index],
-            anchor_weights=resting if static is None else resting | static[index])
+        return resting if static is None else resting | static[index]
 
-    # A few expressions at a time: their gradients are built, solved and dropped
-    # (all 53 ICT shapes' gradients at once are 70 MB of fresh memory); the next
-    # batch's gradients are built while this one is solved.
+    def solve(components, index):
+        """Offsets of the expressions ``index`` from their target gradients ``(b, 3, 3, m_t)``."""
+        return solver.solve_components(components, reference_offsets=None if reference is None else reference[index],
+                                       anchor_weights=anchors(components, index))
+
+    # Up to _EXPRESSION_CHUNK expressions per factor solve (CHOLMOD's is faster per column with
+    # more columns), their gradients built a few at a time (``_batches``: at most _CHUNK_BYTES,
+    # all 53 ICT shapes' gradients at once are 70 MB) and dropped once their right-hand sides
+    # are made. The worker prepares the next group (gradients, anchors, right-hand sides)
+    # while the calling thread solves this one; only the (b, 3, n) right-hand sides cross, so
+    # one gradient buffer serves every group (on the same mesh: a fresh one per batch was 64 MB
+    # of pages the kernel zeroes at 148k points). Every expression is solved on its own: the
+    # grouping does not change the numbers.
     offsets = np.empty((len(source_offsets), solver.point_count, 3))
-    batches = _batches(len(source_offsets), solver.triangle_count)
-    # On the same mesh the gradients of a solved batch are written over by a later one: a fresh
-    # buffer per batch was 64 MB of pages the kernel zeroes at 148k points. Two are alive at once,
-    # as before (across topologies the source's gradients are dropped once carried over).
-    spare = []
+    step = len(_batches(len(source_offsets), solver.triangle_count)[0]) if len(source_offsets) else 1
+    kept = []
 
-    def produce(index):
-        if correspondence is not None:
-            return carried(index), None
-        buffer = spare.pop() if spare else np.empty((len(batches[0]), 3, 3, len(source_triangles)))
-        return carried(index, buffer[:len(index)]), buffer
+    def produce(group):
+        parts = []
+        for first in range(0, len(group), step):
+            index = group[first:first + step]
+            if correspondence is None:
+                if not kept:
+                    kept.append(np.empty((min(step, len(group)), 3, 3, len(source_triangles))))
+                grads = carried(index, kept[0][:len(index)])
+            else:
+                grads = carried(index)
+            parts.append((solver.right_hand_sides(grads), anchors(grads, index)))
+        if len(parts) == 1:
+            return parts[0]
+        return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])
 
-    def solve_batch(index, produced):
-        grads, buffer = produced
-        offsets[index] = solve(grads, index)
-        if buffer is not None:
-            spare.append(buffer)
-    pipelined(produce, solve_batch, batches)
-    spare.clear()                       # not kept through the flip repair
+    def solve_group(group, prepared):
+        rhs, weights = prepared
+        offsets[group] = solver.solve_right_hand_sides(rhs, None if reference is None else reference[group], weights)
+    pipelined(produce, solve_group, _batches(len(source_offsets)))
+    kept.clear()                        # not kept through the flip repair
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:

@@ -168,47 +168,76 @@ class TransferSolver:
                          anchor_weights: np.ndarray | None = None) -> np.ndarray:
         """``solve`` for gradients laid out by component, ``(k, 3, 3, m)`` (see ``gradient_components``).
 
-        Returns ``(k, n, 3)`` offsets.
+        Returns ``(k, n, 3)`` offsets: ``solve_right_hand_sides`` of ``right_hand_sides``.
         """
-        grads = np.asarray(target_components, dtype=np.float64)
-        k, m = grads.shape[0], grads.shape[-1]
-        if grads.shape != (k, 3, 3, self.triangle_count):
-            raise ValueError(f"target gradients must be (k, 3, 3, {self.triangle_count}), got {grads.shape}")
-        n = self.point_count
+        grads = self._checked_components(target_components)
         if anchor_weights is None:
             anchor_weights = self.resting_components(grads)
-        anchors = np.broadcast_to(np.asarray(anchor_weights, dtype=np.float64), (k, n))
+        return self.solve_right_hand_sides(self.right_hand_sides(grads), reference_offsets, anchor_weights)
+
+    def _checked_components(self, target_components: np.ndarray) -> np.ndarray:
+        grads = np.asarray(target_components, dtype=np.float64)
+        if grads.ndim != 4 or grads.shape[1:] != (3, 3, self.triangle_count):
+            raise ValueError(f"target gradients must be (k, 3, 3, {self.triangle_count}), got {grads.shape}")
+        return grads
+
+    def right_hand_sides(self, target_components: np.ndarray) -> np.ndarray:
+        """The normal equations' right-hand sides of gradients ``(k, 3, 3, m)`` by component, ``(k, 3, n_free)``
+        (``b[e].T`` is the Fortran-ordered ``(n_free, 3)`` of expression e; empty without free vertices).
+
+        Every expression's columns are computed on their own, so a batch's are the rows of its
+        expressions' one at a time, whatever the batch (``solve_right_hand_sides`` takes them).
+        """
+        grads = self._checked_components(target_components)
+        k, m = grads.shape[0], grads.shape[-1]
+        b = np.empty((k, 3, len(self.free)))
+        if self._lu is None:
+            return b
+        # One buffer for every block, kept for the solver's next calls: a fresh one was
+        # 42 MB of pages the kernel zeroes per call at 148k points (20-280 ms under load).
+        flat = self._rhs_buffer()
+        # A few expressions' right-hand sides per sparse product (one pass over the
+        # operator for RHS_BLOCK of them: one matvec per column streamed the ~30 MB
+        # operator 3k times at 148k points, 14 ms each). A row-by-row sparse product
+        # adds in the same order for every column, so the bits are those of single matvecs.
+        for first in range(0, k, RHS_BLOCK):
+            rhs = grads[first:first + RHS_BLOCK].reshape(-1, 3, 3 * m)      # (kb, 3, 3m): row c of Q
+            block = flat[:3 * m * rhs.shape[0] * 3].reshape(3 * m, -1)
+            block.reshape(3 * m, -1, 3)[...] = rhs.transpose(2, 0, 1)
+            # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
+            columns = block.reshape(3, m, -1, 3)                             # (d, m, kb, c)
+            for c in range(3):
+                columns[c, :, :, c] -= 1.0
+            b[first:first + RHS_BLOCK] = (self._free_weighted_transpose @ block).T.reshape(-1, 3, len(self.free))
+        self._spare_rhs.append(flat)
+        return b
+
+    def solve_right_hand_sides(self, rhs: np.ndarray, reference_offsets: np.ndarray | None = None,
+                               anchor_weights: np.ndarray | None = None) -> np.ndarray:
+        """Offsets ``(k, n, 3)`` from ``right_hand_sides`` ``(k, 3, n_free)``, translated to agree with
+        ``reference_offsets`` on ``anchor_weights`` (``(k, n)`` or ``(n,)``; default uniform, see ``solve``).
+
+        The factor's solves come back to back after the right-hand sides (the factor, ~6 MB
+        on the ICT face, then stays in cache: a solve measured 2.6 ms between other work and
+        1.1 ms in a row).
+        """
+        b = np.asarray(rhs, dtype=np.float64)
+        k, n = len(b), self.point_count
+        if b.shape != (k, 3, len(self.free)):
+            raise ValueError(f"right-hand sides must be (k, 3, {len(self.free)}), got {b.shape}")
+        anchors = np.broadcast_to(np.asarray(1.0 if anchor_weights is None else anchor_weights, dtype=np.float64),
+                                  (k, n))
         reference = None if reference_offsets is None else np.broadcast_to(reference_offsets, (k, n, 3))
         offsets = np.zeros((k, n, 3))
         if self._lu is not None:
-            # All right-hand sides first, then the solves back to back: the factor
-            # (~6 MB on the ICT face) then stays in cache (a solve measured 2.6 ms
-            # between other work and 1.1 ms in a row). Each expression's x, y, z are
-            # one 3-column solve: many columns at once are slower per column.
-            b = np.empty((k, 3, len(self.free)))             # b[e].T is the Fortran-ordered (n_free, 3)
-            # One buffer for every block, kept for the solver's next calls: a fresh one was
-            # 42 MB of pages the kernel zeroes per call at 148k points (20-280 ms under load).
-            flat = self._rhs_buffer()
-            # A few expressions' right-hand sides per sparse product (one pass over the
-            # operator for RHS_BLOCK of them: one matvec per column streamed the ~30 MB
-            # operator 3k times at 148k points, 14 ms each). A row-by-row sparse product
-            # adds in the same order for every column, so the bits are those of single matvecs.
-            for first in range(0, k, RHS_BLOCK):
-                rhs = grads[first:first + RHS_BLOCK].reshape(-1, 3, 3 * m)      # (kb, 3, 3m): row c of Q
-                block = flat[:3 * m * rhs.shape[0] * 3].reshape(3 * m, -1)
-                block.reshape(3 * m, -1, 3)[...] = rhs.transpose(2, 0, 1)
-                # Offsets u = x - x0: the right-hand side uses Q - I, so rest parts give exact zeros.
-                columns = block.reshape(3, m, -1, 3)                             # (d, m, kb, c)
-                for c in range(3):
-                    columns[c, :, :, c] -= 1.0
-                b[first:first + RHS_BLOCK] = (self._free_weighted_transpose @ block).T.reshape(-1, 3, len(self.free))
-            self._spare_rhs.append(flat)
             if getattr(self._lu, "many_columns", False):
                 # CHOLMOD: every column in one solve (its supernodal solve is 1.6x faster per
                 # column with 24 than with 3 at 148k points; the same bits either way).
                 solved = self._lu.solve(b.reshape(3 * k, -1).T)                  # (n_free, 3k)
                 offsets[:, self.free] = solved.T.reshape(k, 3, -1).transpose(0, 2, 1)
             else:
+                # SuperLU: each expression's x, y, z are one 3-column solve (many columns at
+                # once are slower per column).
                 for e in range(k):
                     offsets[e, self.free] = self._lu.solve(b[e].T)
         for e in range(k):
