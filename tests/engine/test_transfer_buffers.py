@@ -136,3 +136,26 @@ def test_locality_a_few_shapes_at_a_time_is_the_whole_stack(monkeypatch):
     assert runs[0].guards["rest_held_shapes"] > 0
     for run in runs[1:]:
         assert np.array_equal(run.offsets, runs[0].offsets) and run.guards == runs[0].guards
+
+
+def test_localized_in_place_is_the_new_array(monkeypatch):
+    """``generate_shapes`` makes the transfer local in place (``_localized(out=offsets)``)."""
+    points, counts, indices = grid_patch(10, 10, quads=False)
+    mesh = TriangleMesh.from_polygons(points, counts, indices)
+    rng = np.random.default_rng(5)
+    names = [f"s{i}" for i in range(6)]
+    offsets = np.stack([bump_offsets(points, (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0), 0.3,
+                                     0.2 * rng.normal(size=3)) for _ in names])
+    training = {names[0]: np.where(points[:, :1] > 0, 0.0, offsets[0]), names[1]: 0.8 * offsets[1]}
+    problem = method.make_problem(points * 1.05, mesh.triangles, points, mesh.triangles, offsets, names, training)
+    options = MethodOptions.transfer()
+    solver = TransferSolver(problem.target_points, problem.target_triangles)
+    transfer, _ = plain_transfer(solver, points, mesh.triangles, offsets)
+    free = method._mobility(problem, options, transfer)
+    assert free is not None
+    monkeypatch.setattr(method, "_LOCAL_CHUNK", 2)
+    fresh = method._localized(problem, transfer, options, free=free)
+    assert not np.array_equal(fresh, transfer)
+    mine = transfer.copy()
+    got = method._localized(problem, mine, options, free=free, out=mine)
+    assert got is mine and np.array_equal(got, fresh)

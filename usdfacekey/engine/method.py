@@ -410,7 +410,7 @@ def generate_shapes(target_points, target_triangles, source_points, source_trian
                                       repair_flips=options.repair_flips,
                                       counted=[name not in training_offsets for name in problem.names])
     free = _mobility(problem, options, transfer)
-    transfer = _localized(problem, transfer, options, free=free)
+    transfer = _localized(problem, transfer, options, free=free, out=transfer)   # nothing else holds it
     fitted = fit_method(problem, transfer, solver, weights, options)
     fitted.free = free
     return apply_method(fitted, problem, transfer, guards, contacts)
@@ -497,7 +497,7 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                                             repair_flips=options.repair_flips,
                                             counted=np.zeros(len(index), dtype=bool))
     free = _mobility(problem, options, transfer)
-    transfer = _localized(problem, transfer, options, free=free)
+    transfer = _localized(problem, transfer, options, free=free, out=transfer)   # nothing else holds it
     fitted = fit_method(problem, transfer, solver, weights, options)
     fitted.free = free
     return fitted
@@ -610,12 +610,14 @@ def _rest_normals(problem: Problem) -> np.ndarray:
 
 
 def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, rows=None,
-               free=None, start=None) -> np.ndarray:
+               free=None, start=None, out=None) -> np.ndarray:
     """``offsets`` (of the expressions ``rows``, default all) made local (``locality.py``),
     pinned where the training shapes keep the target still (``free``: ``_mobility``'s).
 
     ``start`` (len(rows), n_t, 3): the localized transfer the offsets were made from; only
     the change from it is faded (``locality.localize``'s ``start``), by the pinned weight.
+    ``out``: the array to write (``offsets`` itself: in place, a few shapes at a time, no
+    (k, n_t, 3) array of fresh pages); the pinned pass only, else a new array is returned.
     """
     if not options.localize:
         return offsets
@@ -632,7 +634,7 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     if free is None:
         return localize(offsets, support, carried, start=start)
     rest_normals = _rest_normals(problem)
-    out = np.empty(np.shape(offsets))
+    out = np.empty(np.shape(offsets)) if out is None else out
 
     # A few shapes at a time (on the thread pool): every step is per shape, so the numbers are
     # those of the whole stack, and the temporaries stay a few MB instead of (k, n, 3) arrays of
