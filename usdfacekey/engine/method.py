@@ -262,7 +262,8 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
 
     def solve_group(group, prepared):
         rhs, weights = prepared
-        offsets[group] = solver.solve_right_hand_sides(rhs, None if reference is None else reference[group], weights)
+        rows = slice(group[0], group[-1] + 1)          # consecutive: views, not copies of (b, n, 3) rows
+        offsets[rows] = solver.solve_right_hand_sides(rhs, None if reference is None else reference[rows], weights)
     pipelined(produce, solve_group, _batches(len(source_offsets)))
     kept.clear()                        # not kept through the flip repair
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
