@@ -1,7 +1,7 @@
 """The transfer job's reused buffers change no bit.
 
-``TransferSolver`` keeps its right-hand-side buffer between solves, the plain
-transfer writes each batch's source gradients over a solved batch's
+The plain transfer keeps one right-hand-side scratch for its solver's calls and
+writes each batch's source gradients over a solved batch's
 (``gradient_components(out=...)``), the flip repair changes its shapes' target
 gradients in place and puts them back after each round, and ``method._localized``
 and ``method._held`` go a few shapes at a time on the thread pool. The transfer's
@@ -20,7 +20,6 @@ from usdfacekey.engine.gradients import gradient_components, inverse_frames
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.method import generate_shapes, plain_transfer
 from usdfacekey.engine.options import MethodOptions
-from usdfacekey.engine.parallel import map_threads
 from usdfacekey.engine.transfer import RHS_BLOCK, TransferSolver
 
 
@@ -52,21 +51,26 @@ def test_gradients_into_a_stale_buffer_are_the_fresh_bits(case):
             gradient_components(inverse, points[None] + offsets, tri, out=bad)
 
 
-def test_solves_with_a_kept_buffer_are_a_fresh_solvers_bits(case):
+def test_right_hand_sides_in_a_kept_buffer_solve_to_the_fresh_bits(case):
     points, tri, offsets = case
     inverse = inverse_frames(points, tri)
     comps = gradient_components(inverse, points[None] + offsets, tri)
     solver = TransferSolver(points, tri)
+    buffer = np.full(solver.rhs_buffer_size, np.nan)
     # Odd and even counts (a partial last block of RHS_BLOCK), big then small, so stale columns stay behind.
     for index in ([0, 1, 2, 3, 4, 5, 6], [2], [6, 0, 4], list(range(2 * RHS_BLOCK))):
-        fresh = TransferSolver(points, tri).solve_components(comps[index])
-        assert np.array_equal(solver.solve_components(comps[index]), fresh)
-    assert len(solver._spare_rhs) == 1                      # one buffer, kept and reused
-    # Two threads solving at once on the same solver take two buffers: the same bits.
-    expected = [TransferSolver(points, tri).solve_components(comps[[e]]) for e in range(len(comps))]
-    for _ in range(3):
-        got = map_threads(lambda e: solver.solve_components(comps[[e]]), range(len(comps)))
-        assert all(np.array_equal(a, b) for a, b in zip(got, expected))
+        fresh = solver.solve_components(comps[index])
+        rhs = solver.right_hand_sides(comps[index], buffer)
+        assert np.array_equal(rhs, solver.right_hand_sides(comps[index]))
+        got = solver.solve_right_hand_sides(rhs, None, solver.resting_components(comps[index]))
+        assert np.array_equal(got, fresh)
+    # A group's right-hand sides are its expressions' one at a time.
+    one_by_one = np.concatenate([solver.right_hand_sides(comps[[e]], buffer) for e in range(len(comps))])
+    assert np.array_equal(one_by_one, solver.right_hand_sides(comps))
+    with pytest.raises(ValueError, match="buffer must be"):
+        solver.right_hand_sides(comps, np.empty(solver.rhs_buffer_size - 1))
+    with pytest.raises(ValueError, match="right-hand sides must be"):
+        solver.solve_right_hand_sides(np.empty((2, 3, 5)))
 
 
 @pytest.mark.parametrize("threads", ["1", "2"])

@@ -238,9 +238,9 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     # all 53 ICT shapes' gradients at once are 70 MB) and dropped once their right-hand sides
     # are made. The worker prepares the next group (gradients, anchors, right-hand sides)
     # while the calling thread solves this one; only the (b, 3, n) right-hand sides cross, so
-    # one gradient buffer serves every group (on the same mesh: a fresh one per batch was 64 MB
-    # of pages the kernel zeroes at 148k points). Every expression is solved on its own: the
-    # grouping does not change the numbers.
+    # one gradient buffer (on the same mesh) and one right-hand-side scratch serve every group
+    # (fresh ones per batch were 64 and 42 MB of pages the kernel zeroes at 148k points). Every
+    # expression is solved on its own: the grouping does not change the numbers.
     offsets = np.empty((len(source_offsets), solver.point_count, 3))
     step = len(_batches(len(source_offsets), solver.triangle_count)[0]) if len(source_offsets) else 1
     kept = []
@@ -249,13 +249,13 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         parts = []
         for first in range(0, len(group), step):
             index = group[first:first + step]
-            if correspondence is None:
-                if not kept:
-                    kept.append(np.empty((min(step, len(group)), 3, 3, len(source_triangles))))
-                grads = carried(index, kept[0][:len(index)])
-            else:
-                grads = carried(index)
-            parts.append((solver.right_hand_sides(grads), anchors(grads, index)))
+            if not kept:
+                kept.append(None if correspondence is not None else
+                            np.empty((min(step, len(group)), 3, 3, len(source_triangles))))
+            grads = carried(index) if kept[0] is None else carried(index, kept[0][:len(index)])
+            if len(kept) < 2:
+                kept.append(np.empty(solver.rhs_buffer_size))
+            parts.append((solver.right_hand_sides(grads, kept[1]), anchors(grads, index)))
         if len(parts) == 1:
             return parts[0]
         return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])

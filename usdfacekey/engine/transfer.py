@@ -113,16 +113,6 @@ class TransferSolver:
         self._lu = factor_spd(reduced) if len(self.free) else None
         self._incidence = vertex_triangle_incidence(live, n)
         self._live_index = np.flatnonzero(~self.degenerate)
-        #: Right-hand-side buffers of finished solves (``_rhs_buffer``).
-        self._spare_rhs = []
-
-    def _rhs_buffer(self) -> np.ndarray:
-        """A ``(9 m RHS_BLOCK,)`` float buffer for ``solve_components``' right-hand sides, a kept one when
-        free (``list.pop`` and ``append`` are atomic: two threads solving at once get two buffers)."""
-        try:
-            return self._spare_rhs.pop()
-        except IndexError:
-            return np.empty(9 * self.triangle_count * RHS_BLOCK)
 
     @property
     def point_count(self) -> int:
@@ -181,21 +171,25 @@ class TransferSolver:
             raise ValueError(f"target gradients must be (k, 3, 3, {self.triangle_count}), got {grads.shape}")
         return grads
 
-    def right_hand_sides(self, target_components: np.ndarray) -> np.ndarray:
+    def right_hand_sides(self, target_components: np.ndarray, buffer: np.ndarray | None = None) -> np.ndarray:
         """The normal equations' right-hand sides of gradients ``(k, 3, 3, m)`` by component, ``(k, 3, n_free)``
         (``b[e].T`` is the Fortran-ordered ``(n_free, 3)`` of expression e; empty without free vertices).
 
         Every expression's columns are computed on their own, so a batch's are the rows of its
         expressions' one at a time, whatever the batch (``solve_right_hand_sides`` takes them).
+        ``buffer``: a float scratch of ``rhs_buffer_size`` kept by a caller that makes many calls
+        (a fresh one is 42 MB of pages the kernel zeroes per call at 148k points, 20-280 ms
+        under load); its values on entry do not matter.
         """
         grads = self._checked_components(target_components)
         k, m = grads.shape[0], grads.shape[-1]
         b = np.empty((k, 3, len(self.free)))
         if self._lu is None:
             return b
-        # One buffer for every block, kept for the solver's next calls: a fresh one was
-        # 42 MB of pages the kernel zeroes per call at 148k points (20-280 ms under load).
-        flat = self._rhs_buffer()
+        # One buffer for every block of the call.
+        flat = np.empty(self.rhs_buffer_size) if buffer is None else buffer
+        if flat.dtype != np.float64 or flat.ndim != 1 or len(flat) < self.rhs_buffer_size:
+            raise ValueError(f"buffer must be a float64 vector of {self.rhs_buffer_size} values, got {flat.shape}")
         # A few expressions' right-hand sides per sparse product (one pass over the
         # operator for RHS_BLOCK of them: one matvec per column streamed the ~30 MB
         # operator 3k times at 148k points, 14 ms each). A row-by-row sparse product
@@ -209,8 +203,12 @@ class TransferSolver:
             for c in range(3):
                 columns[c, :, :, c] -= 1.0
             b[first:first + RHS_BLOCK] = (self._free_weighted_transpose @ block).T.reshape(-1, 3, len(self.free))
-        self._spare_rhs.append(flat)
         return b
+
+    @property
+    def rhs_buffer_size(self) -> int:
+        """Floats of ``right_hand_sides``' scratch: ``RHS_BLOCK`` expressions' (3m, 3) columns."""
+        return 9 * self.triangle_count * RHS_BLOCK
 
     def solve_right_hand_sides(self, rhs: np.ndarray, reference_offsets: np.ndarray | None = None,
                                anchor_weights: np.ndarray | None = None) -> np.ndarray:
