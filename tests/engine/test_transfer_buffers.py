@@ -15,7 +15,7 @@ import pytest
 from synthetic import bump_offsets, grid_patch
 
 from usdfacekey.engine import method
-from usdfacekey.engine.flips import repair_flips
+from usdfacekey.engine.flips import folded_triangles, repair_flips
 from usdfacekey.engine.gradients import gradient_components, inverse_frames
 from usdfacekey.engine.mesh import TriangleMesh
 from usdfacekey.engine.method import generate_shapes, plain_transfer
@@ -87,11 +87,19 @@ def test_batched_transfer_with_reused_gradients_is_one_shape_at_a_time(case, mon
     assert guards["flips_before_repair"] > 0
     monkeypatch.setattr(method, "_EXPRESSION_CHUNK", 5)         # groups of 5 and 2 solves, gradients by 3
     grouped, grouped_guards = plain_transfer(TransferSolver(target, tri), points, tri, offsets)
+    checked = []                                                # groups of 4 and 3: folds checked per group
+    monkeypatch.setattr(method, "_EXPRESSION_CHUNK", 4)
+    monkeypatch.setattr(method, "folded_triangles", lambda *args: checked.append(len(args[2])) or
+                        folded_triangles(*args))
+    per_group, per_group_guards = plain_transfer(TransferSolver(target, tri), points, tri, offsets)
+    assert checked[:2] == [4, 3]
+    monkeypatch.setattr(method, "folded_triangles", folded_triangles)
     monkeypatch.setattr(method, "_CHUNK_BYTES", 72 * len(tri))
     monkeypatch.setattr(method, "_EXPRESSION_CHUNK", 1)
     single, single_guards = plain_transfer(TransferSolver(target, tri), points, tri, offsets)
     assert np.array_equal(batched, single) and guards == single_guards
     assert np.array_equal(grouped, single) and grouped_guards == single_guards
+    assert np.array_equal(per_group, single) and per_group_guards == single_guards
 
 
 def test_repair_of_many_shapes_is_each_shape_repaired_alone(case):

@@ -63,8 +63,9 @@ DEFAULT_RINGS = 2
 MAX_FLIPPED_FRACTION = 0.5
 DEFAULT_ROUNDS = 30
 DEFAULT_PATIENCE = 30
-#: Shapes whose folds ``folded_triangles`` checks at once.
-_FOLD_CHUNK = 4
+#: Shapes whose folds ``folded_triangles`` checks at once: calls on consecutive rows that start
+#: at multiples of it group the rotations as one call on all of them does.
+FOLD_CHUNK = 4
 
 
 def tangent_frames(points: np.ndarray, triangles: np.ndarray):
@@ -206,8 +207,8 @@ def folded_triangles(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
     offsets = np.asarray(offsets, dtype=np.float64)
     # The rotations a few shapes at a time, as the fold check always grouped them (the same bits),
     # the groups on the thread pool.
-    rotation = np.concatenate(map_threads(lambda start: _best_rotations(rest, offsets[start:start + _FOLD_CHUNK]),
-                                          range(0, len(offsets), _FOLD_CHUNK)) or [np.empty((0, 3, 3))])
+    rotation = np.concatenate(map_threads(lambda start: _best_rotations(rest, offsets[start:start + FOLD_CHUNK]),
+                                          range(0, len(offsets), FOLD_CHUNK)) or [np.empty((0, 3, 3))])
     return reversed_normals(rest, triangles, offsets, rotation, rest_cross)
 
 
@@ -226,7 +227,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
                  triangles: np.ndarray, live: np.ndarray | None = None,
                  accepted: np.ndarray | None = None, rings: int = DEFAULT_RINGS,
                  rounds: int = DEFAULT_ROUNDS, patience: int = DEFAULT_PATIENCE,
-                 components: bool = False, memo: dict | None = None, overwrite: bool = False):
+                 components: bool = False, memo: dict | None = None, overwrite: bool = False,
+                 folds: np.ndarray | None = None):
     """Repair the flipped triangles of solved shapes in the gradient domain.
 
     Parameters
@@ -256,6 +258,10 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
     overwrite : bool
         The repaired shapes are written into ``offsets`` itself (the caller's own array),
         which is returned: no copy of every shape.
+    folds : (k, m) bool, optional
+        ``folded_triangles(rest_points, triangles, offsets, triangle_cross_components(rest_points,
+        triangles))`` when the caller has it (the transfer checks each group of shapes as it is
+        solved); default: checked here.
 
     Returns
     -------
@@ -275,7 +281,8 @@ def repair_flips(solve, target_gradients: np.ndarray, offsets: np.ndarray, rest_
         live = np.linalg.norm(np.cross(rest_points[tri[:, 1]] - rest_points[tri[:, 0]],
                                        rest_points[tri[:, 2]] - rest_points[tri[:, 0]]), axis=1) > 0
     rest_cross = triangle_cross_components(rest_points, tri)      # (3, m): every round's fold check
-    folds = folded_triangles(rest_points, tri, offsets, rest_cross) & live
+    folds = (folded_triangles(rest_points, tri, offsets, rest_cross) if folds is None
+             else np.asarray(folds, dtype=bool)) & live
     if accepted is None:
         wanted = live
     else:

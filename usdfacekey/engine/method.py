@@ -20,7 +20,7 @@ import scipy.sparse as sp
 from . import contacts as contact_module
 from .confidence import coverage, kept_fraction, predicted_ratio, regional_shares
 from .confidence import labels as confidence_labels
-from .flips import folded_triangles
+from .flips import FOLD_CHUNK, folded_triangles
 from .flips import repair_flips as repair_flips_of
 from .gradients import gradient_components, inverse_frames
 from .guards import (
@@ -260,10 +260,19 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             return parts[0]
         return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])
 
+    # The repair's first fold check, group by group on the calling thread while the worker
+    # prepares the next group (at 148k points the check of 53 shapes was ~2 s after the solves);
+    # groups start at multiples of FOLD_CHUNK, so its rotations are grouped as in one call.
+    folds = np.empty((len(source_offsets), solver.triangle_count), dtype=bool) \
+        if repair_flips and _EXPRESSION_CHUNK % FOLD_CHUNK == 0 else None
+    rest_cross = None if folds is None else triangle_cross_components(solver.rest_points, solver.triangles)
+
     def solve_group(group, prepared):
         rhs, weights = prepared
         rows = slice(group[0], group[-1] + 1)          # consecutive: views, not copies of (b, n, 3) rows
         offsets[rows] = solver.solve_right_hand_sides(rhs, None if reference is None else reference[rows], weights)
+        if folds is not None:
+            folds[rows] = folded_triangles(solver.rest_points, solver.triangles, offsets[rows], rest_cross)
     pipelined(produce, solve_group, _batches(len(source_offsets)))
     kept.clear()                        # not kept through the flip repair
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
@@ -276,7 +285,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
             if correspondence is None else None
         offsets, info = repair_flips_of(solve, carried, offsets, solver.rest_points, solver.triangles,
                                         ~solver.degenerate, accepted, components=True,
-                                        memo=getattr(solver, "memo", None), overwrite=True)
+                                        memo=getattr(solver, "memo", None), overwrite=True, folds=folds)
         counted = slice(None) if counted is None else np.asarray(counted, dtype=bool)
         guards["flips_before_repair"] = int(info["flips_before"][counted].sum())
         guards["flip_repaired_triangles"] = int(info["repaired_triangles"][counted].sum())
