@@ -28,6 +28,17 @@ step, now ``mesh.vector_lengths``; ``any()`` over the short axes of
 ``method._folds_more``), all changed with bit-identical results; the
 same-mesh flip repair now checks the source's own folds only for the shapes
 that fold.
+
+Also at 148k only: arrays above glibc's mmap threshold (32 MB) are mapped anew
+at every allocation, and the kernel zeroes them (with transparent huge pages
+on "madvise", compacts memory for them) on first touch: filling a fresh
+212 MB array took 0.08-1.5 s on the shared 2-core machine, refilling it
+0.03-0.06 s. The transfer job now keeps its buffers (one right-hand-side
+scratch and one gradient buffer per ``plain_transfer``, the repair's targets
+changed in place and put back, the locality in place a few shapes at a time):
+its kernel (sys) time single-threaded went 6.8-9.1 -> 3.7-4.1 s. Its solves go
+by groups of 8 expressions prepared on the worker (gradients, anchors,
+right-hand sides) while the calling thread solves and fold-checks the last.
 """
 
 from __future__ import annotations
