@@ -507,7 +507,7 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                                             repair_flips=options.repair_flips,
                                             counted=np.zeros(len(index), dtype=bool))
     free = _mobility(problem, options, transfer)
-    transfer = _localized(problem, transfer, options, free=free, out=transfer)   # nothing else holds it
+    transfer = _localized(problem, transfer, options, free=free)
     fitted = fit_method(problem, transfer, solver, weights, options)
     fitted.free = free
     return fitted
