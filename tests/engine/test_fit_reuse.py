@@ -1,8 +1,9 @@
 """The training fit's shortcuts give the numbers of the work they replace, bit for bit.
 
 The blend shrinkage's folds blend all K mappings with the fold's at weight 0 (no copy of the
-others'), gradients are taken one sample at a time, the Laplacian's edges come from a 1-d key,
-the proxy lifts a gain field's one column, and the symmetry's ICP stops when its plane repeats.
+others'), gradients are the same one sample at a time or batched, the Laplacian's edges come
+from a 1-d key, the proxy lifts a gain field's one column, and the symmetry's ICP stops when its
+plane repeats.
 """
 
 import numpy as np
@@ -12,7 +13,6 @@ import scipy.sparse as sp
 from usdfacekey.engine import proxy as px
 from usdfacekey.engine.gradients import gradient_components, inverse_frames
 from usdfacekey.engine.mappings import PolarMappings
-from usdfacekey.engine.method import FittedMappings, Problem, _sample_gradients
 from usdfacekey.engine.style import vertex_laplacian
 from usdfacekey.engine.symmetry import find_symmetry
 
@@ -48,18 +48,19 @@ def test_a_blend_with_the_left_out_samples_at_zero_is_the_blend_of_the_others(ro
     assert not np.allclose(whole, polar.blend_components(np.full((700, 6), 0.5), rotation, right=right))
 
 
-def test_gradients_one_sample_at_a_time_are_the_batch_gradients():
+def test_gradients_one_sample_at_a_time_are_the_batch_gradients(monkeypatch):
+    """The fit takes the artist samples' and the left-out bases' gradients in one call each."""
     points, triangles = grid(12, bulge=0.3)
     rng = np.random.default_rng(2)
     offsets = 0.05 * rng.normal(size=(7, len(points), 3))
     inverse = inverse_frames(points, triangles)
-    problem = Problem(points, triangles, points, triangles, offsets, [f"s{i}" for i in range(7)],
-                      np.zeros(len(triangles), dtype=np.int64), ["face"], [], [], np.zeros((0, len(points), 3)))
-    model = FittedMappings(None, None, None, inverse, None)
-    one_by_one = _sample_gradients(model, problem, offsets)
-    batch = gradient_components(inverse, points[None] + offsets, triangles)
-    assert one_by_one.shape == (7, 3, 3, len(triangles))
-    assert one_by_one.tobytes() == batch.tobytes()
+    one_by_one = np.stack([gradient_components(inverse, points[None] + offsets[j:j + 1], triangles)[0]
+                           for j in range(7)])
+    for threads in ("1", "2"):
+        monkeypatch.setenv("USDFACEKEY_THREADS", threads)
+        batch = gradient_components(inverse, points[None] + offsets, triangles)
+        assert batch.shape == (7, 3, 3, len(triangles))
+        assert one_by_one.tobytes() == batch.tobytes()
 
 
 def test_the_laplacian_has_every_distinct_edge_once():

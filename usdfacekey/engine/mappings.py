@@ -116,6 +116,19 @@ _BLEND_BLOCK = 32768
 _INV_FACTORIALS = 1.0 / np.cumprod(np.concatenate([[1.0], np.arange(1.0, 9.0)]))
 
 
+def block_edges(count: int, size: int) -> list:
+    """Edges ``[0, ..., count]`` of consecutive blocks of ``size`` rows, none of a single row
+    unless ``count`` is 1 (a lone last row joins the block before it).
+
+    Why: einsum reduces a lone ``(..., 1)`` row in another order (other bits) than the same row
+    of a wider array, so blocked per-row sums equal the whole array's only without such a block.
+    """
+    edges = list(range(0, count, size)) + [count]
+    if len(edges) > 2 and edges[-1] - edges[-2] == 1:
+        del edges[-2]
+    return edges
+
+
 def mappings_from_gradients(artist_gradients: np.ndarray, transfer_gradients: np.ndarray):
     """``G = T S^-1`` per training sample and triangle, with the validity mask.
 
@@ -344,6 +357,32 @@ class PolarMappings:
         lead, m = shape[:-1], shape[-1]
         return cls(np.moveaxis(axis.reshape((3,) + lead + (m,)), 0, -2).copy(), angle.reshape(shape),
                    np.moveaxis(log_stretch.reshape((6,) + lead + (m,)), 0, -2).copy(), ok)
+
+    def fill_sample(self, sample: int, artist_components: np.ndarray, transfer_components: np.ndarray,
+                    always_valid: np.ndarray | None = None) -> None:
+        """Row ``sample`` of these (preallocated) arrays from one training sample's gradients.
+
+        ``artist_components``, ``transfer_components`` ``(3, 3, m)``: T and S of the sample;
+        ``always_valid`` (m,) bool: triangles marked valid whatever their mapping (degenerate
+        triangles, outside the energy). The same numbers as ``from_components`` of
+        ``mappings_from_components`` on the whole rows (every step is per triangle, and the
+        polar parts come in the same ``_BLEND_BLOCK`` blocks, ``block_edges``), block by block on
+        threads: the temporaries are a few MB per block instead of ~10 fresh (3, 3, m) arrays.
+        """
+        edges = block_edges(artist_components.shape[-1], _BLEND_BLOCK)
+
+        def block(position):
+            rows = slice(edges[position], edges[position + 1])
+            mappings, valid = mappings_from_components(artist_components[None, ..., rows],
+                                                       transfer_components[None, ..., rows])
+            if always_valid is not None:
+                valid[:, always_valid[rows]] = True
+            part = PolarMappings.from_components(mappings, valid)     # one block (two with a lone row)
+            self.rotation_axes[sample][:, rows] = part.rotation_axes[0]
+            self.rotation_angles[sample][rows] = part.rotation_angles[0]
+            self.log_stretches[sample][:, rows] = part.log_stretches[0]
+            self.valid[sample][rows] = part.valid[0]
+        map_threads(block, range(len(edges) - 1))
 
     @property
     def sample_count(self) -> int:

@@ -36,7 +36,7 @@ from .guards import (
     vertex_adjacency,
 )
 from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
-from .mappings import PolarMappings, mappings_from_components
+from .mappings import PolarMappings, block_edges
 from .mesh import cross_components, degenerate_triangles, triangle_cross_components, vector_lengths
 from .options import MethodOptions
 from .parallel import map_threads, pipelined, side_by_side
@@ -905,27 +905,20 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
         return gradient_components(inverse, problem.target_points[None] + offsets, problem.target_triangles)
 
     styled_training = style.base if training_only else style.base[problem.training_index]
-    # One training sample at a time: a sample's gradients, mapping and polar parts are
-    # ~10 (3, 3, m) arrays, so all K at once peaked at +1.2 GB on the 295k-triangle face
+    # One training sample at a time, its mappings and polar parts in blocks of triangles
+    # (``PolarMappings.fill_sample``): all K at once peaked at +1.2 GB on the 295k-triangle face
     # (every step is per sample and triangle: the same numbers).
     k, m = len(problem.artist), len(problem.target_triangles)
     # Filled sample by sample (not a list of parts and their concatenation: 190 MB less at 295k triangles).
     polar = PolarMappings(np.empty((k, 3, m)), np.empty((k, m)), np.empty((k, 6, m)), np.empty((k, m), dtype=bool))
     kept = None
-    if artist_gradients is not None:
-        kept = artist_gradients["gradients"] = np.empty((k, 3, 3, m))
+    if artist_gradients is not None:      # all K at once: the gradients are built in small blocks
+        kept = artist_gradients["gradients"] = gradients_of(problem.artist)
     for j in range(k):
-        artist_j = gradients_of(problem.artist[j:j + 1])
-        if kept is not None:
-            kept[j] = artist_j[0]
-        mappings, valid = mappings_from_components(artist_j, gradients_of(styled_training[j:j + 1]))
+        artist_j = kept[j] if kept is not None else gradients_of(problem.artist[j:j + 1])[0]
+        # Degenerate triangles are outside the energy anyway: valid whatever their mapping.
+        polar.fill_sample(j, artist_j, gradients_of(styled_training[j:j + 1])[0], always_valid=solver.degenerate)
         del artist_j
-        valid[:, solver.degenerate] = True   # degenerate triangles are outside the energy anyway
-        part = PolarMappings.from_components(mappings, valid)
-        del mappings, valid
-        for name in ("rotation_axes", "rotation_angles", "log_stretches", "valid"):
-            getattr(polar, name)[j] = getattr(part, name)[0]
-        del part
     soft = soft_region_weights(problem.target_triangles, problem.triangle_regions, len(problem.region_names),
                                options.soft_rings) if options.soft_rings > 0 else None
     model = FittedMappings(polar, None, None, inverse, soft)
@@ -1169,17 +1162,6 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
     result.guards["contact_flips_guarded"] = folded_total
 
 
-def _sample_gradients(model: FittedMappings, problem: Problem, offsets: np.ndarray) -> np.ndarray:
-    """``model.gradients_of`` of ``offsets`` (K, n_t, 3) one sample at a time, ``(K, 3, 3, m)``: the
-    same numbers (every step is per sample), without the batch's temporaries (1.87 -> 1.35 s for 8
-    samples at 295k triangles, one thread). Not on threads: two samples' temporaries at once raised
-    the 148k job's peak RSS (2.09 GiB in one run against 2.02 GiB)."""
-    out = np.empty((len(offsets), 3, 3, len(problem.target_triangles)))
-    for j in range(len(offsets)):
-        out[j] = model.gradients_of(problem, offsets[j:j + 1])[0]
-    return out
-
-
 def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
                      options: MethodOptions, transfer: np.ndarray, artist_gradients: np.ndarray | None = None):
     """Per-vertex shrinkage of the blend by leave-one-training-sample-out cross-validation.
@@ -1223,9 +1205,11 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     acting = by_gradients and options.blend_scores == "acting" and soft is not None
     grad_num, grad_den, grad_scale = np.zeros((k, count)), np.zeros((k, count)), np.zeros(k)
     if k >= 2 and len(np.unique(fold_of)) >= 2:
-        loo_grads = _sample_gradients(model, problem, loo_base)
+        # All samples in one call: ``gradient_components`` builds them in small blocks of
+        # triangles, a few shapes per thread (the same numbers as one sample at a time).
+        loo_grads = model.gradients_of(problem, loo_base)
         if by_gradients and artist_gradients is None:
-            artist_gradients = _sample_gradients(model, problem, artist)
+            artist_gradients = model.gradients_of(problem, artist)
         artist_grads = artist_gradients if by_gradients else None
         # The same for every fold (the automatic weights' regions).
         membership = region_vertex_membership(triangles, triangle_regions, region_count, len(points)) \
@@ -1358,18 +1342,44 @@ def _gradient_scores(blended: np.ndarray, base: np.ndarray, artist: np.ndarray, 
     the real pair (ratios level or better; benchmarks/bench_families.py); ict_stylized's K = 16
     went 0.127 -> 0.131 mm.
     """
-    change, wanted = blended - base, artist - base
-    motion = artist - np.eye(3)[:, :, None]
+    along, change_sq, motion_sq = _gradient_products(blended, base, artist)
     if share is not None:   # (m, R) shares of the regions acting on each triangle (``_acting_shares``)
         s = share[:, :count]
-        num = (areas * np.einsum("abm,abm->m", change, wanted)) @ s
-        den = (areas * np.einsum("abm,abm->m", change, change)) @ s
-        return num, den, float(np.sum(areas * np.einsum("abm,abm->m", motion, motion)))
+        num = (areas * along) @ s
+        den = (areas * change_sq) @ s
+        return num, den, float(np.sum(areas * motion_sq))
     keep = triangle_regions < count
     regions = triangle_regions[keep]
-    num = np.bincount(regions, (areas * np.einsum("abm,abm->m", change, wanted))[keep], minlength=count)
-    den = np.bincount(regions, (areas * np.einsum("abm,abm->m", change, change))[keep], minlength=count)
-    return num, den, float(np.sum(areas * np.einsum("abm,abm->m", motion, motion)))
+    num = np.bincount(regions, (areas * along)[keep], minlength=count)
+    den = np.bincount(regions, (areas * change_sq)[keep], minlength=count)
+    return num, den, float(np.sum(areas * motion_sq))
+
+
+#: ``_gradient_products`` works on this many triangles at a time (three 590 kB buffers).
+_SCORE_BLOCK = 8192
+
+
+def _gradient_products(blended: np.ndarray, base: np.ndarray, artist: np.ndarray):
+    """Per triangle ``<c, t>_F``, ``|c|^2_F`` and ``|artist - I|^2_F`` of ``(3, 3, m)`` gradients, with
+    c = blended - base and t = artist - base: three ``(m,)`` arrays. Block by block (each entry is
+    its own triangle's sum over the 9 components, in the same order: the numbers of the whole-array
+    expressions) instead of three fresh (3, 3, m) differences (21 MB each at 295k triangles).
+
+    No block holds a single triangle (``mappings.block_edges``).
+    """
+    m = blended.shape[-1]
+    along, change_sq, motion_sq = np.empty(m), np.empty(m), np.empty(m)
+    identity = np.eye(3)[:, :, None]
+    edges = block_edges(m, _SCORE_BLOCK)
+    for start, stop in zip(edges[:-1], edges[1:]):
+        rows = slice(start, stop)
+        change = blended[..., rows] - base[..., rows]
+        wanted = artist[..., rows] - base[..., rows]
+        along[rows] = np.einsum("abm,abm->m", change, wanted)
+        change_sq[rows] = np.einsum("abm,abm->m", change, change)
+        motion = np.subtract(artist[..., rows], identity, out=wanted)
+        motion_sq[rows] = np.einsum("abm,abm->m", motion, motion)
+    return along, change_sq, motion_sq
 
 
 def _automatic_weights(similarity, expr_index, train_index, triangles, triangle_regions, region_count,

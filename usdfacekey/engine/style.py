@@ -755,15 +755,18 @@ def learn_style(transfer: np.ndarray, artist: np.ndarray, laplacian: sp.spmatrix
                                           for j in range(k)])
         den[c] = inv[:, None] * np.stack([np.bincount(groups, np.sum(delta[j] ** 2, axis=1), count)
                                           for j in range(k)])
-    map_threads(fit_candidate, range(c_count))
-    # Per fold sums (the folds, not the samples, are the independent draws).
-    fold_num = np.stack([num[:, m].sum(axis=1) for m in folds], axis=1)       # (C, F, G)
-    alpha = np.zeros((c_count, count))
+    # The costliest candidates first (more features, the mirror's coupling: on the 148k face's
+    # proxy the one-sided fields took 14-23x the gain's time), so that the cheap ones fill the
+    # other thread at the end instead of one costly candidate running alone. Each candidate is
+    # the same numbers on any thread.
+    map_threads(fit_candidate, sorted(range(c_count),
+                                      key=lambda c: (-prior_map(cands[c].model).shape[1], -cands[c].mirror)))
+    # Each candidate's strength per region (the folds, not the samples, are the independent draws).
+    alpha = np.stack([regional_shrinkage(num[c], den[c], folds, confidence) for c in range(c_count)])
     gain = np.zeros((c_count, count))
     for c in range(c_count):
         for g in range(count):
-            a = _lowered_alpha(fold_num[c, :, g], num[c, :, g].sum(), den[c, :, g].sum(), confidence)
-            alpha[c, g] = a
+            a = alpha[c, g]
             gain[c, g] = 2.0 * a * num[c, :, g].sum() - a * a * den[c, :, g].sum()
     choice = np.where(gain.max(axis=0) > 0, gain.argmax(axis=0), -1)
     alpha_groups = np.where(choice >= 0, alpha[np.maximum(choice, 0), np.arange(count)], 0.0)
