@@ -56,13 +56,12 @@ def _timed(owner, name, timers):
     setattr(owner, name, wrapper)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--assets", required=True, help="folder with source.usdc and target.usdc")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--batches", type=int, default=0, help="time only the first N batches (0: all)")
-    args = parser.parse_args()
-    source, target = (os.path.join(args.assets, f"{side}.usdc") for side in ("source", "target"))
+def recorded_batches(assets: str) -> tuple:
+    """Read, relate and fit the job of ``assets`` (a folder with ``source.usdc`` and ``target.usdc``)
+    in this process, recording each batch's ``apply_fitted`` arguments instead of running it
+    (the job gets zero offsets back): ``([(fitted, args, kwargs), ...] in the order the job asked
+    for them, seconds taken)``."""
+    source, target = (os.path.join(assets, f"{side}.usdc") for side in ("source", "target"))
     calls, real = [], generate.apply_fitted
 
     def record(fitted, *rest, **kwargs):
@@ -71,9 +70,22 @@ def main() -> int:
         return types.SimpleNamespace(names=names, offsets=np.zeros((len(names),) + rest[0].shape), guards={})
     generate.apply_fitted = record
     start = time.perf_counter()
-    generate.run(source, target, None, cache=False)
-    generate.apply_fitted = real
-    print(f"read, related, fitted in {time.perf_counter() - start:.1f} s; {len(calls)} batches")
+    try:
+        generate.run(source, target, None, cache=False)
+    finally:
+        generate.apply_fitted = real
+    return calls, time.perf_counter() - start
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--assets", required=True, help="folder with source.usdc and target.usdc")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--batches", type=int, default=0, help="time only the first N batches (0: all)")
+    args = parser.parse_args()
+    calls, seconds = recorded_batches(args.assets)
+    real = generate.apply_fitted
+    print(f"read, related, fitted in {seconds:.1f} s; {len(calls)} batches")
     if not calls:
         print("the job has a single batch: nothing is applied batch by batch")
         return 1

@@ -30,13 +30,14 @@ import os
 import sys
 import threading
 import time
-import types
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+
+from bench_apply import recorded_batches  # noqa: E402
 
 import usdfacekey.jobs.generate as generate  # noqa: E402
 from usdfacekey.engine import parallel  # noqa: E402
@@ -71,18 +72,9 @@ def main() -> int:
             peak[0] = max(peak[0], _resident())
             time.sleep(0.005)
     threading.Thread(target=sample, daemon=True).start()
-    source, target = (os.path.join(args.assets, f"{side}.usdc") for side in ("source", "target"))
-    calls, real = [], generate.apply_fitted
-
-    def record(fitted, *rest, **kwargs):
-        calls.append((fitted, rest, kwargs))
-        names = list(rest[5])
-        return types.SimpleNamespace(names=names, offsets=np.zeros((len(names),) + rest[0].shape), guards={})
-    generate.apply_fitted = record
-    start = time.perf_counter()
-    generate.run(source, target, None, cache=False)
-    generate.apply_fitted = real
-    print(f"read, related, fitted in {time.perf_counter() - start:.1f} s; {len(calls)} batches; "
+    calls, seconds = recorded_batches(args.assets)
+    real = generate.apply_fitted
+    print(f"read, related, fitted in {seconds:.1f} s; {len(calls)} batches; "
           f"{parallel.thread_count()} threads")
     if len(calls) < 2:
         print("the job has a single batch: nothing runs side by side")
