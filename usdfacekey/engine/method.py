@@ -243,19 +243,17 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     # expression is solved on its own: the grouping does not change the numbers.
     offsets = np.empty((len(source_offsets), solver.point_count, 3))
     step = len(_batches(len(source_offsets), solver.triangle_count)[0]) if len(source_offsets) else 1
-    kept = []
+    # Across topologies the carried gradients are a new array anyway: no source buffer.
+    gradient_buffer = None if correspondence is not None else \
+        np.empty((min(step, len(source_offsets)), 3, 3, len(source_triangles)))
+    rhs_buffer = np.empty(solver.rhs_buffer_size)
 
     def produce(group):
         parts = []
         for first in range(0, len(group), step):
             index = group[first:first + step]
-            if not kept:
-                kept.append(None if correspondence is not None else
-                            np.empty((min(step, len(group)), 3, 3, len(source_triangles))))
-            grads = carried(index) if kept[0] is None else carried(index, kept[0][:len(index)])
-            if len(kept) < 2:
-                kept.append(np.empty(solver.rhs_buffer_size))
-            parts.append((solver.right_hand_sides(grads, kept[1]), anchors(grads, index)))
+            grads = carried(index, None if gradient_buffer is None else gradient_buffer[:len(index)])
+            parts.append((solver.right_hand_sides(grads, rhs_buffer), anchors(grads, index)))
         if len(parts) == 1:
             return parts[0]
         return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])
@@ -274,7 +272,7 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
         if folds is not None:
             folds[rows] = folded_triangles(solver.rest_points, solver.triangles, offsets[rows], rest_cross)
     pipelined(produce, solve_group, _batches(len(source_offsets)))
-    kept.clear()                        # not kept through the flip repair
+    gradient_buffer = rhs_buffer = None          # not kept through the flip repair
     guards = {"degenerate_source_triangles": int(degenerate.sum()),
               "degenerate_target_triangles": int(solver.degenerate.sum())}
     if repair_flips:
@@ -822,8 +820,7 @@ def fit_style(problem: Problem, transfer: np.ndarray, options: MethodOptions,
     if options.style == "auto":
         return _fit_auto_style(problem, transfer, options, training_only)
     per_region = options.style_options.per_region
-    groups = vertex_regions(problem.target_triangles, problem.triangle_regions, len(problem.target_points)) \
-        if per_region else None
+    groups = _vertex_regions(problem) if per_region else None
     fitted, info = fit_shrunk_style(transfer[train], problem.artist, problem.target_triangles,
                                     groups, model=options.style, **options.style_options.fit_arguments())
     learned = {"alpha_global": info["alpha_global"],
@@ -836,7 +833,7 @@ def _fit_auto_style(problem: Problem, transfer: np.ndarray, options: MethodOptio
     """``style="auto"``: a model per region chosen by grouped, scale-free cross-validation (``style.learn_style``)."""
     n = len(problem.target_points)
     train = problem.training_index
-    groups = vertex_regions(problem.target_triangles, problem.triangle_regions, n)
+    groups = _vertex_regions(problem)
     laplacian = vertex_laplacian(problem.target_triangles, n)
     symmetry = find_symmetry(problem.target_points, problem.target_triangles) if options.mirror \
         else no_symmetry(n)
@@ -1010,6 +1007,12 @@ def _batches(count: int, triangles: int = 0) -> list:
     return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
+def _vertex_regions(problem: Problem) -> np.ndarray:
+    """``(n_t,)`` each target vertex's region (``style.vertex_regions``), once per job."""
+    return _mesh_figure(problem, "vertex_regions", lambda: vertex_regions(
+        problem.target_triangles, problem.triangle_regions, len(problem.target_points)))
+
+
 def _region_membership(problem: Problem):
     """``weights.region_vertex_membership`` of the target's regions, once per job."""
     return _mesh_figure(problem, "region_membership", lambda: region_vertex_membership(
@@ -1023,9 +1026,7 @@ def apply_confidence(result: MethodResult, problem: Problem, style: FittedStyle,
     todo = problem.todo
     if learned is None or not len(todo):
         return
-    n = len(problem.target_points)
-    groups = _mesh_figure(problem, "vertex_regions",
-                          lambda: vertex_regions(problem.target_triangles, problem.triangle_regions, n))
+    groups = _vertex_regions(problem)
     count = learned.fold_gain.shape[1]
     shares = regional_shares(result.transfer[todo], groups, count)
     k_train = len(problem.training_index)
@@ -1190,7 +1191,7 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     training_index, artist, loo_base = problem.training_index, problem.artist, style.loo_base
     polar, soft = model.polar, model.soft
     region_count = len(problem.region_names)
-    vertex_groups = vertex_regions(triangles, triangle_regions, len(points))
+    vertex_groups = _vertex_regions(problem)
     k = len(training_index)
     count = int(vertex_groups.max()) + 1
     grouped = style.folds is not None
@@ -1212,8 +1213,7 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
             artist_gradients = model.gradients_of(problem, artist)
         artist_grads = artist_gradients if by_gradients else None
         # The same for every fold (the automatic weights' regions).
-        membership = region_vertex_membership(triangles, triangle_regions, region_count, len(points)) \
-            if model.similarity[0] in ("offsets", "offsets-r2") else None
+        membership = _region_membership(problem) if model.similarity[0] in ("offsets", "offsets-r2") else None
 
         def blend_fold(j):
             """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
