@@ -127,15 +127,22 @@ def test_repair_of_many_shapes_is_each_shape_repaired_alone(case):
         assert alone_info["flips_after"][0] == info["flips_after"][e]
 
 
+def _random_bumps(points, count, seed, radius):
+    """``count`` shapes ``s0, s1, ...``: bumps of ``radius`` at random centres with random directions,
+    ``(names, (count, n, 3) offsets)``."""
+    rng = np.random.default_rng(seed)
+    names = [f"s{i}" for i in range(count)]
+    offsets = np.stack([bump_offsets(points, (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0), radius,
+                                     0.2 * rng.normal(size=3)) for _ in names])
+    return names, offsets
+
+
 def test_locality_a_few_shapes_at_a_time_is_the_whole_stack(monkeypatch):
     """``_localized`` and ``_held`` go ``_LOCAL_CHUNK`` shapes at a time on the thread pool; one chunk
     of all on one thread gives the same offsets and count."""
     points, counts, indices = grid_patch(10, 10, quads=False)
     mesh = TriangleMesh.from_polygons(points, counts, indices)
-    rng = np.random.default_rng(3)
-    names = [f"s{i}" for i in range(7)]
-    offsets = np.stack([bump_offsets(points, (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0), 0.4,
-                                     0.2 * rng.normal(size=3)) for _ in names])
+    names, offsets = _random_bumps(points, 7, seed=3, radius=0.4)
     target = points * 1.05
     training = {names[0]: 0.5 * offsets[0], names[1]: 1.1 * offsets[1]}
     regions = (points[mesh.triangles].mean(axis=1)[:, 1] < -0.3).astype(int)     # a "rest" strip
@@ -154,10 +161,7 @@ def test_localized_in_place_is_the_new_array(monkeypatch):
     """``generate_shapes`` makes the transfer local in place (``_localized(out=offsets)``)."""
     points, counts, indices = grid_patch(10, 10, quads=False)
     mesh = TriangleMesh.from_polygons(points, counts, indices)
-    rng = np.random.default_rng(5)
-    names = [f"s{i}" for i in range(6)]
-    offsets = np.stack([bump_offsets(points, (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0), 0.3,
-                                     0.2 * rng.normal(size=3)) for _ in names])
+    names, offsets = _random_bumps(points, 6, seed=5, radius=0.3)
     training = {names[0]: np.where(points[:, :1] > 0, 0.0, offsets[0]), names[1]: 0.8 * offsets[1]}
     problem = method.make_problem(points * 1.05, mesh.triangles, points, mesh.triangles, offsets, names, training)
     options = MethodOptions.transfer()
