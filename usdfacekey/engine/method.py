@@ -37,6 +37,7 @@ from .guards import (
 )
 from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
 from .mappings import PolarMappings, block_edges
+from .memory import small_pages
 from .mesh import cross_components, degenerate_triangles, triangle_cross_components, vector_lengths
 from .options import MethodOptions
 from .parallel import map_threads, pipelined, side_by_side
@@ -361,6 +362,7 @@ def make_problem(target_points, target_triangles, source_points, source_triangle
                    artist, correspondence, vertex_correspondence, source_triangle_regions)
 
 
+@small_pages()
 def generate_shapes(target_points, target_triangles, source_points, source_triangles,
                     source_offsets, source_names: Sequence[str],
                     training_offsets: Mapping[str, np.ndarray],
@@ -482,6 +484,7 @@ def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, w
     return fitted
 
 
+@small_pages()
 def fit_training(target_points, target_triangles, source_points, source_triangles, training_source_offsets,
                  training_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
                  triangle_regions=None, region_names: Sequence[str] | None = None,
@@ -511,6 +514,7 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
     return fitted
 
 
+@small_pages()
 def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_points, source_triangles,
                  source_offsets, source_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
                  triangle_regions=None, region_names: Sequence[str] | None = None, correspondence=None,

@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import __version__
 from ..engine.contacts import SAME_TOPOLOGY_CONTACTS, summary_in_mm
-from ..engine.memory import release_freed_memory
+from ..engine.memory import release_freed_memory, small_pages
 from ..engine.method import apply_fitted, fit_training, generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.parallel import map_ahead
@@ -389,6 +389,7 @@ def load_hand_weights(weights, wanted, tgt: Character, training, method: str, di
     return weights, path
 
 
+@small_pages()
 def run(source, target, output_path=None, *, method="mapped", weights="auto", markers=None,
         region_primvar=None, source_mesh=None, target_mesh=None, shapes=None,
         diagnostics=None, progress=None, engine=None, cache=True,
