@@ -17,6 +17,11 @@ to the 1x median and the ratio that n log n growth predicts;
 ``within_n_log_n`` is true when every measured ratio is at most the predicted
 one. Report the load (``uptime``) with the figures.
 
+Each size also times ``linear_pass``: the gradients of all 53 shapes into a
+kept buffer, work exactly linear in the points. Its ratio (``linear_pass_ratio``,
+and per point) is what the machine's memory hierarchy alone does between the
+sizes; it is printed beside the jobs' ratios, not folded into the goal's.
+
 What grows faster than n log n, profiled in process (cProfile, transfer job,
 9k -> 148k points): the flip repair (0.16 -> 9.4 s, 58x) because the finer
 subdivided meshes fold more (2 shapes repaired in 3 rounds at 9k, 10 shapes in
@@ -57,7 +62,8 @@ sys.path.insert(0, str(HERE))
 
 from bench_memory import TRAINING, read_regions, read_source, subdivide_quads, warp  # noqa: E402
 
-from usdfacekey.engine.mesh import TriangleMesh  # noqa: E402
+from usdfacekey.engine.gradients import gradient_components, inverse_frames  # noqa: E402
+from usdfacekey.engine.mesh import TriangleMesh, degenerate_triangles  # noqa: E402
 from usdfacekey.engine.method import generate_shapes  # noqa: E402
 from usdfacekey.engine.options import MethodOptions  # noqa: E402
 from usdfacekey.engine.spd import solver_backend  # noqa: E402
@@ -70,6 +76,20 @@ def job(points, quads, names, offsets, region_names, face_regions):
     training = {t: np.einsum("nij,nj->ni", jac, offsets[names.index(t)]) for t in TRAINING}
     regions = np.asarray(face_regions)[mesh.triangle_face]
     return tpoints, mesh.triangles, points, np.stack(offsets), names, training, regions, list(region_names)
+
+
+def linear_pass(points, triangles, offsets, repeat):
+    """Median seconds of one pass whose work is exactly linear in the mesh: the gradients of every
+    shape (``gradient_components``, the jobs' own kernel) into a kept buffer (no fresh pages).
+
+    Its ratio between sizes is what the machine's memory hierarchy alone does to a linear pass:
+    at 9k points a shape's rows fit a core's 2 MB L2 cache, at 37k and 148k they do not.
+    """
+    inverse = inverse_frames(points, triangles, degenerate_triangles(points, triangles))
+    deformed = points + offsets
+    buffer = np.empty((len(offsets), 3, 3, len(triangles)))
+    return float(np.median([seconds(lambda: gradient_components(inverse, deformed, triangles, out=buffer))
+                            for _ in range(repeat)]))
 
 
 def seconds(fn):
@@ -102,6 +122,7 @@ def main(argv=None):
         for label, _ in jobs:
             row[label] = round(float(np.median(runs[label])), 2)
             row[f"{label}_runs"] = [round(t, 2) for t in runs[label]]
+        row["linear_pass"] = round(linear_pass(sp_, tris, off, args.repeat), 3)
         rows.append(row)
         print(json.dumps(row), flush=True)
     n0 = rows[0]["points"]
@@ -112,6 +133,9 @@ def main(argv=None):
         for label in ("transfer", "published"):
             row[f"{label}_ratio"] = round(row[label] / rows[0][label], 2)
             ok &= row[f"{label}_ratio"] <= row["n_log_n_ratio"]
+        # Not the goal's measure: how much of each ratio the memory hierarchy explains.
+        row["linear_pass_ratio"] = round(row["linear_pass"] / rows[0]["linear_pass"], 2)
+        row["linear_pass_ratio_per_point"] = round(row["linear_pass_ratio"] * n0 / n, 2)
     print(json.dumps({"solver": solver_backend(), "sizes": rows, "within_n_log_n": bool(ok)}, indent=2))
     return 0
 
