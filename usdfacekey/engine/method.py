@@ -574,7 +574,8 @@ def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, g
     else:
         model = fitted.mappings.with_expressions(problem, transfer, solver, fitted.weights, options)
         guards["invalid_mappings"] = int((~model.polar.valid).sum())
-        result.offsets = apply_mappings(problem, model, style, solver, options, result, fitted.shrinkage)
+        result.offsets = apply_mappings(problem, model, style, solver, options, result, fitted.shrinkage,
+                                        fitted.free)
         result.weights = {name: weights_as_mapping(model.region_weights[e], problem.region_names,
                                                    problem.training_names)
                           for e, name in enumerate(problem.names)}
@@ -636,13 +637,7 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
     rows = np.arange(len(problem.names)) if rows is None else np.asarray(rows)
     if not len(rows):
         return offsets
-    key = (rows.tobytes(), id(free))
-    if key not in problem.locality_cache:     # inputs of the source's rows only: once per job and rows
-        carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
-        motion = vector_lengths(carried)
-        factor = None if free is None else free.weights(motion)[..., None]
-        problem.locality_cache = {key: (carried, support_weights(problem.target_points, motion), factor, free)}
-    carried, support, factor, _ = problem.locality_cache[key]
+    carried, support, factor = _locality(problem, rows, free)
     if free is None:
         return localize(offsets, support, carried, start=start)
     rest_normals = _rest_normals(problem)
@@ -670,6 +665,21 @@ def _localized(problem: Problem, offsets: np.ndarray, options: MethodOptions, ro
 
 #: Shapes made local at a time (``_localized``).
 _LOCAL_CHUNK = 4
+
+
+def _locality(problem: Problem, rows: np.ndarray, free=None):
+    """The locality's inputs for the expressions ``rows``: their carried source offsets ``(b, n_t, 3)``,
+    support weights ``(b, n_t)`` (``locality.support_weights``) and pinned factors ``(b, n_t, 1)``
+    (None without ``free``). Inputs of the source's rows only: computed once per job and rows
+    (``_localized`` makes the same rows local twice; ``apply_mappings`` reads their support)."""
+    key = (rows.tobytes(), id(free))
+    if key not in problem.locality_cache:
+        carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
+        motion = vector_lengths(carried)
+        factor = None if free is None else free.weights(motion)[..., None]
+        problem.locality_cache = {key: (carried, support_weights(problem.target_points, motion), factor, free)}
+    carried, support, factor, _ = problem.locality_cache[key]
+    return carried, support, factor
 
 
 def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) -> None:
@@ -936,11 +946,13 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
 
 
 def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
-                   options: MethodOptions, result: MethodResult, shrinkage=None) -> np.ndarray:
+                   options: MethodOptions, result: MethodResult, shrinkage=None, free=None) -> np.ndarray:
     """Blend the mappings per expression, solve with G S^E, shrink by cross-validation (METHOD.md 4-5).
 
     ``shrinkage``: the blend shrinkage ``(beta, beta_global)`` already cross-validated
     (``fit_method``); computed here when None and ``options.blend_shrink``.
+    ``free``: the locality's ``Mobility`` (``_localized``'s), whose support weights the
+    blend on dense meshes reads (``_blends_on_support``).
 
     Returns the ``(k, n_t, 3)`` offsets (training rows still the styled transfer).
     """
@@ -950,6 +962,7 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         return base.copy()
     triangles = problem.target_triangles
     solved = np.empty((len(todo),) + base.shape[1:])
+    support = _locality(problem, todo, free)[1] if _blends_on_support(problem, options) else None
 
     def blend_batch(batch):
         """G(E) S^E of the expressions ``todo[batch]``, one per thread, ``(b, 3, 3, m)``."""
@@ -960,9 +973,11 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
             # The styled base's gradients become G @ them in place: no second (3, 3, m) copy.
             mapped_gradients = grads[i]
             mapped_gradients[...] = model.gradients_of(problem, base[e][None])[0]
-            model.polar.blend_components(_triangle_weights(model.region_weights[e], model.soft,
-                                                           problem.triangle_regions),
-                                         options.rotation_blend, right=mapped_gradients, out=mapped_gradients)
+            weights = _triangle_weights(model.region_weights[e], model.soft, problem.triangle_regions)
+            if support is not None:     # weight 0: the triangle keeps the styled base's gradient, without work
+                weights[~_touches(support[batch[i]] > 0, triangles)] = 0.0
+            model.polar.blend_components(weights, options.rotation_blend, right=mapped_gradients,
+                                         out=mapped_gradients)
         map_threads(blend, range(len(batch)))
         return grads
 
@@ -992,6 +1007,27 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
     mapped[problem.training_index] = base[problem.training_index]
     mapped[todo] = solved
     return mapped
+
+
+def _blends_on_support(problem: Problem, options: MethodOptions) -> bool:
+    """Whether ``apply_mappings`` blends each expression's mappings only on the triangles with a corner
+    in its locality support (``options.support_blend``, dense meshes: ``proxy.wants_proxy``).
+
+    Why: beyond the support ``_localized`` overwrites the generated shape with the localized
+    transfer anyway, and at 148k points the support covers 12-81% of the points (44.5% on
+    average); the blend was a third of each batch's time there. The mappings beyond it still
+    reached the support through the global solve: there they are the styled base's own
+    gradients instead (the blend's identity). Below ``proxy.MIN_POINTS`` every result is
+    unchanged.
+    """
+    return options.support_blend and options.localize and wants_proxy(len(problem.target_points))
+
+
+def _touches(inside: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """``(m,) bool``: the triangles with a corner among the ``inside`` points ``(n,) bool``."""
+    touched = inside[triangles[:, 0]] | inside[triangles[:, 1]]
+    touched |= inside[triangles[:, 2]]
+    return touched
 
 
 def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.ndarray) -> np.ndarray:

@@ -106,6 +106,12 @@ class MethodOptions:
         ``style="auto"`` on meshes of ``proxy.MIN_POINTS`` points or more: fit the style
         fields on a coarse proxy of about ``proxy.PROXY_POINTS`` nodes and lift them back
         (``proxy.py``); False fits them on every vertex. Smaller meshes are unaffected.
+    support_blend : bool
+        With ``localize``, on meshes of ``proxy.MIN_POINTS`` points or more: blend each
+        expression's mappings only on the triangles with a corner in its locality support
+        (``locality.support_weights`` > 0; beyond it the shape is the localized transfer
+        anyway), the others keeping the styled base's own gradient; False blends everywhere.
+        Smaller meshes are unaffected.
     """
 
     method: str = "mapped"
@@ -126,6 +132,7 @@ class MethodOptions:
     localize_once: bool = True
     confidence_fallback: bool = True
     style_proxy: bool = True
+    support_blend: bool = True
 
     def __post_init__(self):
         for name, allowed in (("method", METHODS), ("style", STYLES), ("weight_model", WEIGHT_MODELS),
@@ -140,8 +147,9 @@ class MethodOptions:
             raise ValueError(f"soft rings must be a whole number >= 0, got {self.soft_rings!r}")
         if not self.change_floor >= 0:
             raise ValueError(f"change floor must be >= 0, got {self.change_floor!r}")
-        if not isinstance(self.style_proxy, bool):
-            raise ValueError(f"style proxy must be true or false, got {self.style_proxy!r}")
+        for name in ("style_proxy", "support_blend"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name.replace('_', ' ')} must be true or false, got {getattr(self, name)!r}")
 
     def as_dict(self) -> dict:
         """JSON-able: every option by name (``style_options`` nested)."""
