@@ -30,7 +30,8 @@ def _job(seed=0):
         j = e % 3
         shift = np.zeros(3) if e < 3 else np.append(rng.uniform(-0.08, 0.08, 2), 0.0)
         names.append(f"e{e}")
-        offsets.append(bump_offsets(points, centres[j] + shift, 0.3, directions[j] + rng.normal(size=3) * 0.02 * (e >= 3)))
+        direction = directions[j] + rng.normal(size=3) * 0.02 * (e >= 3)
+        offsets.append(bump_offsets(points, centres[j] + shift, 0.3, direction))
     offsets = np.stack(offsets)
     training = {n: 1.3 * smooth_warp(points + offsets[i], 0.2) - 1.3 * target for i, n in enumerate(names)
                 if n in TRAINING}
@@ -85,7 +86,8 @@ def _solved_gradients(monkeypatch, options):
 
 
 def test_dense_meshes_blend_only_the_triangles_touching_the_support(monkeypatch):
-    result, pairs, fitted, (target, tris, offsets, names) = _solved_gradients(monkeypatch, MethodOptions(style_proxy=False))
+    result, pairs, _, (target, tris, offsets, names) = _solved_gradients(monkeypatch,
+                                                                         MethodOptions(style_proxy=False))
     todo = [i for i, n in enumerate(names) if n not in TRAINING]
     assert len(pairs) == len(todo)                          # every generated expression's solve was seen
     supports = method.support_weights(target, method.vector_lengths(offsets[todo]))
