@@ -112,3 +112,9 @@ def test_support_blend_off_blends_beyond_the_support_on_dense_meshes(monkeypatch
     # Without the option the blend acts beyond the support too (what the option leaves out).
     assert any(not any(np.all(np.all(mapped == base, axis=(0, 1))[~method._touches(w > 0, tris)]) for w in supports)
                for base, mapped in pairs.values())
+
+
+def test_the_papers_presets_blend_everywhere():
+    # The published baseline keeps the paper's arithmetic at any resolution.
+    assert MethodOptions.published().support_blend is False
+    assert MethodOptions.paper().support_blend is False

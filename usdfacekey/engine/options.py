@@ -178,6 +178,8 @@ class MethodOptions:
         guards or flip repair; a training shape with weight 1 on itself is the artist's
         where the mask is 1. Outside it a shape moves only where its source moves
         (``locality.py``), so the ``rest`` region stays within the zero shape's error.
+        The blend acts on every triangle on dense meshes too (``support_blend`` off: the
+        paper's arithmetic, the baseline's numbers at any resolution).
         """
         return cls.paper().with_(localize=True)
 
@@ -189,7 +191,7 @@ class MethodOptions:
         ``evaluate`` offers."""
         return cls(method="mapped", style="none", weight_model="auto", soft_rings=0, blend_shrink=False,
                    change_floor=0.0, guard_flips=False, repair_flips=False, rotation_blend="slerp",
-                   contacts=False, localize=False, confidence_fallback=False)
+                   contacts=False, localize=False, confidence_fallback=False, support_blend=False)
 
 
 #: ``generate --method NAME`` -> options.
