@@ -1015,10 +1015,15 @@ def _blends_on_support(problem: Problem, options: MethodOptions) -> bool:
 
     Why: beyond the support ``_localized`` overwrites the generated shape with the localized
     transfer anyway, and at 148k points the support covers 12-81% of the points (44.5% on
-    average); the blend was a third of each batch's time there. The mappings beyond it still
-    reached the support through the global solve: there they are the styled base's own
-    gradients instead (the blend's identity). Below ``proxy.MIN_POINTS`` every result is
-    unchanged.
+    average); the blend was about a quarter of each batch's CPU there (one shape's blend
+    0.18 -> 0.06-0.08 s where its support touches 15-21% of the triangles). The mappings beyond
+    it still reached the support through the global solve: there they are the styled base's
+    own gradients instead (the blend's identity). No margin beyond the support (it already
+    reaches ``locality.FALLOFF`` past the moving points). Checked on ICT -> ict_stylized
+    subdivided to 37k and 148k points, 45 held-out shapes (benchmarks/bench_support_blend.py):
+    error / transfer 0.5131 -> 0.5116 and 0.4798 -> 0.4768, cosine, shapes 10% worse and flips
+    unchanged; no other family was checked at these sizes. Below ``proxy.MIN_POINTS`` every
+    result is unchanged.
     """
     return options.support_blend and options.localize and wants_proxy(len(problem.target_points))
 

@@ -661,7 +661,8 @@ class LearnedStyle:
         so the term is +-0 and adding it leaves the point as it is. Every step is per point
         (the same arithmetic in the same order: the numbers of the whole-array expression).
         On the 148k-point job a candidate's strength covers 6% or 77% of the points and a
-        shape's localized transfer is nonzero on 43-99% of them: 0.30 -> 0.07 s per batch.
+        shape's localized transfer is nonzero on 43-99% of them: 0.19-0.26 -> 0.07-0.09 s of
+        CPU per batch of 4 shapes (benchmarks/BIG_MESHES.md, seventh round).
         """
         transfer = np.asarray(transfer, dtype=np.float64)
         out = transfer.copy()
