@@ -1,6 +1,7 @@
 """Held-out quality of the blend on the locality support of dense meshes (``MethodOptions.support_blend``).
 
-    PYTHONPATH=. python benchmarks/bench_support_blend.py [--levels 1,2]
+    PYTHONPATH=. python benchmarks/bench_support_blend.py [--levels 1,2] [--source ict_source.usdc
+        --target ict_stylized.usdc]
 
 ICT -> ict_stylized (../shared/data; the 8 training shapes of tests/shared_data.py, the
 other 45 held out), subdivided ``level`` times (``bench_memory.subdivide_quads``: 37k
@@ -27,6 +28,20 @@ Per shape (37k / 148k): 25 / 22 of the 45 closer to the artist, 15 / 15 farther,
 jawForward 1.790 -> 1.812 (already 1.79x transfer's error) / +0.020; change from the blend on
 every triangle median 0.021 / 0.025 of the shape's learned change, worst 0.48 (browOuterUp*,
 whose learned change is small: 0.997 -> 0.996 of transfer's error).
+
+Confirmed on the MakeHuman families (``--levels 2 --source makehuman_head.usdc --target
+makehuman_stiff.usdc``, then ``makehuman_stylized.usdc``; 68,221 points, 43 held out; level 1,
+17k points, is below the threshold and bit-identical; load ~1.7-2.7):
+
+    target              blend on    error/transfer  RMS mm   cosine   amplitude  worse10  flips after guard
+    makehuman_stiff     every tri   0.51656         0.12666  0.99698  1.02125    0        0
+    makehuman_stiff     support     0.51522         0.12634  0.99698  1.02118    0        0
+    makehuman_stylized  every tri   0.65093         0.34831  0.99558  0.96505    2        7
+    makehuman_stylized  support     0.65178         0.34876  0.99561  0.96482    2        7
+
+Per shape: 15 / 13 closer, 20 / 14 farther; change median 0.004 / 0.005 of the learned change,
+worst 0.048 / 0.118 (cheekSquintRight, 1.515 -> 1.444 of transfer's error on makehuman_stylized);
+the most farther mouthFrownLeft 0.808 -> 0.810 and mouthShrugLower 0.367 -> 0.380.
 """
 
 from __future__ import annotations
@@ -67,8 +82,12 @@ def subdivided_job(src, tgt, level):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--levels", default="1,2", help="subdivision levels")
+    ap.add_argument("--source", default="ict_source.usdc", help="source face in ../shared/data")
+    ap.add_argument("--target", default="ict_stylized.usdc",
+                    help="the artist's full set on the source's mesh (e.g. makehuman_stiff.usdc with "
+                         "--source makehuman_head.usdc)")
     args = ap.parse_args(argv)
-    src, tgt = load_face("ict_source.usdc"), load_face("ict_stylized.usdc")
+    src, tgt = load_face(args.source), load_face(args.target)
     n0 = len(src.points)
     held = [i for i, name in enumerate(src.names) if name not in TRAINING]
     mm = 1000.0 * src.meters_per_unit

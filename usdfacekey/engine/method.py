@@ -1022,8 +1022,9 @@ def _blends_on_support(problem: Problem, options: MethodOptions) -> bool:
     reaches ``locality.FALLOFF`` past the moving points). Checked on ICT -> ict_stylized
     subdivided to 37k and 148k points, 45 held-out shapes (benchmarks/bench_support_blend.py):
     error / transfer 0.5131 -> 0.5116 and 0.4798 -> 0.4768, cosine, shapes 10% worse and flips
-    unchanged; no other family was checked at these sizes. Below ``proxy.MIN_POINTS`` every
-    result is unchanged.
+    unchanged; confirmed on makehuman_head -> makehuman_stiff / makehuman_stylized subdivided
+    to 68k points (0.5166 -> 0.5152 and 0.6509 -> 0.6518, cosine, shapes 10% worse and flips
+    unchanged). Below ``proxy.MIN_POINTS`` every result is unchanged.
     """
     return options.support_blend and options.localize and wants_proxy(len(problem.target_points))
 

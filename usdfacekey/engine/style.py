@@ -118,9 +118,12 @@ class PointStyle:
     maps: np.ndarray
     alpha: np.ndarray
 
-    def raw(self, transfer: np.ndarray) -> np.ndarray:
-        """Full-strength prediction ``A(v) phi(D(v))``, ``(..., n, 3)``."""
-        return np.einsum("nif,...nf->...ni", self.maps, features(transfer, self.model))
+    def raw(self, transfer: np.ndarray, points: np.ndarray | None = None) -> np.ndarray:
+        """Full-strength prediction ``A(v) phi(D(v))``, ``(..., n, 3)``; with ``points`` (p,) vertex
+        indices, ``transfer`` is ``(p, 3)``, one row per listed point (``LearnedStyle.apply``)."""
+        if points is None:
+            return np.einsum("nif,...nf->...ni", self.maps, features(transfer, self.model))
+        return np.einsum("nif,nf->ni", self.maps[points], features(transfer, self.model))
 
     def apply(self, transfer: np.ndarray) -> np.ndarray:
         """``D + alpha (A phi(D) - D)``, ``(..., n, 3)``."""
@@ -679,8 +682,7 @@ class LearnedStyle:
             index = np.flatnonzero(moving & (np.tile(acts, len(rows) // n) | odd))
             point = index % n
             local = given[index] @ self.frame.T
-            raw = np.einsum("nif,nf->ni", style.maps[point], features(local, style.model))
-            rows[index] += self.strength[c][point][:, None] * ((raw - local) @ self.frame)
+            rows[index] += self.strength[c][point][:, None] * ((style.raw(local, point) - local) @ self.frame)
         return out
 
 
