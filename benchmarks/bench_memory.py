@@ -96,18 +96,26 @@ def subdivided_style_pair(src, tgt, level):
     # Imported here: the benchmark's own process stays light (it measures its child's memory).
     from usdfacekey.engine.method import plain_transfer
     from usdfacekey.engine.transfer import TransferSolver
+    points, target, triangles, regions, offsets, artist = subdivided_faces(src, tgt, level)
+    solver = TransferSolver(target, triangles)
+    transfer = np.concatenate([plain_transfer(solver, points, triangles, offsets[i:i + 8])[0]
+                               for i in range(0, len(offsets), 8)])
+    return target, triangles, regions, transfer, artist
+
+
+def subdivided_faces(src, tgt, level):
+    """A source and a same-topology target (``shared_data.load_face`` faces, quads) subdivided
+    ``level`` times, their shapes interpolated the same way: ``(source points (n, 3), target
+    points (n, 3), triangles (m, 3), triangle regions (m,), source offsets (k, n, 3), artist
+    offsets (k, n, 3))``."""
     points, faces, offsets = src.points, src.indices.reshape(-1, 4), list(src.offsets)
     target, artist, regions = tgt.points, list(tgt.offsets), src.face_regions
     for _ in range(level):
         points, next_faces, offsets = subdivide_quads(points, faces, offsets)
         target, _, artist = subdivide_quads(target, faces, artist)
         faces, regions = next_faces, np.tile(regions, 4)
-    offsets, artist = np.stack(offsets), np.stack(artist)
     triangles = np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])
-    solver = TransferSolver(target, triangles)
-    transfer = np.concatenate([plain_transfer(solver, points, triangles, offsets[i:i + 8])[0]
-                               for i in range(0, len(offsets), 8)])
-    return target, triangles, np.concatenate([regions, regions]), transfer, artist
+    return points, target, triangles, np.concatenate([regions, regions]), np.stack(offsets), np.stack(artist)
 
 
 def warp(points):

@@ -59,24 +59,11 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE.parent / "tests"))
 
-from bench_memory import subdivide_quads  # noqa: E402
+from bench_memory import subdivided_faces  # noqa: E402
 from shared_data import TRAINING, load_face  # noqa: E402
 
 from usdfacekey.engine.method import generate_shapes  # noqa: E402
 from usdfacekey.engine.options import MethodOptions  # noqa: E402
-
-
-def subdivided_job(src, tgt, level):
-    """Source and target of ``level`` subdivisions: ``(source points, target points, triangles,
-    triangle regions, source offsets (k, n, 3), artist offsets (k, n, 3))``."""
-    points, faces, offsets = src.points, src.indices.reshape(-1, 4), list(src.offsets)
-    target, artist, regions = tgt.points, list(tgt.offsets), src.face_regions
-    for _ in range(level):
-        points, next_faces, offsets = subdivide_quads(points, faces, offsets)
-        target, _, artist = subdivide_quads(target, faces, artist)
-        faces, regions = next_faces, np.tile(regions, 4)
-    triangles = np.concatenate([faces[:, [0, 1, 2]], faces[:, [0, 2, 3]]])
-    return points, target, triangles, np.concatenate([regions, regions]), np.stack(offsets), np.stack(artist)
 
 
 def main(argv=None):
@@ -92,7 +79,7 @@ def main(argv=None):
     held = [i for i, name in enumerate(src.names) if name not in TRAINING]
     mm = 1000.0 * src.meters_per_unit
     for level in (int(x) for x in args.levels.split(",")):
-        points, target, triangles, regions, offsets, artist = subdivided_job(src, tgt, level)
+        points, target, triangles, regions, offsets, artist = subdivided_faces(src, tgt, level)
         training = {name: artist[i] for i, name in enumerate(src.names) if name in TRAINING}
         runs = {}
         for label, options in (("every triangle", MethodOptions(support_blend=False)), ("support", MethodOptions())):
