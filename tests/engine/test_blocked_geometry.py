@@ -15,7 +15,7 @@ from synthetic import bump_offsets, grid_patch
 from usdfacekey.engine import gradients, mesh
 from usdfacekey.engine.flips import folded_triangles, repair_flips
 from usdfacekey.engine.gradients import gradient_components, inverse_frames, triangle_frames
-from usdfacekey.engine.mesh import TriangleMesh, cross_components, reversed_normals, triangle_cross
+from usdfacekey.engine.mesh import TriangleMesh, cross_components, reversed_normals, touching_triangles, triangle_cross
 from usdfacekey.engine.method import plain_transfer
 from usdfacekey.engine.metrics import flipped_triangles
 from usdfacekey.engine.transfer import TransferSolver
@@ -139,3 +139,14 @@ def test_frames_of_a_few_triangles_are_rows_of_the_whole_mesh(case):
     deformed = points[None] + offsets[:2]
     assert np.array_equal(gradient_components(inverse[some], deformed, tri[some]),
                           gradient_components(inverse, deformed, tri)[..., some])
+
+
+def test_touching_triangles_is_any_corner_inside(case):
+    """By corner, for one mask or a stack of them: the triangles with any corner inside."""
+    _, tri, _ = case
+    rng = np.random.default_rng(5)
+    inside = rng.random((3, int(tri.max()) + 1)) < 0.05
+    expected = inside[:, tri].any(axis=-1)                     # (3, m)
+    assert np.array_equal(touching_triangles(inside, tri), expected)
+    assert np.array_equal(touching_triangles(inside[1], tri), expected[1])
+    assert expected.any() and not expected.all()

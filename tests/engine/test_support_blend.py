@@ -6,7 +6,7 @@ import pytest
 from synthetic import bump_offsets, grid_patch, smooth_warp
 
 from usdfacekey.engine import method
-from usdfacekey.engine.mesh import TriangleMesh
+from usdfacekey.engine.mesh import TriangleMesh, touching_triangles
 from usdfacekey.engine.method import apply_fitted, fit_training, generate_shapes
 from usdfacekey.engine.options import MethodOptions
 from usdfacekey.engine.proxy import MIN_POINTS
@@ -95,9 +95,9 @@ def test_dense_meshes_blend_only_the_triangles_touching_the_support(monkeypatch)
     for base, mapped in pairs.values():
         kept = np.all(mapped == base, axis=(0, 1))          # (m,) triangles that kept the base's gradient
         # Some expression's support: every triangle without a corner in it kept the base's gradient.
-        fits = [w for w in supports if np.all(kept[~method._touches(w > 0, tris)])]
+        fits = [w for w in supports if np.all(kept[~touching_triangles(w > 0, tris)])]
         assert fits, "a triangle beyond the support was blended"
-        beyond += int(np.sum(~method._touches(fits[0] > 0, tris)))
+        beyond += int(np.sum(~touching_triangles(fits[0] > 0, tris)))
         blended += int(np.sum(~kept))
     assert beyond > 0 and blended > 0                       # the test saw both kinds of triangles
     assert np.all(np.isfinite(result.offsets))
@@ -110,7 +110,7 @@ def test_support_blend_off_blends_beyond_the_support_on_dense_meshes(monkeypatch
     assert len(pairs) == len(todo)
     supports = method.support_weights(target, method.vector_lengths(offsets[todo]))
     # Without the option the blend acts beyond the support too (what the option leaves out).
-    assert any(not any(np.all(np.all(mapped == base, axis=(0, 1))[~method._touches(w > 0, tris)]) for w in supports)
+    assert any(not any(np.all(np.all(mapped == base, axis=(0, 1))[~touching_triangles(w > 0, tris)]) for w in supports)
                for base, mapped in pairs.values())
 
 

@@ -48,7 +48,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import cross_components, triangle_cross_components
+from .mesh import cross_components, touching_triangles, triangle_cross_components
 from .metrics import flipped_triangles
 from .options import DEFAULT_CHANGE_FLOOR
 
@@ -199,7 +199,7 @@ def _smallest_clearing_step(offset, transfer, weight, spread, bad, steps, folds,
         trial = np.maximum(weight, step * spread)
         shape = offset + trial[:, None] * (transfer - offset)
         moved = trial > 0
-        faces = np.flatnonzero(moved[tri[:, 0]] | moved[tri[:, 1]] | moved[tri[:, 2]])
+        faces = np.flatnonzero(touching_triangles(moved, tri))
         now = unguarded.copy()
         now[faces] = folds.some(shape, faces) & ~base[faces]
         if not np.any(now & bad):

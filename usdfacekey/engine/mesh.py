@@ -248,6 +248,17 @@ def reversed_normals(rest_points: np.ndarray, triangles: np.ndarray, offsets: np
 _TRIANGLE_BLOCK = 8192
 
 
+def touching_triangles(inside: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """``(..., m) bool``: the triangles with a corner among the ``inside`` points ``(..., n) bool``.
+
+    By corner rather than ``inside[..., triangles].any(-1)``: numpy reduces a short last axis
+    slowly (the same booleans).
+    """
+    touched = inside[..., triangles[:, 0]] | inside[..., triangles[:, 1]]
+    touched |= inside[..., triangles[:, 2]]
+    return touched
+
+
 def vector_lengths(vectors: np.ndarray) -> np.ndarray:
     """Euclidean lengths of ``(..., 3)`` vectors, ``(...)``: the bits of ``np.linalg.norm(axis=-1)``.
 

@@ -38,7 +38,7 @@ from .guards import (
 from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
 from .mappings import PolarMappings, block_edges
 from .memory import small_pages
-from .mesh import cross_components, degenerate_triangles, triangle_cross_components, vector_lengths
+from .mesh import cross_components, degenerate_triangles, touching_triangles, triangle_cross_components, vector_lengths
 from .options import MethodOptions
 from .parallel import map_threads, pipelined, side_by_side
 from .proxy import build_proxy, wants_proxy
@@ -721,8 +721,7 @@ def _folds_more(points: np.ndarray, triangles: np.ndarray, before: np.ndarray, a
     # those slowly: 0.75 s of these tests at 148k points for the same booleans).
     moved = (before[..., 0] != after[..., 0]) | (before[..., 1] != after[..., 1])
     moved |= before[..., 2] != after[..., 2]                                         # (k, n)
-    changed = moved[:, tri[:, 0]] | moved[:, tri[:, 1]]
-    changed |= moved[:, tri[:, 2]]                                                   # (k, m)
+    changed = touching_triangles(moved, tri)                                          # (k, m)
     shape, face = np.nonzero(changed)                                                # changed (shape, triangle)
     if not len(shape):
         return np.zeros(k, dtype=bool)
@@ -975,7 +974,7 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
             mapped_gradients[...] = model.gradients_of(problem, base[e][None])[0]
             weights = _triangle_weights(model.region_weights[e], model.soft, problem.triangle_regions)
             if support is not None:     # weight 0: the triangle keeps the styled base's gradient, without work
-                weights[~_touches(support[batch[i]] > 0, triangles)] = 0.0
+                weights[~touching_triangles(support[batch[i]] > 0, triangles)] = 0.0
             model.polar.blend_components(weights, options.rotation_blend, right=mapped_gradients,
                                          out=mapped_gradients)
         map_threads(blend, range(len(batch)))
@@ -1027,13 +1026,6 @@ def _blends_on_support(problem: Problem, options: MethodOptions) -> bool:
     unchanged). Below ``proxy.MIN_POINTS`` every result is unchanged.
     """
     return options.support_blend and options.localize and wants_proxy(len(problem.target_points))
-
-
-def _touches(inside: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """``(m,) bool``: the triangles with a corner among the ``inside`` points ``(n,) bool``."""
-    touched = inside[triangles[:, 0]] | inside[triangles[:, 1]]
-    touched |= inside[triangles[:, 2]]
-    return touched
 
 
 def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.ndarray) -> np.ndarray:
