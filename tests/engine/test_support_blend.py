@@ -64,8 +64,9 @@ def _solved_gradients(monkeypatch, options):
     monkeypatch.setattr(method, "wants_proxy", lambda n: True)
     fitted = fit_training(target, tris, points, tris, offsets[index], train, training, regions, REGIONS,
                           options=options)
-    base_gradients, solved = {}, {}
-    real_gradients, real_solve = method.FittedMappings.gradients_of, TransferSolver.solve_components
+    base_gradients, solved, of_rhs = {}, {}, {}
+    real_gradients = method.FittedMappings.gradients_of
+    real_rhs, real_solve = TransferSolver.right_hand_sides, TransferSolver.solve_right_hand_sides
 
     def gradients_of(self, problem, rows):
         out = real_gradients(self, problem, rows)
@@ -73,13 +74,21 @@ def _solved_gradients(monkeypatch, options):
             base_gradients[rows[0].tobytes()] = out[0].copy()
         return out
 
-    def solve_components(self, components, reference_offsets=None, anchor_weights=None):
+    # The gradients of a solve, by its right-hand side (they are made apart from the solve).
+    def right_hand_sides(self, components, buffer=None):
+        out = real_rhs(self, components, buffer)
+        for grads, rhs in zip(components, out):
+            of_rhs[rhs.tobytes()] = grads.copy()
+        return out
+
+    def solve_right_hand_sides(self, rhs, reference_offsets=None, anchor_weights=None):
         if reference_offsets is not None:
-            for grads, base in zip(components, reference_offsets):
-                solved[base.tobytes()] = grads.copy()
-        return real_solve(self, components, reference_offsets=reference_offsets, anchor_weights=anchor_weights)
+            for b, base in zip(rhs, reference_offsets):
+                solved[base.tobytes()] = of_rhs[b.tobytes()]
+        return real_solve(self, rhs, reference_offsets=reference_offsets, anchor_weights=anchor_weights)
     monkeypatch.setattr(method.FittedMappings, "gradients_of", gradients_of)
-    monkeypatch.setattr(TransferSolver, "solve_components", solve_components)
+    monkeypatch.setattr(TransferSolver, "right_hand_sides", right_hand_sides)
+    monkeypatch.setattr(TransferSolver, "solve_right_hand_sides", solve_right_hand_sides)
     result = apply_fitted(fitted, target, tris, points, tris, offsets, names, training, regions, REGIONS)
     pairs = {key: (base_gradients[key], solved[key]) for key in solved if key in base_gradients}
     return result, pairs, fitted, (target, tris, offsets, names)

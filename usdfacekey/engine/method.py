@@ -980,13 +980,35 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         map_threads(blend, range(len(batch)))
         return grads
 
-    def solve_batch(batch, grads):
-        # Translation: where the mapped field rests the shape agrees with the styled
-        # transfer; a component with no resting vertex keeps its mean offset.
-        solved[batch] = solver.solve_components(grads, reference_offsets=base[todo[batch]],
-                                                anchor_weights=solver.resting_components(grads))
-    # The next batch is blended while this one is solved.
-    pipelined(blend_batch, solve_batch, _batches(len(todo), len(triangles)))
+    # Blended a few at a time (``step``: their gradients within the memory budget, a share of it
+    # beside other batches) into right-hand sides, which are small; solved in groups that depend
+    # on the number of expressions alone. CHOLMOD's solution of a column depends on how many
+    # columns its call has (on OpenBLAS, by a few ulps), so groups sized by the memory share
+    # made a batch's bits depend on whether it ran beside another (one generate against a batch
+    # worker's single thread).
+    step = len(_batches(len(todo), len(triangles))[0])
+    rhs_buffer = np.empty(solver.rhs_buffer_size)
+
+    def blend_group(group):
+        """Right-hand sides ``(b, 3, n_free)`` and anchor weights ``(b, n_t)`` of ``todo[group]``."""
+        parts = []
+        for first in range(0, len(group), step):
+            grads = blend_batch(group[first:first + step])
+            # Translation: where the mapped field rests the shape agrees with the styled
+            # transfer; a component with no resting vertex keeps its mean offset.
+            parts.append((solver.right_hand_sides(grads, rhs_buffer), solver.resting_components(grads)))
+            del grads
+        if len(parts) == 1:
+            return parts[0]
+        return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])
+
+    def solve_group(group, prepared):
+        rhs, anchors = prepared
+        solved[group] = solver.solve_right_hand_sides(rhs, reference_offsets=base[todo[group]],
+                                                      anchor_weights=anchors)
+    # The next group is blended while this one is solved.
+    pipelined(blend_group, solve_group, _batches(len(todo)))
+    rhs_buffer = None
     start = base[todo]
     bad = ~np.all(np.isfinite(solved), axis=(1, 2))
     solved[bad] = start[bad]
