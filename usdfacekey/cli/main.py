@@ -40,6 +40,12 @@ if __name__ == "__main__" and hasattr(signal, "pthread_sigmask"):
     # (The console script holds them in usdfacekey.cli.entry, before importing this module.)
     signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)
 
+if __name__ == "__main__":
+    # Before numpy is imported, as cli.entry does.
+    from .blas import prefer_one_blas_thread
+
+    prefer_one_blas_thread()
+
 import argparse  # noqa: E402 - after the hold, on purpose
 import sys  # noqa: E402
 from importlib import import_module  # noqa: E402
