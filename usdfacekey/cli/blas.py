@@ -5,7 +5,7 @@ batches side by side), so the threads of numpy's and scipy's bundled OpenBLAS on
 it: their callers wait on them and they spin on the cores the engine's other threads need. On
 the 148k-point job (2 cores) one BLAS thread gave the same layer with 52.5-52.8 s of user CPU
 instead of 70.3-71.2 s and ``timings.generate`` 49.1 / 54.8 s instead of 55.2 / 73.4 s (alternating
-runs under load ~3-4; the last session's quiet runs: 6-8 s less user CPU, the same wall time).
+runs under load ~3-4); on a quiet machine the two are level within the noise (README, "Speed").
 
 OpenBLAS reads the variable when it is loaded, so ``prefer_one_blas_thread`` runs before
 anything imports numpy (``cli.entry``, ``python -m usdfacekey.cli.main``); a program that
