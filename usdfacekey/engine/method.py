@@ -523,7 +523,9 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
 
     ``source_names`` must hold the fitted training names (their rows of
     ``source_offsets`` are not transferred again); the result is that of
-    ``generate_shapes`` on the same arguments.
+    ``generate_shapes`` on the same arguments: bit for bit with SuperLU, to the last
+    bits with CHOLMOD, whose solution of a column depends on how many columns its solve
+    has (the two solve the training shapes in other groups; each way is deterministic).
     """
     problem = make_problem(target_points, target_triangles, source_points, source_triangles, source_offsets,
                            source_names, training_offsets, triangle_regions, region_names, correspondence,
