@@ -1,5 +1,5 @@
-"""A batch's mapped solves are grouped by its expressions alone, not by the memory share of the
-thread it runs on: CHOLMOD's solution of a column depends (by a few ulps on OpenBLAS) on how many
+"""A batch's mapped solves are grouped as a job alone would group them, not by the memory share of
+the thread it runs on: CHOLMOD's solution of a column depends (by a few ulps on OpenBLAS) on how many
 columns its call has, so a grouping by share made a batch run beside another (``generate``) differ
 from the same batch run alone (a batch worker's single thread)."""
 
@@ -68,5 +68,6 @@ def test_mapped_solves_do_not_depend_on_the_memory_share(monkeypatch):
     assert parallel.side_by_side() == 1
     assert alone_widths == beside_widths
     assert alone.tobytes() == beside.tobytes()
-    # The four generated shapes' mapped solve is one call of their 12 columns either way.
-    assert 12 in alone_widths
+    # The four generated shapes' mapped solves are two calls of 6 columns (the groups a job alone
+    # blends at once) either way.
+    assert alone_widths.count(6) >= 2

@@ -982,12 +982,14 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         map_threads(blend, range(len(batch)))
         return grads
 
-    # Blended a few at a time (``step``: their gradients within the memory budget, a share of it
-    # beside other batches) into right-hand sides, which are small; solved in groups that depend
-    # on the number of expressions alone. CHOLMOD's solution of a column depends on how many
+    # Solved in the groups a job alone would blend at once (``share=1``), blended a few at a time
+    # (``step``: their gradients within the memory budget, a share of it beside other batches)
+    # into right-hand sides, which are small. CHOLMOD's solution of a column depends on how many
     # columns its call has (on OpenBLAS, by a few ulps), so groups sized by the memory share
     # made a batch's bits depend on whether it ran beside another (one generate against a batch
-    # worker's single thread).
+    # worker's single thread). Groups of that size (not all the batch's expressions at once)
+    # keep the next group's blend beside this one's solve.
+    groups = _batches(len(todo), len(triangles), share=1)
     step = len(_batches(len(todo), len(triangles))[0])
     rhs_buffer = np.empty(solver.rhs_buffer_size)
 
@@ -1009,7 +1011,7 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         solved[group] = solver.solve_right_hand_sides(rhs, reference_offsets=base[todo[group]],
                                                       anchor_weights=anchors)
     # The next group is blended while this one is solved.
-    pipelined(blend_group, solve_group, _batches(len(todo)))
+    pipelined(blend_group, solve_group, groups)
     rhs_buffer = None
     start = base[todo]
     bad = ~np.all(np.isfinite(solved), axis=(1, 2))
@@ -1059,13 +1061,14 @@ def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.nda
     return per_triangle(region_weights, triangle_regions)
 
 
-def _batches(count: int, triangles: int = 0) -> list:
+def _batches(count: int, triangles: int = 0, share: int | None = None) -> list:
     """Index arrays of consecutive expressions covering ``range(count)``: ``_EXPRESSION_CHUNK``, fewer
     on big meshes so that a chunk's gradients stay within ``_CHUNK_BYTES`` (two chunks are alive at
-    once: one solved while the next is built), and a share of that beside other batches of the job
-    (``parallel.side_by_side``). Every expression is solved on its own: the chunking does not change
-    the numbers."""
-    size = int(np.clip(_CHUNK_BYTES // side_by_side() // max(1, 72 * triangles), 1, _EXPRESSION_CHUNK))
+    once: one solved while the next is built), and a ``share`` of that (default
+    ``parallel.side_by_side``: beside other batches of the job). Every expression is built on its
+    own; solves are grouped by chunks of ``share=1`` (CHOLMOD's bits depend on a call's columns)."""
+    share = side_by_side() if share is None else share
+    size = int(np.clip(_CHUNK_BYTES // share // max(1, 72 * triangles), 1, _EXPRESSION_CHUNK))
     return [np.arange(start, min(start + size, count)) for start in range(0, count, size)]
 
 
