@@ -232,7 +232,7 @@ class TransferSolver:
                 # CHOLMOD: every column in one solve (its supernodal solve is 1.6x faster per
                 # column with 24 than with 3 at 148k points). A column's bits depend on how many
                 # columns the call has (by a few ulps on OpenBLAS, not on the reference BLAS
-                # from 3 on), so callers group expressions by their count alone, never by threads.
+                # from 3 on), so callers group expressions as a job alone would, never by threads.
                 solved = self._lu.solve(b.reshape(3 * k, -1).T)                  # (n_free, 3k)
                 offsets[:, self.free] = solved.T.reshape(k, 3, -1).transpose(0, 2, 1)
             else:
