@@ -240,8 +240,8 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     # are made. The worker prepares the next group (gradients, anchors, right-hand sides)
     # while the calling thread solves this one; only the (b, 3, n) right-hand sides cross, so
     # one gradient buffer (on the same mesh) and one right-hand-side scratch serve every group
-    # (fresh ones per batch were 64 and 42 MB of pages the kernel zeroes at 148k points). Every
-    # expression is solved on its own: the grouping does not change the numbers.
+    # (fresh ones per batch were 64 and 42 MB of pages the kernel zeroes at 148k points). The
+    # groups depend on the expression count alone (CHOLMOD's bits depend on a solve's columns).
     offsets = np.empty((len(source_offsets), solver.point_count, 3))
     step = len(_batches(len(source_offsets), solver.triangle_count)[0]) if len(source_offsets) else 1
     # Across topologies the carried gradients are a new array anyway: no source buffer.
@@ -250,14 +250,10 @@ def plain_transfer(solver: TransferSolver, source_points, source_triangles, sour
     rhs_buffer = np.empty(solver.rhs_buffer_size)
 
     def produce(group):
-        parts = []
-        for first in range(0, len(group), step):
-            index = group[first:first + step]
-            grads = carried(index, None if gradient_buffer is None else gradient_buffer[:len(index)])
-            parts.append((solver.right_hand_sides(grads, rhs_buffer), anchors(grads, index)))
-        if len(parts) == 1:
-            return parts[0]
-        return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])
+        return _stepped_right_hand_sides(
+            solver, group, step, lambda index: carried(index, None if gradient_buffer is None
+                                                       else gradient_buffer[:len(index)]),
+            anchors, rhs_buffer)
 
     # The repair's first fold check, group by group on the calling thread while the worker
     # prepares the next group (at 148k points the check of 53 shapes was ~2 s after the solves);
@@ -995,16 +991,10 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
 
     def blend_group(group):
         """Right-hand sides ``(b, 3, n_free)`` and anchor weights ``(b, n_t)`` of ``todo[group]``."""
-        parts = []
-        for first in range(0, len(group), step):
-            grads = blend_batch(group[first:first + step])
-            # Translation: where the mapped field rests the shape agrees with the styled
-            # transfer; a component with no resting vertex keeps its mean offset.
-            parts.append((solver.right_hand_sides(grads, rhs_buffer), solver.resting_components(grads)))
-            del grads
-        if len(parts) == 1:
-            return parts[0]
-        return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])
+        # Translation: where the mapped field rests the shape agrees with the styled
+        # transfer; a component with no resting vertex keeps its mean offset.
+        return _stepped_right_hand_sides(solver, group, step, blend_batch,
+                                         lambda grads, index: solver.resting_components(grads), rhs_buffer)
 
     def solve_group(group, prepared):
         rhs, anchors = prepared
@@ -1059,6 +1049,23 @@ def _triangle_weights(region_weights: np.ndarray, soft, triangle_regions: np.nda
     if soft is not None:
         return per_triangle_soft(region_weights, soft)
     return per_triangle(region_weights, triangle_regions)
+
+
+def _stepped_right_hand_sides(solver: TransferSolver, group: np.ndarray, step: int, gradients, anchors,
+                              buffer: np.ndarray) -> tuple:
+    """Right-hand sides ``(b, 3, n_free)`` and anchor weights ``(b, n_t)`` of the expressions
+    ``group`` (b,), their gradients ``gradients(index) -> (b', 3, 3, m)`` made ``step`` at a time
+    and dropped once used; ``anchors(gradients, index) -> (b', n_t)``; ``buffer`` the solver's
+    right-hand-side scratch (``TransferSolver.rhs_buffer_size``)."""
+    parts = []
+    for first in range(0, len(group), step):
+        index = group[first:first + step]
+        grads = gradients(index)
+        parts.append((solver.right_hand_sides(grads, buffer), anchors(grads, index)))
+        del grads
+    if len(parts) == 1:
+        return parts[0]
+    return np.concatenate([b for b, _ in parts]), np.concatenate([w for _, w in parts])
 
 
 def _batches(count: int, triangles: int = 0, share: int | None = None) -> list:
