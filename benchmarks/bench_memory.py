@@ -190,6 +190,39 @@ def asset_counts(path):
     return len(mesh.GetPointsAttr().Get()), len(mesh.GetFaceVertexCountsAttr().Get()), len(names)
 
 
+def _tree_pss_bytes(root: int) -> int:
+    """Summed PSS (``/proc/PID/smaps_rollup``) of ``root`` and its descendants: pages shared by a
+    forked worker and its parent are counted once, split between them."""
+    total, pids = 0, [root]
+    while pids:
+        pid = pids.pop()
+        try:
+            with open(f"/proc/{pid}/task/{pid}/children") as f:
+                pids.extend(int(child) for child in f.read().split())
+            with open(f"/proc/{pid}/smaps_rollup") as f:
+                total += next(int(line.split()[1]) for line in f if line.startswith("Pss:")) * 1024
+        except (OSError, StopIteration, ValueError):
+            continue                    # the process ended meanwhile
+    return total
+
+
+def watch_memory(proc, interval: float = 0.2):
+    """``(stdout, stderr, peak)``: ``proc``'s output once it ends and the peak of its process tree's
+    summed PSS sampled every ``interval`` seconds (None where ``/proc`` has no ``smaps_rollup``).
+    ``ru_maxrss`` is the largest single process's peak: with the command's forked batch worker
+    (``parallel.forked_pieces``) it would leave the worker's share out."""
+    import threading
+    out = {}
+    reader = threading.Thread(target=lambda: out.update(zip(("stdout", "stderr"), proc.communicate())))
+    reader.start()
+    peak = None if not os.path.exists(f"/proc/{os.getpid()}/smaps_rollup") else 0
+    while reader.is_alive():
+        if peak is not None:
+            peak = max(peak, _tree_pss_bytes(proc.pid))
+        reader.join(interval)
+    return out.get("stdout", ""), out.get("stderr", ""), peak
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=2, help="subdivision rounds (2: ~148k points)")
@@ -214,25 +247,27 @@ def main(argv=None):
         os.remove(out)
     env = dict(os.environ, PYTHONPATH=str(REPO))
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "usdfacekey.cli.main", "generate", src, tgt, "-o", out,
-                           "--method", args.method, "--json"], env=env, capture_output=True,
-                          text=True)
+    proc = subprocess.Popen([sys.executable, "-m", "usdfacekey.cli.main", "generate", src, tgt, "-o", out,
+                             "--method", args.method, "--json"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    stdout, stderr, peak_pss = watch_memory(proc)
     wall = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024     # kB on Linux
     if proc.returncode != 0:
-        print(proc.stderr, file=sys.stderr)
+        print(stderr, file=sys.stderr)
         raise SystemExit(f"generate failed with exit code {proc.returncode}")
-    summary = json.loads(proc.stdout)
+    summary = json.loads(stdout)
     result = {"points": n, "triangles": 2 * f, "source_shapes": k, "solver": requested_solver(),
               "generated": len(summary["generated"]), "method": args.method,
               "peak_rss_bytes": peak, "peak_rss_gib": round(peak / 1024 ** 3, 3),
+              "peak_pss_bytes": peak_pss, "peak_pss_gib": None if peak_pss is None else round(peak_pss / 1024 ** 3, 3),
               "wall_seconds": round(wall, 1), "timings": summary["timings"],
-              "guards": summary["guards"], "limit_gib": 4, "within_limit": peak < LIMIT_BYTES}
+              "guards": summary["guards"], "limit_gib": 4, "within_limit": max(peak, peak_pss or 0) < LIMIT_BYTES}
     print(json.dumps(result, indent=2))
     if not args.keep:
         import shutil
         shutil.rmtree(folder, ignore_errors=True)
-    return 0 if peak < LIMIT_BYTES else 1
+    return 0 if result["within_limit"] else 1
 
 
 if __name__ == "__main__":

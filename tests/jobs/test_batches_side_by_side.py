@@ -3,6 +3,8 @@ the layer is the same, bit for bit, whatever the thread count."""
 
 from __future__ import annotations
 
+import os
+
 from usd_helpers import copy_samples
 
 import usdfacekey.jobs.generate as generate
@@ -37,3 +39,34 @@ def test_batches_side_by_side_give_the_same_layer(tmp_path, monkeypatch):
     assert runs["1"].summary["guards"] == runs["2"].summary["guards"]
     assert runs["1"].summary["confidence"] == runs["2"].summary["confidence"]
     assert runs["1"].layer.ExportToString() == runs["2"].layer.ExportToString()
+
+
+def test_forked_batches_give_the_same_layer(tmp_path, monkeypatch):
+    """From the command line (``parallel.forked_pieces``) every other batch runs in a forked worker:
+    the layer, guards and confidence are those of the batches on threads."""
+    src, tgt = copy_samples(tmp_path)
+    real_batches, real_apply = generate.expression_batches, generate.apply_fitted
+    where = tmp_path / "pids.txt"
+
+    def one_shape_each(wanted, source, training_count, triangle_count, budget=None):
+        budget = triangle_count * generate.BYTES_PER_EXPRESSION_TRIANGLE * (training_count + 1)
+        return real_batches(wanted, source, training_count, triangle_count, budget)
+
+    def apply_fitted(*args, **kwargs):
+        with open(where, "a") as f:     # the worker's own memory is not this process's: a file
+            f.write(f"{os.getpid()}\n")
+        return real_apply(*args, **kwargs)
+    monkeypatch.setattr(generate, "expression_batches", one_shape_each)
+    monkeypatch.setattr(generate, "apply_fitted", apply_fitted)
+    monkeypatch.setenv("USDFACEKEY_THREADS", "2")
+    monkeypatch.delenv("USDFACEKEY_PROCESSES", raising=False)
+    on_threads = generate.run(src, tgt, str(tmp_path / "threads.usda"))
+    where.unlink()
+    with parallel.forked_pieces():
+        forked = generate.run(src, tgt, str(tmp_path / "forked.usda"))
+    pids = where.read_text().split()
+    assert len(pids) == len(forked.summary["generated"]) >= 3
+    assert str(os.getpid()) in pids and len(set(pids)) == 2        # here and in one worker
+    assert forked.summary["guards"] == on_threads.summary["guards"]
+    assert forked.summary["confidence"] == on_threads.summary["confidence"]
+    assert forked.layer.ExportToString() == on_threads.layer.ExportToString()

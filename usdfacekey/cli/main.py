@@ -51,7 +51,7 @@ import sys  # noqa: E402
 from importlib import import_module  # noqa: E402
 
 from .. import __version__  # noqa: E402
-from ..engine.parallel import thread_count  # noqa: E402
+from ..engine.parallel import forked_pieces, processes_wanted, thread_count  # noqa: E402
 from ..engine.solver_choice import requested_solver  # noqa: E402
 from ..errors import (  # noqa: E402
     EXIT_BAD_INPUT,
@@ -166,6 +166,7 @@ def _main(argv=None) -> int:
     debug = getattr(args, "debug", False)
     try:
         thread_count()       # a bad USDFACEKEY_THREADS is a usage error, before any work
+        processes_wanted()   # and USDFACEKEY_PROCESSES
         requested_solver()   # so is a bad USDFACEKEY_SOLVER
     except ValueError as e:
         return _fail(str(e))
@@ -175,7 +176,8 @@ def _main(argv=None) -> int:
         if args.command not in LIGHT_COMMANDS:
             # what the subcommand imports first (its PRELOAD: numpy, scipy, the jobs), under the same hold
             _import_quietly(USD_MODULES + tuple(getattr(module, "PRELOAD", ())))
-        return module.run(args)
+        with forked_pieces():        # this process owns its threads: a job's batches may fork
+            return module.run(args)
     except UsdFaceKeyError as e:
         if debug:
             raise

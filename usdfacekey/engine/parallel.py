@@ -12,15 +12,32 @@ The thread count is ``USDFACEKEY_THREADS`` when set (1 runs everything
 inline), else the machine's cores, at most ``MAX_THREADS``. ``map_ahead`` runs
 whole pieces side by side instead (a job's batches), each single-threaded
 inside: a thread working on one of them counts 1.
+
+Inside ``forked_pieces()`` (the command line's jobs) ``map_ahead`` runs its
+pieces in forked worker processes instead of threads, on Linux, from a main
+thread with no other thread alive: the pieces hold the GIL for much of their
+time (CHOLMOD's solves, Python between numpy calls), so two threads used
+~1.8 cores and each piece took ~13% longer. A child starts from the parent's
+memory as it is (the fitted model is shared copy-on-write, never pickled) and
+returns its result pickled; the numbers are the same as on a thread.
+``USDFACEKEY_PROCESSES=0`` keeps threads. A library caller's process (a DCC's
+Python, a Dask worker) keeps threads unless it asks: forking a process whose
+other threads hold locks can deadlock the child.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import multiprocessing
 import os
+import sys
 import threading
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from typing import Callable, Iterable, Iterator, Sequence, TypeVar
+
+from .memory import release_freed_memory
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -47,6 +64,35 @@ def thread_count() -> int:
             raise ValueError(f"USDFACEKEY_THREADS must be a whole number of at least 1, got {value!r}")
         return count
     return max(1, min(MAX_THREADS, os.cpu_count() or 1))
+
+
+def processes_wanted() -> bool:
+    """``USDFACEKEY_PROCESSES``: unset or 1, pieces may run in processes (``forked_pieces``); 0, threads."""
+    value = os.environ.get("USDFACEKEY_PROCESSES", "").strip()
+    if value not in ("", "0", "1"):
+        raise ValueError(f"USDFACEKEY_PROCESSES must be 0 or 1, got {value!r}")
+    return value != "0"
+
+
+#: Set by ``forked_pieces``: ``map_ahead`` may fork.
+_forking = False
+
+
+@contextlib.contextmanager
+def forked_pieces():
+    """Within (on the calling thread's ``map_ahead`` calls): pieces in forked processes, see the module's
+    docstring. For a process that owns its threads, such as the command line's."""
+    global _forking
+    before, _forking = _forking, True
+    try:
+        yield
+    finally:
+        _forking = before
+
+
+def _may_fork() -> bool:
+    return (_forking and processes_wanted() and sys.platform.startswith("linux")
+            and threading.current_thread() is threading.main_thread() and threading.active_count() == 1)
 
 
 def side_by_side() -> int:
@@ -114,6 +160,9 @@ def map_ahead(function: Callable[[T], R], items: Sequence[T], at_most: int | Non
         for item in items:
             yield function(item)
         return
+    if _may_fork():
+        yield from _map_forked(function, items, threads)
+        return
     run = _side_by_side(function, threads)
     with ThreadPoolExecutor(max_workers=threads) as pool:
         pending = deque(pool.submit(run, item) for item in items[:threads])
@@ -127,3 +176,67 @@ def map_ahead(function: Callable[[T], R], items: Sequence[T], at_most: int | Non
         finally:
             for future in pending:      # the caller stopped (an error): start nothing more
                 future.cancel()
+
+
+#: What the forked workers of ``_map_forked`` run: ``(function, items, share)``, set before they fork.
+_forked_work = None
+
+
+def _run_forked(position: int):
+    function, items, share = _forked_work
+    try:
+        return _side_by_side(function, share)(items[position])
+    finally:
+        release_freed_memory()     # a worker's freed heap back to the system between pieces, as the parent's
+
+
+def _map_forked(function: Callable[[T], R], items: list, workers: int) -> Iterator[R]:
+    """``map_ahead`` on this process and ``workers - 1`` forked ones: the same results, in order, at most
+    ``workers`` computed at once. The workers take the pieces in order, each with one piece waiting
+    (so that it never idles while this process works); this process computes the next piece itself
+    whenever the first one due is still in a worker (its heap, freed by the work before, serves them:
+    every piece in workers measured ~0.1 GiB more at 148k points). Its finished pieces wait, small,
+    until their turn. A piece that fails in a worker (its error, or the worker killed, e.g. for
+    memory) is run again here, and so is every later one: an error is raised here with its own
+    traceback, as on a thread."""
+    global _forked_work
+    _forked_work = (function, items, workers)
+    run = _side_by_side(function, workers)
+    gc.freeze()       # the collector does not touch (and so copy) the objects the workers inherit
+    pool = ProcessPoolExecutor(max_workers=workers - 1, mp_context=multiprocessing.get_context("fork"))
+    due = deque()     # (position, a worker's Future or [the result made here]), in order
+    taken = done = 0
+    try:
+        while done < len(items):
+            while taken < len(items) and sum(isinstance(w, Future) and not w.done() for _, w in due) \
+                    < 2 * (workers - 1):
+                due.append((taken, pool.submit(_run_forked, taken)))
+                taken += 1
+            work = due[0][1]
+            if isinstance(work, Future) and not work.done() and taken < len(items):
+                try:
+                    made = [run(items[taken])]
+                except Exception as error:      # noqa: BLE001 (raised in its turn, after the pieces before it)
+                    made = error
+                due.append((taken, made))
+                taken += 1
+                continue
+            due.popleft()
+            if isinstance(work, Exception):
+                raise work
+            if isinstance(work, list):
+                result = work[0]
+            else:
+                try:
+                    result = work.result()
+                except Exception:       # noqa: BLE001 (any failure there is the piece's to raise here)
+                    break
+            done += 1
+            yield result
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        _forked_work = None
+        gc.unfreeze()
+    due.clear()
+    for item in items[done:]:
+        yield run(item)

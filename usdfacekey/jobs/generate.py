@@ -21,7 +21,7 @@ import numpy as np
 from .. import __version__
 from ..engine.contacts import SAME_TOPOLOGY_CONTACTS, summary_in_mm
 from ..engine.memory import release_freed_memory, small_pages
-from ..engine.method import apply_fitted, fit_training, generate_shapes
+from ..engine.method import MethodResult, apply_fitted, fit_training, generate_shapes
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.parallel import map_ahead
 from ..engine.transfer import TransferSolver
@@ -245,14 +245,21 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
     def run_batch(batch):
         batch_exprs = training_exprs + [e for name in batch for e in expressions_of(src, name)
                                         if e not in exprs.training]
-        return engine(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
-                      exprs.stacked(batch_exprs), batch_exprs, exprs.training,
-                      tgt.triangle_regions, list(tgt.region_names),
-                      weights=weights if isinstance(weights, dict) else "auto",
-                      options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
+        result = engine(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
+                        exprs.stacked(batch_exprs), batch_exprs, exprs.training,
+                        tgt.triangle_regions, list(tgt.region_names),
+                        weights=weights if isinstance(weights, dict) else "auto",
+                        options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
+        if isinstance(result, MethodResult):
+            # What ``_collect_batches`` reads: the generated rows, not the training rows (the artist's)
+            # nor the plain transfer; also all that a forked batch pickles back (14 MB, not 84 MB, at 148k).
+            kept = [i for i, name in enumerate(result.names) if name not in exprs.training]
+            result.names, result.offsets, result.transfer = [result.names[i] for i in kept], result.offsets[kept], None
+        return result
     # The fitted job's batches run side by side, each on one core (``parallel.map_ahead``): a
     # batch's steps are mostly one after the other, so two whole batches keep both cores busier
-    # than one batch's inner threads do (the 148k job's main thread waited ~20 s on its workers).
+    # than one batch's inner threads do (the 148k job's main thread waited ~20 s on its workers);
+    # from the command line in forked processes (``parallel.forked_pieces``).
     # Each batch's numbers are the same either way; a caller's engine runs one batch at a time.
     ahead = map_ahead(run_batch, batches, at_most=BATCHES_AT_ONCE) if side_by_side else \
         (run_batch(batch) for batch in batches)
