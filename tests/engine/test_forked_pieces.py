@@ -11,6 +11,7 @@ import threading
 
 import numpy as np
 import pytest
+from forked_scenarios import run_in_fresh_process
 
 from usdfacekey.engine import parallel
 
@@ -29,13 +30,16 @@ def _run(items):
     return list(parallel.map_ahead(_piece, items, at_most=2))
 
 
-@pytest.fixture
-def two_threads(monkeypatch):
-    monkeypatch.setenv("USDFACEKEY_THREADS", "2")
-    monkeypatch.delenv("USDFACEKEY_PROCESSES", raising=False)
+def _fresh(scenario, *args, **env):
+    run_in_fresh_process("engine/test_forked_pieces", scenario, *args,
+                         **{"USDFACEKEY_THREADS": "2", "USDFACEKEY_PROCESSES": "", **env})
 
 
-def test_pieces_run_in_other_processes_with_the_same_results(two_threads):
+def test_pieces_run_in_other_processes_with_the_same_results():
+    _fresh("same_results")
+
+
+def same_results():
     items = list(range(7))
     on_threads = _run(items)
     with parallel.forked_pieces():
@@ -47,16 +51,23 @@ def test_pieces_run_in_other_processes_with_the_same_results(two_threads):
     assert {r[3:] for r in forked} == {r[3:] for r in on_threads} == {(2, 1)}   # a share, one thread inside
 
 
-def test_threads_when_processes_are_not_wanted(two_threads, monkeypatch):
-    monkeypatch.setenv("USDFACEKEY_PROCESSES", "0")
-    with parallel.forked_pieces():
-        assert {r[2] for r in _run(range(4))} == {PARENT}
+def test_threads_when_processes_are_not_wanted(monkeypatch):
+    _fresh("on_threads", USDFACEKEY_PROCESSES="0")
     monkeypatch.setenv("USDFACEKEY_PROCESSES", "yes")
     with pytest.raises(ValueError, match="USDFACEKEY_PROCESSES must be 0 or 1"):
         parallel.processes_wanted()
 
 
-def test_threads_while_another_thread_is_alive(two_threads):
+def on_threads():
+    with parallel.forked_pieces():
+        assert {r[2] for r in _run(range(4))} == {PARENT}
+
+
+def test_threads_while_another_thread_is_alive():
+    _fresh("beside_a_thread")
+
+
+def beside_a_thread():
     # Forking beside a running thread could copy a lock it holds into the child, locked for good.
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
@@ -80,7 +91,12 @@ def _failing(item, bad):
 
 
 @pytest.mark.parametrize("bad", [0, 1, 3, 4])       # pieces of the worker (the first two) and of either
-def test_a_failing_piece_raises_its_own_error_here(two_threads, bad):
+def test_a_failing_piece_raises_its_own_error_here(bad):
+    _fresh("failing_piece", str(bad))
+
+
+def failing_piece(bad):
+    bad = int(bad)
     seen = []
     with parallel.forked_pieces(), pytest.raises(PieceError, match=f"piece {bad} failed in the parent"):
         for value in parallel.map_ahead(functools.partial(_failing, bad=bad), range(6), at_most=2):
@@ -94,6 +110,10 @@ def _dies_in_a_worker(item):
     return item * item
 
 
-def test_a_dead_worker_is_made_up_for_here(two_threads):
+def test_a_dead_worker_is_made_up_for_here():
+    _fresh("dead_worker")
+
+
+def dead_worker():
     with parallel.forked_pieces():
         assert list(parallel.map_ahead(_dies_in_a_worker, range(6), at_most=2)) == [0, 1, 4, 9, 16, 25]

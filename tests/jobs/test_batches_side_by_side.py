@@ -4,7 +4,9 @@ the layer is the same, bit for bit, whatever the thread count."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
+from forked_scenarios import run_in_fresh_process
 from usd_helpers import copy_samples
 
 import usdfacekey.jobs.generate as generate
@@ -41,9 +43,15 @@ def test_batches_side_by_side_give_the_same_layer(tmp_path, monkeypatch):
     assert runs["1"].layer.ExportToString() == runs["2"].layer.ExportToString()
 
 
-def test_forked_batches_give_the_same_layer(tmp_path, monkeypatch):
-    """From the command line (``parallel.forked_pieces``) every other batch runs in a forked worker:
+def test_forked_batches_give_the_same_layer(tmp_path):
+    """From the command line (``parallel.forked_pieces``) some batches run in a forked worker:
     the layer, guards and confidence are those of the batches on threads."""
+    run_in_fresh_process("jobs/test_batches_side_by_side", "forked_batches", str(tmp_path),
+                         USDFACEKEY_THREADS="2", USDFACEKEY_PROCESSES="")
+
+
+def forked_batches(folder):
+    tmp_path = Path(folder)
     src, tgt = copy_samples(tmp_path)
     real_batches, real_apply = generate.expression_batches, generate.apply_fitted
     where = tmp_path / "pids.txt"
@@ -53,17 +61,14 @@ def test_forked_batches_give_the_same_layer(tmp_path, monkeypatch):
         return real_batches(wanted, source, training_count, triangle_count, budget)
 
     def apply_fitted(*args, **kwargs):
-        with open(where, "a") as f:     # the worker's own memory is not this process's: a file
+        with open(where, "a") as f:     # the worker's memory is not this process's: a file
             f.write(f"{os.getpid()}\n")
         return real_apply(*args, **kwargs)
-    monkeypatch.setattr(generate, "expression_batches", one_shape_each)
-    monkeypatch.setattr(generate, "apply_fitted", apply_fitted)
-    monkeypatch.setenv("USDFACEKEY_THREADS", "2")
-    monkeypatch.delenv("USDFACEKEY_PROCESSES", raising=False)
-    on_threads = generate.run(src, tgt, str(tmp_path / "threads.usda"))
+    generate.expression_batches, generate.apply_fitted = one_shape_each, apply_fitted
+    on_threads = generate.run(src, tgt, str(tmp_path / "out.usda"))
     where.unlink()
     with parallel.forked_pieces():
-        forked = generate.run(src, tgt, str(tmp_path / "forked.usda"))
+        forked = generate.run(src, tgt, str(tmp_path / "out.usda"))
     pids = where.read_text().split()
     assert len(pids) == len(forked.summary["generated"]) >= 3
     assert str(os.getpid()) in pids and len(set(pids)) == 2        # here and in one worker
