@@ -32,7 +32,7 @@ def _run(items):
 
 def _fresh(scenario, *args, **env):
     run_in_fresh_process("engine/test_forked_pieces", scenario, *args,
-                         **{"USDFACEKEY_THREADS": "2", "USDFACEKEY_PROCESSES": "", **env})
+                         **{"USDFACEKEY_THREADS": "2", "USDFACEKEY_PROCESSES": "1", **env})
 
 
 def test_pieces_run_in_other_processes_with_the_same_results():
@@ -53,6 +53,7 @@ def same_results():
 
 def test_threads_when_processes_are_not_wanted(monkeypatch):
     _fresh("on_threads", USDFACEKEY_PROCESSES="0")
+    _fresh("on_threads", USDFACEKEY_PROCESSES="")          # the default
     monkeypatch.setenv("USDFACEKEY_PROCESSES", "yes")
     with pytest.raises(ValueError, match="USDFACEKEY_PROCESSES must be 0 or 1"):
         parallel.processes_wanted()

@@ -460,6 +460,7 @@ def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, w
     options = options or MethodOptions.default()
     train = problem.training_index
     problem.memo.setdefault("mesh", _mesh_key(problem))
+    problem.memo.setdefault("artist", (list(problem.training_names), problem.artist))
     # All rows are training rows (``fit_training``): the array itself, which the mappings' similarity
     # also holds (28 MB less through the batches at 148k points); else a copy of the training rows.
     whole = list(train) == list(range(len(transfer)))
@@ -530,6 +531,9 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
         raise ValueError("the batch's training expressions differ from the fitted ones")
     if _same_mesh(problem, fitted.memo):
         problem.memo = fitted.memo
+    names, artist = fitted.memo.get("artist", (None, None))
+    if names == problem.training_names and np.array_equal(artist, problem.artist):
+        problem.artist = artist       # the fit's array, not a copy per batch (28 MB at 148k points)
     todo = problem.todo
     transfer = np.empty((len(problem.names),) + problem.target_points.shape)
     transfer[problem.training_index] = fitted.transfer
@@ -1017,6 +1021,11 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         result.learned["blend_beta_global"] = beta_global
         result.guards["blend_beta_global"] = beta_global
     del start
+    if not np.shares_memory(base, result.transfer):
+        # The styled base is the style's own array, which the caller drops after this: the solved
+        # rows go into it (a new (k, n_t, 3) array was 42 MB more of each batch's peak at 148k points).
+        base[todo] = solved
+        return base
     # Made after the solves, so that it is not alive beside their gradients.
     mapped = np.empty_like(base)
     mapped[problem.training_index] = base[problem.training_index]
