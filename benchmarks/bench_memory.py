@@ -11,8 +11,11 @@ shapes; the target is a smoothly warped copy of the neutral carrying 8
 training shapes (the source's, warped by the same map's Jacobian, i.e. a
 character with its own proportions). Then it runs ``python -m usdfacekey.cli.main
 generate SOURCE TARGET -o OUT --json`` for every shape in a child process and
-reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``),
-the wall time and the guards of the JSON summary.
+reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``: the
+largest single process), the peak of its process tree's summed PSS (sampled every
+0.2 s from ``/proc``; what counts with ``USDFACEKEY_PROCESSES=1``, whose forked batch
+worker shares most of its pages with the command), the wall time and the guards
+of the JSON summary.
 
 Result (2-core machine shared with other jobs, default mapped method with flip
 repair, 45 shapes in 12 batches of 4, training fitted once, the style on a coarse

@@ -118,3 +118,18 @@ def test_a_dead_worker_is_made_up_for_here():
 def dead_worker():
     with parallel.forked_pieces():
         assert list(parallel.map_ahead(_dies_in_a_worker, range(6), at_most=2)) == [0, 1, 4, 9, 16, 25]
+
+
+def test_no_fork_possible_runs_every_piece_here():
+    _fresh("fork_refused")
+
+
+def fork_refused():
+    from concurrent.futures import ProcessPoolExecutor
+
+    def refuse(self, *args, **kwargs):
+        raise OSError(11, "Resource temporarily unavailable")     # fork's EAGAIN (a process limit)
+    ProcessPoolExecutor.submit = refuse
+    with parallel.forked_pieces():
+        results = _run(range(5))
+    assert [r[0] for r in results] == list(range(5)) and {r[2] for r in results} == {PARENT}

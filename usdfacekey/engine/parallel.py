@@ -37,6 +37,7 @@ import sys
 import threading
 from collections import deque
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator, Sequence, TypeVar
 
 from .memory import release_freed_memory
@@ -214,7 +215,10 @@ def _map_forked(function: Callable[[T], R], items: list, workers: int) -> Iterat
         while done < len(items):
             while taken < len(items) and sum(isinstance(w, Future) and not w.done() for _, w in due) \
                     < 2 * (workers - 1):
-                due.append((taken, pool.submit(_run_forked, taken)))
+                try:
+                    due.append((taken, pool.submit(_run_forked, taken)))
+                except (OSError, BrokenProcessPool):    # no fork here (limits, memory): this process alone
+                    due.append((taken, None))
                 taken += 1
             work = due[0][1]
             if isinstance(work, Future) and not work.done() and taken < len(items):
@@ -228,6 +232,8 @@ def _map_forked(function: Callable[[T], R], items: list, workers: int) -> Iterat
             due.popleft()
             if isinstance(work, Exception):
                 raise work
+            if work is None:
+                break
             if isinstance(work, list):
                 result = work[0]
             else:
