@@ -13,8 +13,8 @@ character with its own proportions). Then it runs ``python -m usdfacekey.cli.mai
 generate SOURCE TARGET -o OUT --json`` for every shape in a child process and
 reports the child's peak resident set size (``getrusage(RUSAGE_CHILDREN)``: the
 largest single process), the peak of its process tree's summed PSS (sampled every
-0.2 s from ``/proc``; what counts with ``USDFACEKEY_PROCESSES=1``, whose forked batch
-worker shares most of its pages with the command), the wall time and the guards
+0.2 s from ``/proc``; what counts with the command's forked batch worker, which shares
+most of its pages with the command), the wall time and the guards
 of the JSON summary.
 
 Result (2-core machine shared with other jobs, default mapped method with flip
