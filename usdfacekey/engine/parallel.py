@@ -208,7 +208,9 @@ def _map_forked(function: Callable[[T], R], items: list, workers: int) -> Iterat
     gc.freeze()       # the collector does not touch (and so copy) the objects the workers inherit
     pool = ProcessPoolExecutor(max_workers=workers - 1, mp_context=multiprocessing.get_context("fork"),
                                initializer=release_freed_memory)
-    due = deque()     # (position, a worker's Future or [the result made here]), in order
+    # (position, a worker's Future, [the result made here], the error it raised here, or None: no
+    # worker could be forked, this process makes it and every later one), in order.
+    due = deque()
     taken = done = 0
     try:
         while done < len(items):
