@@ -37,7 +37,6 @@ def _fresh(scenario, *args, **env):
 
 def test_pieces_run_in_other_processes_with_the_same_results():
     _fresh("same_results")
-    _fresh("same_results", USDFACEKEY_PROCESSES="")         # the default
 
 
 def same_results():
@@ -54,6 +53,7 @@ def same_results():
 
 def test_threads_when_processes_are_not_wanted(monkeypatch):
     _fresh("on_threads", USDFACEKEY_PROCESSES="0")
+    _fresh("on_threads", USDFACEKEY_PROCESSES="")           # the default
     monkeypatch.setenv("USDFACEKEY_PROCESSES", "yes")
     with pytest.raises(ValueError, match="USDFACEKEY_PROCESSES must be 0 or 1"):
         parallel.processes_wanted()

@@ -44,10 +44,10 @@ def test_batches_side_by_side_give_the_same_layer(tmp_path, monkeypatch):
 
 
 def test_forked_batches_give_the_same_layer(tmp_path):
-    """From the command line (``parallel.forked_pieces``) some batches run in a forked worker: the
-    layer, guards and confidence are those of the batches on threads."""
+    """From the command line with ``USDFACEKEY_PROCESSES=1`` (``parallel.forked_pieces``) some batches
+    run in a forked worker: the layer, guards and confidence are those of the batches on threads."""
     run_in_fresh_process("jobs/test_batches_side_by_side", "forked_batches", str(tmp_path),
-                         USDFACEKEY_THREADS="2", USDFACEKEY_PROCESSES="")
+                         USDFACEKEY_THREADS="2", USDFACEKEY_PROCESSES="1")
 
 
 def forked_batches(folder):

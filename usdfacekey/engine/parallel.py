@@ -13,17 +13,19 @@ inline), else the machine's cores, at most ``MAX_THREADS``. ``map_ahead`` runs
 whole pieces side by side instead (a job's batches), each single-threaded
 inside: a thread working on one of them counts 1.
 
-Inside ``forked_pieces()`` (the command line's jobs) ``map_ahead`` runs its
-pieces in this process and a forked worker instead of on threads, on Linux,
-from a main thread with no other thread alive: the pieces hold the GIL for
-much of their time (CHOLMOD's solves, Python between numpy calls), so two
-threads use ~1.8 cores. The worker starts from the parent's memory as it is
-(the fitted model is shared copy-on-write, never pickled) and returns its
-result pickled; the numbers are the same as on a thread. At 148k points the
-job was ~3 s faster and peaked ~0.1 GiB higher (summed over both processes).
-``USDFACEKEY_PROCESSES=0`` keeps threads. A library caller's process (a DCC's
-Python, a Dask worker) keeps threads unless it asks: forking a process whose
-other threads hold locks can deadlock the child.
+With ``USDFACEKEY_PROCESSES=1``, inside ``forked_pieces()`` (the command
+line's jobs), ``map_ahead`` runs its pieces in this process and a forked
+worker instead of on threads, on Linux, from a main thread with no other
+thread alive: the pieces hold the GIL for much of their time (CHOLMOD's
+solves, Python between numpy calls), so two threads use ~1.8 cores. The
+worker starts from the parent's memory as it is (the fitted model is shared
+copy-on-write, never pickled) and returns its result pickled; the numbers are
+the same as on a thread. Not the default: at 148k points it was 1.2 s faster
+on average over seven alternating pairs (-9 to +6.5 s: within the host's
+noise) and peaked 0.13-0.24 GiB higher (summed over both processes), up to
+1.94 GiB against the 2 GiB the default keeps well under. A library caller's
+process (a DCC's Python, a Dask worker) keeps threads unless it asks:
+forking a process whose other threads hold locks can deadlock the child.
 """
 
 from __future__ import annotations
@@ -69,11 +71,11 @@ def thread_count() -> int:
 
 
 def processes_wanted() -> bool:
-    """``USDFACEKEY_PROCESSES``: unset or 1, pieces may run in processes (``forked_pieces``); 0, threads."""
+    """``USDFACEKEY_PROCESSES``: 1, pieces may run in processes (``forked_pieces``); unset or 0, threads."""
     value = os.environ.get("USDFACEKEY_PROCESSES", "").strip()
     if value not in ("", "0", "1"):
         raise ValueError(f"USDFACEKEY_PROCESSES must be 0 or 1, got {value!r}")
-    return value != "0"
+    return value == "1"
 
 
 #: Set by ``forked_pieces``: ``map_ahead`` may fork.
