@@ -4,18 +4,36 @@ the layer is the same, bit for bit, whatever the thread count."""
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 from forked_scenarios import run_in_fresh_process
 from usd_helpers import copy_samples
 
+import usdfacekey.engine.method as method
 import usdfacekey.jobs.generate as generate
 from usdfacekey.engine import parallel
 
 
 def test_batches_side_by_side_give_the_same_layer(tmp_path, monkeypatch):
+    """Also with the first batches' plain transfers made beside the fit (``FittedBatches``)."""
     src, tgt = copy_samples(tmp_path)
     real_batches, real_apply = generate.expression_batches, generate.apply_fitted
+    real_transfer, real_fit = generate.transfer_batch, method._fit_models
+    beside, one_made = [], threading.Event()
+
+    def transfer_batch(*args, **kwargs):
+        made = real_transfer(*args, **kwargs)
+        beside.append(threading.current_thread().name)
+        one_made.set()
+        return made
+
+    def fit_models(*args, **kwargs):      # the sample's fit is quick: one transfer is made beside it first
+        if parallel.thread_count() > 1:
+            assert one_made.wait(60)
+        return real_fit(*args, **kwargs)
+    monkeypatch.setattr(generate, "transfer_batch", transfer_batch)
+    monkeypatch.setattr(method, "_fit_models", fit_models)
 
     def one_shape_each(wanted, source, training_count, triangle_count, budget=None):
         budget = triangle_count * generate.BYTES_PER_EXPRESSION_TRIANGLE * (training_count + 1)
@@ -31,12 +49,14 @@ def test_batches_side_by_side_give_the_same_layer(tmp_path, monkeypatch):
     for threads in ("1", "2"):
         monkeypatch.setenv("USDFACEKEY_THREADS", threads)
         shares.clear()
+        beside.clear()
         messages = []
         result = generate.run(src, tgt, str(tmp_path / "out.usda"), progress=messages.append)
         batches = [m for m in messages if m.strip().startswith("batch ")]
         assert len(batches) == len(result.summary["generated"]) >= 3
         assert batches == sorted(batches, key=lambda m: int(m.split()[1].split("/")[0]))   # reported in order
         assert set(shares) == ({(1, 1)} if threads == "1" else {(2, 1)}) and len(shares) == len(batches)
+        assert (beside == []) if threads == "1" else ("usdfacekey-beside" in beside)
         runs[threads] = result
     assert runs["1"].summary["guards"] == runs["2"].summary["guards"]
     assert runs["1"].summary["confidence"] == runs["2"].summary["confidence"]

@@ -109,6 +109,13 @@ def symmetric_exp(matrices: np.ndarray) -> np.ndarray:
 
 _EXP_SCALED_NORM = 0.125
 
+#: The type a job's mappings are kept and blended in (``method.fit_mappings``): single precision.
+#: The blend is most of a batch's arithmetic and streams its samples' parts block by block: in
+#: float32 one blend of 8 samples over 295k triangles took 0.16 s against 0.27 s, and the parts
+#: of 8 samples at 148k points are 94 MB instead of 189. Its results differ from a float64
+#: blend by ~1e-6 relative (a float32 offset's last bits); they are float64 either way.
+BLEND_DTYPE = np.float32
+
 #: Rows (triangles) blended at a time: bounds the working set on big meshes. Larger
 #: blocks mean fewer numpy calls (on the ICT face, 8192 rows measured 1.3x slower
 #: than one block, and threads did not help them).
@@ -224,7 +231,7 @@ def symmetric_product_components(a: np.ndarray, b: np.ndarray, out: np.ndarray |
 
     ``out`` (6, m), not aliasing ``a`` or ``b``, and ``scratch`` (m,): optional buffers."""
     if out is None:
-        out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+        out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
     for row, (i, j) in enumerate(SYMMETRIC_PAIRS):
         ik, kj = _SYMMETRIC_INDEX[i], _SYMMETRIC_INDEX[j]
         np.multiply(a[ik[0]], b[kj[0]], out=out[row])
@@ -245,8 +252,12 @@ def symmetric_exp_components(log: np.ndarray, work: "_Workspace | None" = None) 
     ``work``: the buffers to compute in (``_Workspace``; the result may be one of them,
     valid until the workspace is used again); the same numbers as without.
     """
-    a = np.asarray(log, dtype=np.float64)
-    work = work or _Workspace()
+    a = np.asarray(log)
+    if a.dtype != np.float32:
+        a = a.astype(np.float64, copy=False)
+    work = work or _Workspace(a.dtype)
+    if work.dtype != a.dtype:
+        raise ValueError(f"the workspace holds {work.dtype}, the logarithms are {a.dtype}")
     shape, line = a.shape, a.shape[1:]
     absolute = np.abs(a, out=work.get("exp_abs", shape))
     norm, term = work.get("exp_norm", line), work.get("exp_term", line)
@@ -256,14 +267,14 @@ def symmetric_exp_components(log: np.ndarray, work: "_Workspace | None" = None) 
         row += absolute[_SYMMETRIC_INDEX[i][2]]
         if i:
             np.maximum(norm, row, out=norm)
-    squarings = np.maximum(norm, 1e-300, out=norm)
+    squarings = np.maximum(norm, np.finfo(a.dtype).tiny, out=norm)
     squarings /= _EXP_SCALED_NORM
     np.log2(squarings, out=squarings)
     np.ceil(squarings, out=squarings)
     squarings.clip(0, out=squarings)
     scale = np.exp2(np.negative(squarings, out=term), out=term)
     x = np.multiply(a, scale, out=work.get("exp_x", shape))
-    c = _INV_FACTORIALS
+    c = _INV_FACTORIALS.astype(a.dtype)
     scratch, terms = work.get("exp_scratch", line), work.get("exp_terms", shape)
     x2 = symmetric_product_components(x, x, work.get("exp_x2", shape), scratch)
     x3 = symmetric_product_components(x2, x, work.get("exp_x3", shape), scratch)
@@ -296,12 +307,14 @@ class _Workspace:
     """Named scratch arrays reused across the steps of one blend (one per thread): the blend's
     ~100 temporaries per block of triangles become a fixed set of buffers."""
 
-    def __init__(self):
+    def __init__(self, dtype=np.float64):
         self._arrays = {}
+        #: The buffers' default type: the blended mappings' (``PolarMappings.dtype``).
+        self.dtype = np.dtype(dtype)
 
-    def get(self, name: str, shape, dtype=np.float64) -> np.ndarray:
-        """The buffer ``name`` of ``shape`` (contents undefined)."""
-        shape = tuple(shape)
+    def get(self, name: str, shape, dtype=None) -> np.ndarray:
+        """The buffer ``name`` of ``shape`` (contents undefined), of ``dtype`` (default the workspace's)."""
+        shape, dtype = tuple(shape), self.dtype if dtype is None else np.dtype(dtype)
         array = self._arrays.get(name)
         if array is None or array.shape != shape or array.dtype != dtype:
             array = self._arrays[name] = np.empty(shape, dtype=dtype)
@@ -385,6 +398,11 @@ class PolarMappings:
         map_threads(block, range(len(edges) - 1))
 
     @property
+    def dtype(self) -> np.dtype:
+        """The parts' floating type: the blend computes in it (its result is float64 whatever it is)."""
+        return self.log_stretches.dtype
+
+    @property
     def sample_count(self) -> int:
         return int(self.rotation_angles.shape[0])
 
@@ -452,7 +470,7 @@ class PolarMappings:
                 raise ValueError(f"right must be (3, 3, {m}), got {right.shape}")
             if right is not out:
                 out[...] = right
-        work = _Workspace()
+        work = _Workspace(self.dtype)
         # Blocks of rows bound the temporaries on big meshes.
         for start in range(0, len(active), _BLEND_BLOCK):
             rows = slice(start, min(start + _BLEND_BLOCK, m)) if everywhere else active[start:start + _BLEND_BLOCK]
@@ -465,8 +483,9 @@ class PolarMappings:
             if right is None:
                 out[..., rows] = blended
             elif everywhere:   # a view: G @ right into a buffer, then back (right's rows are read first)
-                out[..., rows] = compose_components(blended, out[..., rows], work.get("composed", blended.shape),
-                                                    work.get("compose_terms", blended.shape))
+                out[..., rows] = compose_components(blended, out[..., rows],
+                                                    work.get("composed", blended.shape, np.float64),
+                                                    work.get("compose_terms", blended.shape, np.float64))
             else:
                 out[..., rows] = compose_components(blended, out[..., rows])
         return out

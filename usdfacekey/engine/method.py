@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field, replace
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -36,7 +36,7 @@ from .guards import (
     vertex_adjacency,
 )
 from .locality import Mobility, carried_offsets, localize, mobility, rest_hold, support_weights
-from .mappings import PolarMappings, block_edges
+from .mappings import BLEND_DTYPE, PolarMappings, block_edges
 from .memory import small_pages
 from .mesh import cross_components, degenerate_triangles, touching_triangles, triangle_cross_components, vector_lengths
 from .options import MethodOptions
@@ -457,6 +457,12 @@ class FittedMethod:
 def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, weights="auto",
                options: MethodOptions | None = None) -> FittedMethod:
     """Fit on the training rows of ``problem`` and ``transfer`` (k, n_t, 3); other rows are not read."""
+    return _fit_models(_fitted_transfer(problem, transfer, solver, weights, options), problem, transfer)
+
+
+def _fitted_transfer(problem: Problem, transfer: np.ndarray, solver: TransferSolver, weights,
+                     options: MethodOptions | None) -> FittedMethod:
+    """The ``FittedMethod`` of the training transfer alone (no models yet): all ``transfer_batch`` reads."""
     options = options or MethodOptions.default()
     train = problem.training_index
     problem.memo.setdefault("mesh", _mesh_key(problem))
@@ -464,8 +470,14 @@ def fit_method(problem: Problem, transfer: np.ndarray, solver: TransferSolver, w
     # All rows are training rows (``fit_training``): the array itself, which the mappings' similarity
     # also holds (28 MB less through the batches at 148k points); else a copy of the training rows.
     whole = list(train) == list(range(len(transfer)))
-    fitted = FittedMethod(options, solver, weights, list(problem.training_names),
-                          transfer if whole else transfer[train], memo=problem.memo)
+    return FittedMethod(options, solver, weights, list(problem.training_names),
+                        transfer if whole else transfer[train], memo=problem.memo)
+
+
+def _fit_models(fitted: FittedMethod, problem: Problem, transfer: np.ndarray) -> FittedMethod:
+    """``fitted`` (``_fitted_transfer``'s) with its style, mappings and shrinkage fitted, in place: the
+    fields ``transfer_batch`` reads are not written."""
+    options, solver, weights = fitted.options, fitted.solver, fitted.weights
     if options.method == "transfer" or not problem.training_names:
         return fitted
     fitted.style = fit_style(problem, transfer, options, training_only=True)
@@ -487,9 +499,14 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                  triangle_regions=None, region_names: Sequence[str] | None = None,
                  correspondence=None, vertex_correspondence=None, weights="auto",
                  options: MethodOptions | None = None, solver: TransferSolver | None = None,
-                 source_triangle_regions=None) -> FittedMethod:
+                 source_triangle_regions=None,
+                 transferred: Callable[[FittedMethod], None] | None = None) -> FittedMethod:
     """``fit_method`` from the training expressions alone (``generate_shapes``' arguments, k = K):
-    their plain transfer (flips counted nowhere: the generated shapes count) and the fit."""
+    their plain transfer (flips counted nowhere: the generated shapes count) and the fit.
+
+    ``transferred(fitted)``: called once the training transfer is made, before the models are
+    fitted, with the ``FittedMethod`` the fit then completes in place; ``transfer_batch`` may run
+    on it from then on, on another thread (e.g. the batches' plain transfers beside the fit)."""
     options = options or MethodOptions.default()
     problem = make_problem(target_points, target_triangles, source_points, source_triangles,
                            training_source_offsets, training_names, training_offsets, triangle_regions,
@@ -506,27 +523,28 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
                                             counted=np.zeros(len(index), dtype=bool))
     free = _mobility(problem, options, transfer)
     transfer = _localized(problem, transfer, options, free=free)
-    fitted = fit_method(problem, transfer, solver, weights, options)
+    fitted = _fitted_transfer(problem, transfer, solver, weights, options)
     fitted.free = free
-    return fitted
+    if transferred is not None:
+        transferred(fitted)
+    return _fit_models(fitted, problem, transfer)
 
 
-@small_pages()
-def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_points, source_triangles,
-                 source_offsets, source_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
-                 triangle_regions=None, region_names: Sequence[str] | None = None, correspondence=None,
-                 vertex_correspondence=None, source_triangle_regions=None, contacts=None) -> MethodResult:
-    """``generate_shapes`` of a batch with the training work of ``fitted`` reused.
+@dataclass
+class BatchTransfer:
+    """A batch's plain transfer (``transfer_batch``): what ``apply_fitted`` computes before it reads the
+    fit's models. ``rows`` ``(len(todo), n_t, 3)`` the generated expressions' localized transfer,
+    ``guards`` the transfer's, ``locality_cache`` its problem's (``_locality_weights``, used again)."""
 
-    ``source_names`` must hold the fitted training names (their rows of
-    ``source_offsets`` are not transferred again); the result is that of
-    ``generate_shapes`` on the same arguments: bit for bit with SuperLU, to the last
-    bits with CHOLMOD, whose solution of a column depends on how many columns its solve
-    has (the two solve the training shapes in other groups; each way is deterministic).
-    """
-    problem = make_problem(target_points, target_triangles, source_points, source_triangles, source_offsets,
-                           source_names, training_offsets, triangle_regions, region_names, correspondence,
-                           vertex_correspondence, source_triangle_regions)
+    names: list
+    rows: np.ndarray
+    guards: dict
+    locality_cache: dict
+
+
+def _batch_problem(fitted: FittedMethod, *arguments) -> Problem:
+    """``make_problem`` of a batch of ``fitted``'s job, sharing the fit's mesh figures and artist stack."""
+    problem = make_problem(*arguments)
     if problem.training_names != fitted.training:
         raise ValueError("the batch's training expressions differ from the fitted ones")
     if _same_mesh(problem, fitted.memo):
@@ -534,20 +552,64 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
     names, artist = fitted.memo.get("artist", (None, None))
     if names == problem.training_names and np.array_equal(artist, problem.artist):
         problem.artist = artist       # the fit's array, not a copy per batch (28 MB at 148k points)
+    return problem
+
+
+def _transfer_rows(fitted: FittedMethod, problem: Problem) -> BatchTransfer:
     todo = problem.todo
-    transfer = np.empty((len(problem.names),) + problem.target_points.shape)
-    transfer[problem.training_index] = fitted.transfer
-    guards = {}
-    if len(todo):
-        transfer[todo], guards = plain_transfer(fitted.solver, problem.source_points, problem.source_triangles,
-                                                problem.source_offsets[todo], correspondence,
-                                                vertex_correspondence, repair_flips=fitted.options.repair_flips)
-        transfer[todo] = _localized(problem, transfer[todo], fitted.options, todo, fitted.free)
-    else:
+    if not len(todo):
         guards = {"degenerate_source_triangles": int(degenerate_triangles(problem.source_points,
                                                                           problem.source_triangles).sum()),
                   "degenerate_target_triangles": int(fitted.solver.degenerate.sum())}
-    return apply_method(fitted, problem, transfer, guards, contacts)
+        return BatchTransfer(list(problem.names), np.empty((0,) + problem.target_points.shape), guards, {})
+    rows, guards = plain_transfer(fitted.solver, problem.source_points, problem.source_triangles,
+                                  problem.source_offsets[todo], problem.correspondence,
+                                  problem.vertex_correspondence, repair_flips=fitted.options.repair_flips)
+    rows = _localized(problem, rows, fitted.options, todo, fitted.free)
+    return BatchTransfer(list(problem.names), rows, guards, problem.locality_cache)
+
+
+@small_pages()
+def transfer_batch(fitted: FittedMethod, target_points, target_triangles, source_points, source_triangles,
+                   source_offsets, source_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
+                   triangle_regions=None, region_names: Sequence[str] | None = None, correspondence=None,
+                   vertex_correspondence=None, source_triangle_regions=None) -> BatchTransfer:
+    """The first part of ``apply_fitted`` on the same arguments, its ``transferred``: the batch's plain
+    transfer, which needs only the training transfer of ``fitted`` (not its models: it may run
+    while they are fitted, see ``fit_training``'s ``transferred``)."""
+    return _transfer_rows(fitted, _batch_problem(
+        fitted, target_points, target_triangles, source_points, source_triangles, source_offsets, source_names,
+        training_offsets, triangle_regions, region_names, correspondence, vertex_correspondence,
+        source_triangle_regions))
+
+
+@small_pages()
+def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_points, source_triangles,
+                 source_offsets, source_names: Sequence[str], training_offsets: Mapping[str, np.ndarray],
+                 triangle_regions=None, region_names: Sequence[str] | None = None, correspondence=None,
+                 vertex_correspondence=None, source_triangle_regions=None, contacts=None,
+                 transferred: BatchTransfer | None = None) -> MethodResult:
+    """``generate_shapes`` of a batch with the training work of ``fitted`` reused.
+
+    ``source_names`` must hold the fitted training names (their rows of
+    ``source_offsets`` are not transferred again); the result is that of
+    ``generate_shapes`` on the same arguments: bit for bit with SuperLU, to the last
+    bits with CHOLMOD, whose solution of a column depends on how many columns its solve
+    has (the two solve the training shapes in other groups; each way is deterministic).
+    ``transferred``: ``transfer_batch`` of the same arguments, made before (not again here).
+    """
+    problem = _batch_problem(fitted, target_points, target_triangles, source_points, source_triangles,
+                             source_offsets, source_names, training_offsets, triangle_regions, region_names,
+                             correspondence, vertex_correspondence, source_triangle_regions)
+    if transferred is None:
+        transferred = _transfer_rows(fitted, problem)
+    elif transferred.names != problem.names:
+        raise ValueError("the batch's transfer was made for other expressions")
+    transfer = np.empty((len(problem.names),) + problem.target_points.shape)
+    transfer[problem.training_index] = fitted.transfer
+    transfer[problem.todo] = transferred.rows
+    problem.locality_cache = transferred.locality_cache
+    return apply_method(fitted, problem, transfer, transferred.guards, contacts)
 
 
 def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, guards: dict,
@@ -670,18 +732,24 @@ _LOCAL_CHUNK = 4
 
 
 def _locality(problem: Problem, rows: np.ndarray, free=None):
-    """The locality's inputs for the expressions ``rows``: their carried source offsets ``(b, n_t, 3)``,
-    support weights ``(b, n_t)`` (``locality.support_weights``) and pinned factors ``(b, n_t, 1)``
-    (None without ``free``). Inputs of the source's rows only: computed once per job and rows
-    (``_localized`` makes the same rows local twice; ``apply_mappings`` reads their support)."""
+    """The locality's inputs for the expressions ``rows``: their carried source offsets ``(b, n_t, 3)``
+    and ``_locality_weights``."""
+    return (carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence),
+            *_locality_weights(problem, rows, free))
+
+
+def _locality_weights(problem: Problem, rows: np.ndarray, free=None):
+    """Support weights ``(b, n_t)`` (``locality.support_weights``) and pinned factors ``(b, n_t, 1)``
+    (None without ``free``) of the expressions ``rows``. Figures of the source's rows only, computed
+    once per job and rows (``_localized`` makes the same rows local twice; ``apply_mappings`` reads
+    their support); the carried offsets, quick to carry again, are not kept through a batch."""
     key = (rows.tobytes(), id(free))
     if key not in problem.locality_cache:
-        carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
-        motion = vector_lengths(carried)
+        motion = vector_lengths(carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence))
         factor = None if free is None else free.weights(motion)[..., None]
-        problem.locality_cache = {key: (carried, support_weights(problem.target_points, motion), factor, free)}
-    carried, support, factor, _ = problem.locality_cache[key]
-    return carried, support, factor
+        problem.locality_cache = {key: (support_weights(problem.target_points, motion), factor, free)}
+    support, factor, _ = problem.locality_cache[key]
+    return support, factor
 
 
 def _held(result: MethodResult, problem: Problem, options: MethodOptions, free) -> None:
@@ -922,7 +990,11 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
     # (every step is per sample and triangle: the same numbers).
     k, m = len(problem.artist), len(problem.target_triangles)
     # Filled sample by sample (not a list of parts and their concatenation: 190 MB less at 295k triangles).
-    polar = PolarMappings(np.empty((k, 3, m)), np.empty((k, m)), np.empty((k, 6, m)), np.empty((k, m), dtype=bool))
+    # Stored in single precision (``mappings.BLEND_DTYPE``): the blend, most of a batch's arithmetic,
+    # computes in it.
+    part = BLEND_DTYPE
+    polar = PolarMappings(np.empty((k, 3, m), part), np.empty((k, m), part), np.empty((k, 6, m), part),
+                          np.empty((k, m), dtype=bool))
     kept = None
     if artist_gradients is not None:      # all K at once: the gradients are built in small blocks
         kept = artist_gradients["gradients"] = gradients_of(problem.artist)
@@ -963,7 +1035,7 @@ def apply_mappings(problem: Problem, model: FittedMappings, style: FittedStyle, 
         return base.copy()
     triangles = problem.target_triangles
     solved = np.empty((len(todo),) + base.shape[1:])
-    support = _locality(problem, todo, free)[1] if _blends_on_support(problem, options) else None
+    support = _locality_weights(problem, todo, free)[0] if _blends_on_support(problem, options) else None
 
     def blend_batch(batch):
         """G(E) S^E of the expressions ``todo[batch]``, one per thread, ``(b, 3, 3, m)``."""

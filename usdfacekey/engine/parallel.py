@@ -253,3 +253,63 @@ def _map_forked(function: Callable[[T], R], items: list, workers: int) -> Iterat
     due.clear()
     for item in items[done:]:
         yield run(item)
+
+
+class Beside:
+    """``function(item)`` for the items in order, on one background thread while the caller does other
+    work (e.g. a job's batches' plain transfers while the fit runs), each piece at most once.
+
+    The caller ``take``s each position when it needs it: the piece's result when made (waiting for
+    it while it runs), or None when it was not started (the caller makes it itself; so is a piece
+    that failed here: its error is raised where the caller makes it). At most ``at_most`` results
+    wait to be taken; ``stop`` starts no more. The thread runs its pieces single-threaded inside,
+    as one of two side by side (``side_by_side``).
+    """
+
+    _WAITING, _RUNNING, _MADE, _CLAIMED = range(4)
+
+    def __init__(self, function: Callable[[T], R], items: Sequence[T], at_most: int):
+        self._function, self._items, self._at_most = _side_by_side(function, 2), list(items), at_most
+        self._state = [self._WAITING] * len(self._items)
+        self._results = {}
+        self._stopped = False
+        self._changed = threading.Condition()
+        self._thread = threading.Thread(target=self._run, name="usdfacekey-beside", daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while True:
+            with self._changed:
+                self._changed.wait_for(lambda: self._stopped or len(self._results) < self._at_most)
+                position = next((p for p, s in enumerate(self._state) if s == self._WAITING), None)
+                if self._stopped or position is None:
+                    return
+                self._state[position] = self._RUNNING
+            try:
+                result = self._function(self._items[position])
+            except Exception:       # noqa: BLE001 (the caller makes the piece again and raises its error)
+                result = None
+            with self._changed:
+                self._state[position], self._results[position] = self._MADE, result
+                self._changed.notify_all()
+
+    def take(self, position: int):
+        """The result of the piece at ``position`` (once), or None: the caller makes it."""
+        with self._changed:
+            if self._state[position] == self._WAITING:
+                self._state[position] = self._CLAIMED
+                return None
+            self._changed.wait_for(lambda: self._state[position] != self._RUNNING)
+            self._state[position] = self._CLAIMED
+            result = self._results.pop(position, None)
+            self._changed.notify_all()
+            return result
+
+    def stop(self) -> None:
+        """Start no more pieces (the one running finishes; its result can still be taken). Where
+        ``map_ahead`` may fork, the thread is joined first: it forks only with no other thread alive."""
+        with self._changed:
+            self._stopped = True
+            self._changed.notify_all()
+        if _forking and processes_wanted():
+            self._thread.join()

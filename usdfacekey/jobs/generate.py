@@ -21,9 +21,9 @@ import numpy as np
 from .. import __version__
 from ..engine.contacts import SAME_TOPOLOGY_CONTACTS, summary_in_mm
 from ..engine.memory import release_freed_memory, small_pages
-from ..engine.method import MethodResult, apply_fitted, fit_training, generate_shapes
+from ..engine.method import MethodResult, apply_fitted, fit_training, generate_shapes, transfer_batch
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
-from ..engine.parallel import map_ahead
+from ..engine.parallel import Beside, map_ahead, thread_count
 from ..engine.transfer import TransferSolver
 from ..errors import Diagnostics, UsdFaceKeyError
 from ..files import remove_created
@@ -65,6 +65,8 @@ BYTES_PER_EXPRESSION_TRIANGLE = 440
 #: the 148k-point face (12 batches of 4 shapes, 2 cores) the job peaked at 1.84 GiB this way,
 #: against 1.77 GiB one batch at a time and 1.91 GiB with whole chunks per batch.
 BATCHES_AT_ONCE = 2
+#: Batches whose plain transfer may wait, made beside the fit (``FittedBatches``).
+TRANSFERS_BESIDE_FIT = 6
 #: Guards that count generated shapes (or their triangles): summed over batches.
 #: The others describe the target or the training samples, the same in every batch.
 SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard",
@@ -235,21 +237,29 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
             say(f"  {missing}")
         if contact_report is not None:
             contact_report["pair"] = extra["contacts"]
+
+    def arguments(batch):
+        """``generate_shapes``' arguments for ``batch``: ``(positional, keyword)``."""
+        batch_exprs = training_exprs + [e for name in batch for e in expressions_of(src, name)
+                                        if e not in exprs.training]
+        return ((tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
+                 exprs.stacked(batch_exprs), batch_exprs, exprs.training, tgt.triangle_regions,
+                 list(tgt.region_names)),
+                dict(weights=weights if isinstance(weights, dict) else "auto", options=GENERATE_PRESETS[method],
+                     **pair.engine_correspondence, **extra))
     # With several batches the training work (their transfer, the style, the mappings,
     # the blend shrinkage) is fitted once and only applied per batch (same results).
     side_by_side = engine is None and len(batches) > 1
-    if side_by_side:
-        engine = batched_engine(pair, exprs, training_exprs, weights, method, extra.pop("solver"))
+    fitted = FittedBatches(pair, exprs, training_exprs, weights, method, extra.pop("solver"), batches,
+                           arguments) if side_by_side else None
     engine = engine or generate_shapes
 
-    def run_batch(batch):
-        batch_exprs = training_exprs + [e for name in batch for e in expressions_of(src, name)
-                                        if e not in exprs.training]
-        result = engine(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
-                        exprs.stacked(batch_exprs), batch_exprs, exprs.training,
-                        tgt.triangle_regions, list(tgt.region_names),
-                        weights=weights if isinstance(weights, dict) else "auto",
-                        options=GENERATE_PRESETS[method], **pair.engine_correspondence, **extra)
+    def run_batch(position):
+        if fitted is not None:
+            result = fitted.run(position)
+        else:
+            args, kwargs = arguments(batches[position])
+            result = engine(*args, **kwargs)
         if isinstance(result, MethodResult):
             # What ``_collect_batches`` reads: the generated rows, not the training rows (the artist's)
             # nor the plain transfer; also all that a forked batch pickles back (14 MB, not 84 MB, at 148k).
@@ -261,8 +271,9 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
     # than one batch's inner threads do (the 148k job's main thread waited ~20 s on its workers);
     # from the command line in forked processes (``parallel.forked_pieces``).
     # Each batch's numbers are the same either way; a caller's engine runs one batch at a time.
-    ahead = map_ahead(run_batch, batches, at_most=BATCHES_AT_ONCE) if side_by_side else \
-        (run_batch(batch) for batch in batches)
+    positions = range(len(batches))
+    ahead = map_ahead(run_batch, positions, at_most=BATCHES_AT_ONCE) if side_by_side else \
+        (run_batch(position) for position in positions)
     with closing(ahead) as results:
         return _collect_batches(pair, exprs, batches, results, method, say, fade_uncovered, contact_report)
 
@@ -303,22 +314,44 @@ def _collect_batches(pair: PreparedPair, exprs: Expressions, batches, results, m
     return generated, guards
 
 
-def batched_engine(pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver):
-    """An engine (``generate_shapes``' signature) that reuses one fit of the training samples."""
-    src, tgt = pair.source, pair.target
-    fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
-                          exprs.stacked(training_exprs), training_exprs, exprs.training,
-                          tgt.triangle_regions, list(tgt.region_names),
-                          weights=weights if isinstance(weights, dict) else "auto",
-                          options=GENERATE_PRESETS[method], solver=solver, **pair.engine_correspondence)
-    release_freed_memory()      # the fit's freed arrays, before the batches allocate theirs
+class FittedBatches:
+    """A job's batches with one fit of the training samples (``method.fit_training``), each applied with
+    ``method.apply_fitted``: the same results as ``generate_shapes`` per batch.
 
-    def engine(target_points, target_triangles, source_points, source_triangles, source_offsets, names,
-               training_offsets, triangle_regions, region_names, weights=None, options=None, **correspondence):
-        return apply_fitted(fitted, target_points, target_triangles, source_points, source_triangles,
-                            source_offsets, names, training_offsets, triangle_regions, region_names,
-                            **correspondence)
-    return engine
+    While the models are fitted (most of it on one core) the first batches' plain transfers are made
+    beside it (``parallel.Beside``, at most ``TRANSFERS_BESIDE_FIT`` waiting), on the core the fit
+    leaves idle; ``arguments(batch)`` gives a batch's ``generate_shapes`` arguments.
+    """
+
+    def __init__(self, pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver,
+                 batches, arguments):
+        src, tgt = pair.source, pair.target
+        self._batches, self._arguments, self._beside = batches, arguments, None
+
+        def beside(fitted):
+            self._beside = Beside(lambda batch: transfer_batch(fitted, *arguments(batch)[0],
+                                                               **pair.engine_correspondence),
+                                  batches, TRANSFERS_BESIDE_FIT)
+        try:
+            self.fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
+                                       exprs.stacked(training_exprs), training_exprs, exprs.training,
+                                       tgt.triangle_regions, list(tgt.region_names),
+                                       weights=weights if isinstance(weights, dict) else "auto",
+                                       options=GENERATE_PRESETS[method], solver=solver,
+                                       transferred=beside if thread_count() > 1 else None,
+                                       **pair.engine_correspondence)
+        finally:
+            if self._beside is not None:
+                self._beside.stop()
+        release_freed_memory()      # the fit's freed arrays, before the batches allocate theirs
+
+    def run(self, position: int) -> MethodResult:
+        """The ``MethodResult`` of batch ``position`` (its transfer made beside the fit, or now)."""
+        args, kwargs = self._arguments(self._batches[position])
+        transferred = None if self._beside is None else self._beside.take(position)
+        kwargs = {key: kwargs[key] for key in ("correspondence", "vertex_correspondence", "source_triangle_regions",
+                                               "contacts") if key in kwargs}
+        return apply_fitted(self.fitted, *args, transferred=transferred, **kwargs)
 
 
 def provenance_of(pair: PreparedPair, generated, training, method, weights, weights_path, output_path,
