@@ -255,7 +255,8 @@ def main(argv=None):
                             stderr=subprocess.PIPE, text=True)
     stdout, stderr, peak_pss = watch_memory(proc)
     wall = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024     # kB on Linux
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    peak = usage.ru_maxrss * 1024     # kB on Linux
     if proc.returncode != 0:
         print(stderr, file=sys.stderr)
         raise SystemExit(f"generate failed with exit code {proc.returncode}")
@@ -264,7 +265,11 @@ def main(argv=None):
               "generated": len(summary["generated"]), "method": args.method,
               "peak_rss_bytes": peak, "peak_rss_gib": round(peak / 1024 ** 3, 3),
               "peak_pss_bytes": peak_pss, "peak_pss_gib": None if peak_pss is None else round(peak_pss / 1024 ** 3, 3),
-              "wall_seconds": round(wall, 1), "timings": summary["timings"],
+              "wall_seconds": round(wall, 1),
+              # The job's CPU (its process and any forked worker): on a shared host whose speed moves
+              # between runs, with the wall time it tells how much of a change is arithmetic.
+              "cpu_user_seconds": round(usage.ru_utime, 1), "cpu_system_seconds": round(usage.ru_stime, 1),
+              "timings": summary["timings"],
               "guards": summary["guards"], "limit_gib": 4, "within_limit": max(peak, peak_pss or 0) < LIMIT_BYTES}
     print(json.dumps(result, indent=2))
     if not args.keep:
