@@ -13,6 +13,8 @@ then reads the written layer back and scores it. Prints a table, then ONE JSON l
 Figures (millimetres via the target's metersPerUnit):
 
 - correspondence seconds and whole generate seconds (goals: < 20 s, < 25 s);
+- the correspondence cache: the same pair generated twice with the cache beside the output,
+  the first run's correspondence seconds (fitted and written) against the second's (read);
 - fit: distance of the deformed source to the target surface, mean / p95;
 - coverage: share of the target's non-'rest' faces with a correspondent;
 - flipped triangles (normal reversed against the neutral) of every generated shape;
@@ -54,12 +56,12 @@ def flipped(rest, shapes, triangles):
     return ((np.einsum("mi,kmi->km", n0, n1) < 0) & live).sum(axis=1)
 
 
-def run_method(method, folder):
-    out = Path(folder) / f"keys_{method}.usdc"
+def run_method(method, folder, cache=False):
+    out = Path(folder) / f"keys_{method}{'_cached' if cache else ''}.usdc"
     t0 = time.perf_counter()
     result = pipeline.generate_file(DATA / "ict_source.usdc", DATA / "makehuman_head_train.usdc", out,
                                     method=method, markers=DATA / "markers_ict_makehuman.json",
-                                    cache=False)
+                                    cache=cache)
     seconds = time.perf_counter() - t0
     written = read_character(str(out))
     names = result.summary["generated"]
@@ -101,6 +103,8 @@ def main(argv=None):
             rows[name] = row
         runs[method] = {"summary": summary, "seconds": seconds, "rows": rows}
 
+    # The cache beside the output: the first run fits and writes it, the second reads it.
+    cold, warm = (run_method("mapped", folder, cache=True)[0]["correspondence"] for _ in range(2))
     c = runs["mapped"]["summary"]["correspondence"]
     print(f"ICT ({DATA / 'ict_source.usdc'}) -> MakeHuman ({DATA / 'makehuman_head_train.usdc'}), "
           f"{c['marker_count']} markers")
@@ -109,6 +113,9 @@ def main(argv=None):
         print(f"{method:>8}: whole generate {runs[method]['seconds']:.2f} s, correspondence "
               f"{s['correspondence']['seconds']:.2f} s, engine {s['timings']['generate']:.2f} s, "
               f"{len(s['generated'])} shapes")
+    print(f"correspondence cache: {cold['seconds']:.2f} s fitted and written (cached {cold['cached']}), "
+          f"{warm['seconds']:.2f} s read (cached {warm['cached']}): "
+          f"{cold['seconds'] / max(warm['seconds'], 1e-9):.1f}x")
     print(f"fit distance: mean {c['fit_mean_mm']:.3f} mm, p95 {c['fit_p95_mm']:.3f} mm; "
           f"marker RMS {c['marker_rms_mm']:.2f} mm; similarity scale {c['similarity_scale']:.5f}")
     print(f"coverage: {100 * c['coverage_non_rest_faces']:.1f}% of non-rest target faces "
@@ -145,6 +152,9 @@ def main(argv=None):
         "benchmark": "topology", "shapes_generated": len(names), "shapes_scored": len(scored),
         "correspondence_seconds": {m: runs[m]["summary"]["correspondence"]["seconds"] for m in runs},
         "generate_seconds": {m: round(runs[m]["seconds"], 3) for m in runs},
+        "correspondence_cache": {"cold_seconds": cold["seconds"], "warm_seconds": warm["seconds"],
+                                 "cold_cached": cold["cached"], "warm_cached": warm["cached"],
+                                 "ratio": round(cold["seconds"] / max(warm["seconds"], 1e-9), 1)},
         "fit_mean_mm": c["fit_mean_mm"], "fit_p95_mm": c["fit_p95_mm"],
         "coverage_non_rest": c["coverage_non_rest_faces"],
         "zero_rms_mm": round(mm_["zero"], 4),

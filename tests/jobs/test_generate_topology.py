@@ -407,7 +407,7 @@ def test_ict_to_makehuman_cache_reuse_is_byte_identical(ict_run):
     s, s2 = ict_run["summary"], ict_run["cached_summary"]
     assert s2["correspondence"]["cached"] is True
     assert s2["correspondence"]["key"] == s["correspondence"]["key"]
-    assert s2["timings"]["correspond"] < s["timings"]["correspond"]
+    # How much faster the cached run is: ``benchmarks/bench_topology.py`` (a timing, not a test).
     assert ict_run["second"] == ict_run["first"]
 
 
