@@ -734,18 +734,21 @@ _LOCAL_CHUNK = 4
 def _locality(problem: Problem, rows: np.ndarray, free=None):
     """The locality's inputs for the expressions ``rows``: their carried source offsets ``(b, n_t, 3)``
     and ``_locality_weights``."""
-    return (carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence),
-            *_locality_weights(problem, rows, free))
+    carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
+    return (carried, *_locality_weights(problem, rows, free, carried))
 
 
-def _locality_weights(problem: Problem, rows: np.ndarray, free=None):
+def _locality_weights(problem: Problem, rows: np.ndarray, free=None, carried=None):
     """Support weights ``(b, n_t)`` (``locality.support_weights``) and pinned factors ``(b, n_t, 1)``
     (None without ``free``) of the expressions ``rows``. Figures of the source's rows only, computed
     once per job and rows (``_localized`` makes the same rows local twice; ``apply_mappings`` reads
-    their support); the carried offsets, quick to carry again, are not kept through a batch."""
+    their support); the carried offsets, quick to carry again, are not kept through a batch
+    (``carried``: those of ``rows`` when the caller has them, else carried here if needed)."""
     key = (rows.tobytes(), id(free))
     if key not in problem.locality_cache:
-        motion = vector_lengths(carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence))
+        if carried is None:
+            carried = carried_offsets(problem.source_offsets[rows], problem.vertex_correspondence)
+        motion = vector_lengths(carried)
         factor = None if free is None else free.weights(motion)[..., None]
         problem.locality_cache = {key: (support_weights(problem.target_points, motion), factor, free)}
     support, factor, _ = problem.locality_cache[key]
