@@ -348,9 +348,8 @@ class FittedBatches:
     def run(self, position: int) -> MethodResult:
         """The ``MethodResult`` of batch ``position`` (its transfer made beside the fit, or now)."""
         args, kwargs = self._arguments(self._batches[position])
+        del kwargs["weights"], kwargs["options"]        # the fit's own
         transferred = None if self._beside is None else self._beside.take(position)
-        kwargs = {key: kwargs[key] for key in ("correspondence", "vertex_correspondence", "source_triangle_regions",
-                                               "contacts") if key in kwargs}
         return apply_fitted(self.fitted, *args, transferred=transferred, **kwargs)
 
 
