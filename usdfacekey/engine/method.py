@@ -483,13 +483,9 @@ def _fit_models(fitted: FittedMethod, problem: Problem, transfer: np.ndarray) ->
     fitted.style = fit_style(problem, transfer, options, training_only=True)
     if options.method == "styled":
         return fitted
-    # The artist samples' gradients serve the mappings and the blend's shrinkage (computed once).
-    artist_gradients = {} if options.blend_shrink else None
-    fitted.mappings = fit_mappings(problem, transfer, fitted.style, solver, weights, options, training_only=True,
-                                   artist_gradients=artist_gradients)
+    fitted.mappings = fit_mappings(problem, transfer, fitted.style, solver, weights, options, training_only=True)
     if options.blend_shrink:
-        fitted.shrinkage = _blend_shrinkage(problem, fitted.mappings, fitted.style, solver, options, transfer,
-                                            artist_gradients.get("gradients"))
+        fitted.shrinkage = _blend_shrinkage(problem, fitted.mappings, fitted.style, solver, options, transfer)
     return fitted
 
 
@@ -973,14 +969,11 @@ class FittedMappings:
 
 
 def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, solver: TransferSolver,
-                 weights, options: MethodOptions, training_only: bool = False,
-                 artist_gradients: dict | None = None) -> FittedMappings:
+                 weights, options: MethodOptions, training_only: bool = False) -> FittedMappings:
     """Mappings G^M = T^M (S^M)^-1 relative to the styled transfer, and the region weights (METHOD.md 3-4).
 
     ``training_only``: ``style.base`` holds the training rows only and the
     region weights are left for ``FittedMappings.with_expressions``.
-    ``artist_gradients`` (a dict): also keep the artist samples' gradients ``(K, 3, 3, m)`` there,
-    under ``"gradients"``, for ``_blend_shrinkage``.
     """
     inverse = inverse_frames(problem.target_points, problem.target_triangles, solver.degenerate)
 
@@ -998,14 +991,10 @@ def fit_mappings(problem: Problem, transfer: np.ndarray, style: FittedStyle, sol
     part = BLEND_DTYPE
     polar = PolarMappings(np.empty((k, 3, m), part), np.empty((k, m), part), np.empty((k, 6, m), part),
                           np.empty((k, m), dtype=bool))
-    kept = None
-    if artist_gradients is not None:      # all K at once: the gradients are built in small blocks
-        kept = artist_gradients["gradients"] = gradients_of(problem.artist)
     for j in range(k):
-        artist_j = kept[j] if kept is not None else gradients_of(problem.artist[j:j + 1])[0]
         # Degenerate triangles are outside the energy anyway: valid whatever their mapping.
-        polar.fill_sample(j, artist_j, gradients_of(styled_training[j:j + 1])[0], always_valid=solver.degenerate)
-        del artist_j
+        polar.fill_sample(j, gradients_of(problem.artist[j:j + 1])[0], gradients_of(styled_training[j:j + 1])[0],
+                          always_valid=solver.degenerate)
     soft = soft_region_weights(problem.target_triangles, problem.triangle_regions, len(problem.region_names),
                                options.soft_rings) if options.soft_rings > 0 else None
     model = FittedMappings(polar, None, None, inverse, soft)
@@ -1320,7 +1309,7 @@ def apply_contacts(result: MethodResult, problem: Problem, options: MethodOption
 
 
 def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle, solver: TransferSolver,
-                     options: MethodOptions, transfer: np.ndarray, artist_gradients: np.ndarray | None = None):
+                     options: MethodOptions, transfer: np.ndarray):
     """Per-vertex shrinkage of the blend by leave-one-training-sample-out cross-validation.
 
     Each training sample j is predicted by blending the OTHER samples' mappings
@@ -1339,9 +1328,6 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     to the regions whose weights act on each triangle (``_acting_shares``,
     ``_acting_shrinkage``) or per hard triangle region; the solved offsets'
     scores still give the confidence its regional gains.
-
-    ``artist_gradients`` ``(K, 3, 3, m)``: the artist samples' gradients when the caller has
-    them (``fit_method``: ``fit_mappings`` needs them too).
     """
     points, triangles, triangle_regions = problem.target_points, problem.target_triangles, problem.triangle_regions
     training_index, artist, loo_base = problem.training_index, problem.artist, style.loo_base
@@ -1362,17 +1348,16 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
     acting = by_gradients and options.blend_scores == "acting" and soft is not None
     grad_num, grad_den, grad_scale = np.zeros((k, count)), np.zeros((k, count)), np.zeros(k)
     if k >= 2 and len(np.unique(fold_of)) >= 2:
-        # All samples in one call: ``gradient_components`` builds them in small blocks of
-        # triangles, a few shapes per thread (the same numbers as one sample at a time).
-        loo_grads = model.gradients_of(problem, loo_base)
-        if by_gradients and artist_gradients is None:
-            artist_gradients = model.gradients_of(problem, artist)
-        artist_grads = artist_gradients if by_gradients else None
         # The same for every fold (the automatic weights' regions).
         membership = _region_membership(problem) if model.similarity[0] in ("offsets", "offsets-r2") else None
 
         def blend_fold(j):
-            """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings."""
+            """Gradients ``(1, 3, 3, m)`` predicting sample j from the others' mappings, j's left-out base's
+            gradients ``(3, 3, m)`` and the ``_acting_shares`` (None unless ``acting``)."""
+            # One sample's gradients per fold, dropped once it is scored: the same numbers as all K
+            # at once, whose two (K, 3, 3, m) stacks (with the artist's) were 340 MB of the fit's
+            # peak at 295k triangles.
+            loo_j = model.gradients_of(problem, loo_base[j:j + 1])[0]
             others = [i for i in range(k) if fold_of[i] != fold_of[j]]
             w = _automatic_weights(model.similarity, [training_index[j]], [training_index[i] for i in others],
                                    triangles, triangle_regions, region_count, len(points),
@@ -1382,17 +1367,16 @@ def _blend_shrinkage(problem: Problem, model: FittedMappings, style: FittedStyle
             # others alone, without copying their mappings (~165 MB per fold at 295k triangles).
             weights_k = np.zeros((len(triangles), k))
             weights_k[:, others] = _triangle_weights(w[0], soft, triangle_regions)
-            g = polar.blend_components(weights_k, options.rotation_blend, right=loo_grads[j])[None]
+            g = polar.blend_components(weights_k, options.rotation_blend, right=loo_j)[None]
             del weights_k
-            return (g, _acting_shares(w[0], soft, triangle_regions)) if acting else g
+            return g, loo_j, _acting_shares(w[0], soft, triangle_regions) if acting else None
 
-        def score_fold(j, g):
-            share = None
-            if acting:
-                g, share = g
+        def score_fold(j, blended):
+            g, loo_j, share = blended
             if by_gradients:
                 grad_num[j], grad_den[j], grad_scale[j] = _gradient_scores(
-                    g[0], loo_grads[j], artist_grads[j], solver.areas, triangle_regions, count, share)
+                    g[0], loo_j, model.gradients_of(problem, artist[j:j + 1])[0], solver.areas, triangle_regions,
+                    count, share)
             q = solver.solve_components(g, reference_offsets=loo_base[j],
                                         anchor_weights=solver.resting_components(g))[0]
             if not np.all(np.isfinite(q)):
