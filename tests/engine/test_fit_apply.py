@@ -90,3 +90,34 @@ def test_batches_share_the_fits_mesh_figures_only_on_its_mesh_and_regions():
     assert {"rest_normals", "vertex_adjacency", "region_membership", "vertex_regions"} <= set(fitted.memo)
     again = apply_fitted(fitted, target, tris, points, tris, rows, batch, training, regions, ["left", "right"])
     assert np.array_equal(part.offsets, again.offsets) and part.guards == again.guards
+
+
+@pytest.mark.parametrize("options", [MethodOptions.default(), MethodOptions.transfer()], ids=["default", "transfer"])
+def test_a_batch_transfer_made_before_the_fit_or_with_it_gives_the_same_result(options):
+    """``plain_batch`` (made before the training transfer: not local yet) and ``transfer_batch`` (made
+    once it is) as ``apply_fitted``'s ``transferred``: the result of the batch making its own, bit for bit."""
+    from usdfacekey.engine.transfer import TransferSolver
+    target, tris, points, offsets, names, training, regions = _job(3)
+    train = [n for n in names if n in training]
+    index = {n: i for i, n in enumerate(names)}
+    solver = TransferSolver(target, tris)
+    batch = train + [n for n in names if n not in training][:4]
+    arguments = (target, tris, points, tris, offsets[[index[n] for n in batch]], batch, training, regions,
+                 ["left", "right"])
+    early = method.plain_batch(solver, options, *arguments)
+    assert early.localized is False and len(early.rows) == 4
+    fitted = fit_training(target, tris, points, tris, offsets[[index[n] for n in train]], train, training,
+                          regions, ["left", "right"], options=options, solver=solver)
+    made = method.transfer_batch(fitted, *arguments)
+    assert made.localized is True
+    if options.localize:        # the rows are made local with the fit's mobility: they change
+        assert not np.array_equal(made.rows, early.rows)
+    own = apply_fitted(fitted, *arguments)
+    for transferred in (early, made):
+        part = apply_fitted(fitted, *arguments, transferred=transferred)
+        assert np.array_equal(part.offsets, own.offsets) and part.guards == own.guards
+        assert part.weights == own.weights
+    other = train + [n for n in names if n not in training][1:5]
+    with pytest.raises(ValueError, match="other expressions"):
+        apply_fitted(fitted, *arguments[:4], offsets[[index[n] for n in other]], other, *arguments[6:],
+                     transferred=early)

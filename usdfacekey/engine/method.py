@@ -529,13 +529,15 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
 @dataclass
 class BatchTransfer:
     """A batch's plain transfer (``transfer_batch``): what ``apply_fitted`` computes before it reads the
-    fit's models. ``rows`` ``(len(todo), n_t, 3)`` the generated expressions' localized transfer,
-    ``guards`` the transfer's, ``locality_cache`` its problem's (``_locality_weights``, used again)."""
+    fit's models. ``rows`` ``(len(todo), n_t, 3)`` the generated expressions' transfer, ``guards`` the
+    transfer's, ``locality_cache`` its problem's (``_locality_weights``, used again); ``localized``
+    whether the rows are made local already (``plain_batch``'s are not: ``apply_fitted`` does it)."""
 
     names: list
     rows: np.ndarray
     guards: dict
     locality_cache: dict
+    localized: bool = True
 
 
 def _batch_problem(fitted: FittedMethod, *arguments) -> Problem:
@@ -551,18 +553,26 @@ def _batch_problem(fitted: FittedMethod, *arguments) -> Problem:
     return problem
 
 
-def _transfer_rows(fitted: FittedMethod, problem: Problem) -> BatchTransfer:
+def _plain_rows(solver: TransferSolver, options: MethodOptions, problem: Problem) -> BatchTransfer:
+    """The plain transfer of ``problem``'s generated expressions, not yet localized."""
     todo = problem.todo
     if not len(todo):
         guards = {"degenerate_source_triangles": int(degenerate_triangles(problem.source_points,
                                                                           problem.source_triangles).sum()),
-                  "degenerate_target_triangles": int(fitted.solver.degenerate.sum())}
+                  "degenerate_target_triangles": int(solver.degenerate.sum())}
         return BatchTransfer(list(problem.names), np.empty((0,) + problem.target_points.shape), guards, {})
-    rows, guards = plain_transfer(fitted.solver, problem.source_points, problem.source_triangles,
+    rows, guards = plain_transfer(solver, problem.source_points, problem.source_triangles,
                                   problem.source_offsets[todo], problem.correspondence,
-                                  problem.vertex_correspondence, repair_flips=fitted.options.repair_flips)
-    rows = _localized(problem, rows, fitted.options, todo, fitted.free)
-    return BatchTransfer(list(problem.names), rows, guards, problem.locality_cache)
+                                  problem.vertex_correspondence, repair_flips=options.repair_flips)
+    return BatchTransfer(list(problem.names), rows, guards, {}, localized=False)
+
+
+def _localized_rows(fitted: FittedMethod, problem: Problem, transferred: BatchTransfer) -> BatchTransfer:
+    """``transferred`` made local with the fit's mobility (itself when it is already)."""
+    if transferred.localized:
+        return transferred
+    rows = _localized(problem, transferred.rows, fitted.options, problem.todo, fitted.free)
+    return BatchTransfer(transferred.names, rows, transferred.guards, problem.locality_cache)
 
 
 @small_pages()
@@ -573,8 +583,23 @@ def transfer_batch(fitted: FittedMethod, target_points, target_triangles, source
     """The first part of ``apply_fitted`` on the same arguments, its ``transferred``: the batch's plain
     transfer, which needs only the training transfer of ``fitted`` (not its models: it may run
     while they are fitted, see ``fit_training``'s ``transferred``)."""
-    return _transfer_rows(fitted, _batch_problem(
-        fitted, target_points, target_triangles, source_points, source_triangles, source_offsets, source_names,
+    problem = _batch_problem(fitted, target_points, target_triangles, source_points, source_triangles,
+                             source_offsets, source_names, training_offsets, triangle_regions, region_names,
+                             correspondence, vertex_correspondence, source_triangle_regions)
+    return _localized_rows(fitted, problem, _plain_rows(fitted.solver, fitted.options, problem))
+
+
+@small_pages()
+def plain_batch(solver: TransferSolver, options: MethodOptions, target_points, target_triangles, source_points,
+                source_triangles, source_offsets, source_names: Sequence[str],
+                training_offsets: Mapping[str, np.ndarray], triangle_regions=None,
+                region_names: Sequence[str] | None = None, correspondence=None, vertex_correspondence=None,
+                source_triangle_regions=None) -> BatchTransfer:
+    """``transfer_batch`` before its rows are made local: it needs the job's solver and options alone,
+    not the training transfer (e.g. made while the training samples are transferred); ``apply_fitted``
+    localizes it with the fit's mobility (the same rows as ``transfer_batch``'s)."""
+    return _plain_rows(solver, options, make_problem(
+        target_points, target_triangles, source_points, source_triangles, source_offsets, source_names,
         training_offsets, triangle_regions, region_names, correspondence, vertex_correspondence,
         source_triangle_regions))
 
@@ -592,15 +617,17 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
     ``generate_shapes`` on the same arguments: bit for bit with SuperLU, to the last
     bits with CHOLMOD, whose solution of a column depends on how many columns its solve
     has (the two solve the training shapes in other groups; each way is deterministic).
-    ``transferred``: ``transfer_batch`` of the same arguments, made before (not again here).
+    ``transferred``: ``transfer_batch`` (or ``plain_batch``) of the same arguments, made before (not
+    again here).
     """
     problem = _batch_problem(fitted, target_points, target_triangles, source_points, source_triangles,
                              source_offsets, source_names, training_offsets, triangle_regions, region_names,
                              correspondence, vertex_correspondence, source_triangle_regions)
     if transferred is None:
-        transferred = _transfer_rows(fitted, problem)
+        transferred = _plain_rows(fitted.solver, fitted.options, problem)
     elif transferred.names != problem.names:
         raise ValueError("the batch's transfer was made for other expressions")
+    transferred = _localized_rows(fitted, problem, transferred)
     transfer = np.empty((len(problem.names),) + problem.target_points.shape)
     transfer[problem.training_index] = fitted.transfer
     transfer[problem.todo] = transferred.rows

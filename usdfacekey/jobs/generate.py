@@ -21,7 +21,7 @@ import numpy as np
 from .. import __version__
 from ..engine.contacts import SAME_TOPOLOGY_CONTACTS, summary_in_mm
 from ..engine.memory import release_freed_memory, small_pages
-from ..engine.method import MethodResult, apply_fitted, fit_training, generate_shapes, transfer_batch
+from ..engine.method import MethodResult, apply_fitted, fit_training, generate_shapes, plain_batch, transfer_batch
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.parallel import Beside, map_ahead, thread_count
 from ..engine.transfer import TransferSolver
@@ -318,27 +318,33 @@ class FittedBatches:
     """A job's batches with one fit of the training samples (``method.fit_training``), each applied with
     ``method.apply_fitted``: the same results as ``generate_shapes`` per batch.
 
-    While the models are fitted (most of it on one core) the first batches' plain transfers are made
-    beside it (``parallel.Beside``, at most ``TRANSFERS_BESIDE_FIT`` waiting), on the core the fit
-    leaves idle; ``arguments(batch)`` gives a batch's ``generate_shapes`` arguments.
+    From the start of the fit (the training samples' transfer, then the models, mostly on one
+    core) the first batches' plain transfers are made beside it (``parallel.Beside``, at most
+    ``TRANSFERS_BESIDE_FIT`` waiting), on the core the fit leaves idle: ``method.plain_batch``
+    while the training samples are transferred, ``method.transfer_batch`` (made local) once they
+    are; ``arguments(batch)`` gives a batch's ``generate_shapes`` arguments.
     """
 
     def __init__(self, pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver,
                  batches, arguments):
         src, tgt = pair.source, pair.target
         self._batches, self._arguments, self._beside = batches, arguments, None
+        options = GENERATE_PRESETS[method]
+        training = []           # the fit's FittedMethod once its training transfer is made
 
-        def beside(fitted):
-            self._beside = Beside(lambda batch: transfer_batch(fitted, *arguments(batch)[0],
-                                                               **pair.engine_correspondence),
-                                  batches, TRANSFERS_BESIDE_FIT)
+        def transfer(batch):
+            args = arguments(batch)[0]
+            if not training:
+                return plain_batch(solver, options, *args, **pair.engine_correspondence)
+            return transfer_batch(training[0], *args, **pair.engine_correspondence)
+        if thread_count() > 1:
+            self._beside = Beside(transfer, batches, TRANSFERS_BESIDE_FIT)
         try:
             self.fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
                                        exprs.stacked(training_exprs), training_exprs, exprs.training,
                                        tgt.triangle_regions, list(tgt.region_names),
                                        weights=weights if isinstance(weights, dict) else "auto",
-                                       options=GENERATE_PRESETS[method], solver=solver,
-                                       transferred=beside if thread_count() > 1 else None,
+                                       options=options, solver=solver, transferred=training.append,
                                        **pair.engine_correspondence)
         finally:
             if self._beside is not None:
