@@ -121,3 +121,29 @@ def test_a_batch_transfer_made_before_the_fit_or_with_it_gives_the_same_result(o
     with pytest.raises(ValueError, match="other expressions"):
         apply_fitted(fitted, *arguments[:4], offsets[[index[n] for n in other]], other, *arguments[6:],
                      transferred=early)
+
+
+def test_figures_prepared_ahead_of_the_batches_change_nothing():
+    """``prepare_batches`` fills the fit's memos with what every batch reads (the fold precision once
+    the style is fitted); the batches then give what they give without it, bit for bit."""
+    target, tris, points, offsets, names, training, regions = _job(4)
+    train = [n for n in names if n in training]
+    index = {n: i for i, n in enumerate(names)}
+    batch = train + [n for n in names if n not in training][:4]
+    arguments = (target, tris, points, tris, offsets[[index[n] for n in batch]], batch, training, regions,
+                 ["left", "right"])
+    results = []
+    for prepared in (False, True):
+        fitted = fit_training(target, tris, points, tris, offsets[[index[n] for n in train]], train, training,
+                              regions, ["left", "right"])
+        if prepared:
+            method.prepare_batches(fitted, *arguments)
+            assert {"rest_normals", "vertex_regions", "region_membership", "vertex_adjacency"} <= set(fitted.memo)
+            assert "fold_precision" in fitted.style.memo
+        results.append(apply_fitted(fitted, *arguments))
+    assert np.array_equal(results[0].offsets, results[1].offsets) and results[0].guards == results[1].guards
+    # On another mesh the fit's memos are not the batch's: nothing is prepared.
+    fitted = fit_training(target, tris, points, tris, offsets[[index[n] for n in train]], train, training,
+                          regions, ["left", "right"])
+    method.prepare_batches(fitted, target * 1.01, *arguments[1:])
+    assert "vertex_adjacency" not in fitted.memo and "fold_precision" not in fitted.style.memo

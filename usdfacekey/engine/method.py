@@ -540,9 +540,9 @@ class BatchTransfer:
     localized: bool = True
 
 
-def _batch_problem(fitted: FittedMethod, *arguments) -> Problem:
+def _batch_problem(fitted: FittedMethod, *arguments, **keywords) -> Problem:
     """``make_problem`` of a batch of ``fitted``'s job, sharing the fit's mesh figures and artist stack."""
-    problem = make_problem(*arguments)
+    problem = make_problem(*arguments, **keywords)
     if problem.training_names != fitted.training:
         raise ValueError("the batch's training expressions differ from the fitted ones")
     if _same_mesh(problem, fitted.memo):
@@ -633,6 +633,26 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
     transfer[problem.todo] = transferred.rows
     problem.locality_cache = transferred.locality_cache
     return apply_method(fitted, problem, transfer, transferred.guards, contacts)
+
+
+def prepare_batches(fitted: FittedMethod, *arguments, **keywords) -> None:
+    """The figures of ``fitted``'s job that every batch reads, computed now into the fit's memos
+    (``arguments``, ``keywords``: ``transfer_batch``'s of one batch): else the first batches make them, side by
+    side each its own (on the 148k-point face ~0.4 s per batch: the learned fold precision, the
+    vertex adjacency, the region memberships). The fold precision needs the fitted style: it is
+    left to the batches when the style is not fitted yet. May run beside the fit (e.g. on
+    ``parallel.Beside``'s thread once the transfers are made); never changes a result."""
+    problem = _batch_problem(fitted, *arguments, **keywords)
+    if problem.memo is not fitted.memo:      # another mesh: nothing of the fit's to share
+        return
+    options, style = fitted.options, fitted.style
+    _rest_normals(problem)
+    _vertex_regions(problem)
+    _region_membership(problem)
+    if options.guard_flips and options.method != "transfer":
+        _vertex_adjacency(problem)
+        if _judges_source_folds(problem, options, style):
+            _fold_precision(problem, style, fitted.transfer)
 
 
 def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, guards: dict,
@@ -1253,29 +1273,42 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions,
         full = problem.across_topologies or options.style == "auto"
         rounds = ACROSS_TOPOLOGY_FLIP_ITERATIONS if full else DEFAULT_FLIP_ITERATIONS
         accepted = None
-        if options.style == "auto" and not problem.across_topologies and style is not None \
-                and len(style.loo_base) == len(problem.training_index):
-            train = problem.training_index
-            if "fold_precision" not in style.memo:      # training inputs only: the same in every batch
-                style.memo["fold_precision"] = learned_fold_precision(
-                    problem.target_points, problem.target_triangles, style.loo_base, result.transfer[train],
-                    problem.artist)
-            precision = style.memo["fold_precision"]
+        if _judges_source_folds(problem, options, style):
+            precision = _fold_precision(problem, style, result.transfer[problem.training_index])
             # The source's folds are looked for only when they would be accepted (none are otherwise).
             accepted = accepted_folds(precision, folded_triangles(problem.source_points, problem.source_triangles,
                                                                   problem.source_offsets[todo])) \
                 if accepts_source_folds(precision) else None
             result.guards["learned_fold_precision"] = precision if np.isfinite(precision) else -1.0
             result.guards["source_folds_accepted"] = 0 if accepted is None else int(accepted.sum())
-        adjacency = _mesh_figure(problem, "vertex_adjacency", lambda: vertex_adjacency(
-            problem.target_triangles, len(problem.target_points)))
         offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
                                             iterations=rounds, widen=DEFAULT_WIDEN_ROUNDS if full else 0,
                                             steps=FINE_STEPS if full else STEPS, accepted=accepted,
-                                            adjacency=adjacency, rest_normals=_rest_normals(problem))
+                                            adjacency=_vertex_adjacency(problem), rest_normals=_rest_normals(problem))
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
+
+
+def _judges_source_folds(problem: Problem, options: MethodOptions, style: FittedStyle | None) -> bool:
+    """Whether ``apply_guards`` lets the training shapes decide if the source's folds stand (``_fold_precision``)."""
+    return options.style == "auto" and not problem.across_topologies and style is not None \
+        and len(style.loo_base) == len(problem.training_index)
+
+
+def _fold_precision(problem: Problem, style: FittedStyle, training_transfer: np.ndarray) -> float:
+    """``guards.learned_fold_precision`` of the training shapes (their plain transfer ``(K, n_t, 3)``):
+    training inputs only, the same in every batch, computed once (kept in ``style.memo``)."""
+    if "fold_precision" not in style.memo:
+        style.memo["fold_precision"] = learned_fold_precision(
+            problem.target_points, problem.target_triangles, style.loo_base, training_transfer, problem.artist)
+    return style.memo["fold_precision"]
+
+
+def _vertex_adjacency(problem: Problem):
+    """``mesh.vertex_adjacency`` of the target, once per job."""
+    return _mesh_figure(problem, "vertex_adjacency", lambda: vertex_adjacency(
+        problem.target_triangles, len(problem.target_points)))
 
 
 # ----------------------------------------------------------------------------- contacts
