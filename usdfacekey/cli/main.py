@@ -234,8 +234,6 @@ def console() -> None:
     "Exception ignored in threading._shutdown", and a signal that lands just after ``main``
     returned does not change its exit code.
     """
-    from ..engine.memory import keep_freed_memory
-    keep_freed_memory()      # this process runs the jobs and owns its heap: freed pages serve the next arrays
     rc, done = EXIT_INTERRUPTED, False
     try:
         _terminate_as_interrupt()

@@ -9,17 +9,6 @@ after the training fit, of which ``malloc_trim`` returned 0.6 GiB (to
 1.25 GiB). ``release_freed_memory`` asks glibc to trim its heaps; elsewhere
 (macOS, Windows, musl) it does nothing. It never changes a result.
 
-``keep_freed_memory`` is for a process that runs jobs and owns its heap (the
-command line): glibc then serves every array from one heap that it keeps, so
-that each next array reuses freed pages instead of fresh ones the kernel must
-fault in and zero. By default it maps every array of 32 MB and more on its
-own, gives each thread's arena 64 MB heaps that it unmaps when empty, and
-``release_freed_memory`` trimmed the heaps between a job's phases: the
-148k-point default job faulted in 2.5 million pages (9.5 GB) and spent 6 s in
-the kernel. With one kept heap it faults in 0.4 million and spends 2 s there,
-at the same peak (1.78 GiB resident), and ``release_freed_memory`` then keeps
-the pages. Never changes a result.
-
 ``small_pages`` switches off numpy's transparent-huge-page hint while the
 engine works. numpy asks the kernel for huge pages (``madvise``) on every
 array of 4 MB and more; where transparent huge pages are on ``madvise`` (with
@@ -58,57 +47,12 @@ def _malloc_trim():
 
 
 def release_freed_memory() -> bool:
-    """Between a job's phases: the C heap's free pages back to the system (``trim_heap``), unless this
-    process keeps them for its next arrays (``keep_freed_memory``); True if they were returned."""
-    return False if _heap_kept else trim_heap()
-
-
-def trim_heap() -> bool:
     """Return the C heap's free pages to the system (glibc ``malloc_trim(0)``); True if it could."""
     trim = _malloc_trim()
     if trim is None:
         return False
     trim(0)
     return True
-
-
-#: glibc's ``mallopt`` parameters (malloc.h).
-_M_TRIM_THRESHOLD, _M_MMAP_MAX, _M_ARENA_MAX = -1, -4, -8
-#: Environment variables by which a user sets glibc's allocator: then it is left as set.
-_ALLOCATOR_VARIABLES = ("MALLOC_ARENA_MAX", "MALLOC_MMAP_MAX_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_",
-                        "MALLOC_TOP_PAD_")
-_heap_kept = False
-
-
-def keep_freed_memory() -> bool:
-    """For a process that runs jobs and owns its heap (see the module's docstring), called before it
-    starts threads: one glibc arena, no separate mappings of big arrays, no trimming, so freed
-    pages serve the next arrays. Left alone elsewhere (not glibc) and where the environment sets
-    glibc's allocator (``GLIBC_TUNABLES`` with ``glibc.malloc``, ``MALLOC_*``). True if applied."""
-    global _heap_kept
-    if _heap_kept:
-        return True
-    if "glibc.malloc." in os.environ.get("GLIBC_TUNABLES", "") or any(v in os.environ for v in _ALLOCATOR_VARIABLES):
-        return False
-    mallopt = _mallopt()
-    if mallopt is None:
-        return False
-    # All three or none: one arena whose big arrays are mapped and unmapped still faults them in.
-    if not (mallopt(_M_ARENA_MAX, 1) and mallopt(_M_MMAP_MAX, 0) and mallopt(_M_TRIM_THRESHOLD, 2 ** 31 - 1)):
-        return False
-    _heap_kept = True
-    return True
-
-
-@lru_cache(maxsize=1)
-def _mallopt():
-    """glibc's ``mallopt``, or None."""
-    if not sys.platform.startswith("linux") or _malloc_trim() is None:
-        return None
-    mallopt = ctypes.CDLL("libc.so.6").mallopt
-    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-    mallopt.restype = ctypes.c_int
-    return mallopt
 
 
 _pages_lock = threading.Lock()

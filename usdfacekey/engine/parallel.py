@@ -41,7 +41,7 @@ from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Iterator, Sequence, TypeVar
 
-from .memory import trim_heap
+from .memory import release_freed_memory
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -191,7 +191,7 @@ def _run_forked(position: int):
     try:
         return _side_by_side(function, share)(items[position])
     finally:
-        trim_heap()     # a worker's freed heap back to the system between pieces (its pages add to the parent's)
+        release_freed_memory()     # a worker's freed heap back to the system between pieces, as the parent's
 
 
 def _map_forked(function: Callable[[T], R], items: list, workers: int) -> Iterator[R]:
@@ -209,7 +209,7 @@ def _map_forked(function: Callable[[T], R], items: list, workers: int) -> Iterat
     gc.collect()      # cyclic garbage first: frozen, it would stay alive (and be inherited)
     gc.freeze()       # the collector does not touch (and so copy) the objects the workers inherit
     pool = ProcessPoolExecutor(max_workers=workers - 1, mp_context=multiprocessing.get_context("fork"),
-                               initializer=trim_heap)
+                               initializer=release_freed_memory)
     # (position, a worker's Future, [the result made here], the error it raised here, or None: no
     # worker could be forked, this process makes it and every later one), in order.
     due = deque()
