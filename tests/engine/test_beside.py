@@ -97,35 +97,3 @@ def test_stop_starts_no_more_pieces():
     assert not beside._thread.is_alive()
     assert [m[0] for m in record.made] == [0]       # the running piece finished, no other began
     assert _take_all(beside, record, items) == [10 * i for i in items]
-
-
-def test_then_runs_once_after_the_last_piece_without_waiting_for_room():
-    record, items, ran = _Recorder(), list(range(3)), []
-
-    def then():
-        ran.append((len(record.made), threading.current_thread().name, parallel.thread_count()))
-    beside = parallel.Beside(record, items, at_most=3, then=then)
-    _wait_until(lambda: ran)          # all three results wait untaken: then needs no room
-    assert ran == [(3, "usdfacekey-beside", 1)]
-    assert _take_all(beside, record, items) == [0, 10, 20]
-    beside.stop()
-    beside._thread.join(5)
-    assert len(ran) == 1
-
-
-def test_then_does_not_run_once_stopped_and_its_error_is_dropped():
-    record, ran = _Recorder(), []
-    record.gate.clear()
-    beside = parallel.Beside(record, [0, 1], at_most=2, then=lambda: ran.append(True))
-    _wait_until(lambda: beside._state[0] == beside._RUNNING)
-    beside.stop()
-    record.gate.set()
-    beside._thread.join(5)
-    assert not beside._thread.is_alive() and ran == []     # stopped before the last piece: no then
-    assert beside.take(0) == 0 and beside.take(1) is None
-
-    def broken():
-        raise RuntimeError("then failed")
-    failing = parallel.Beside(_Recorder(), [0], at_most=1, then=broken)
-    failing._thread.join(5)
-    assert not failing._thread.is_alive() and failing.take(0) == 0

@@ -16,27 +16,23 @@ from usdfacekey.engine import parallel
 
 
 def test_batches_side_by_side_give_the_same_layer(tmp_path, monkeypatch):
-    """Also with the first batches' plain transfers made beside the fit (``FittedBatches``): before the
-    training transfer is made (``plain_batch``, localized by the batch) or after (``transfer_batch``)."""
+    """Also with the first batches' plain transfers made beside the fit (``FittedBatches``)."""
     src, tgt = copy_samples(tmp_path)
     real_batches, real_apply = generate.expression_batches, generate.apply_fitted
-    real_fit = method._fit_models
+    real_transfer, real_fit = generate.transfer_batch, method._fit_models
     beside, one_made = [], threading.Event()
 
-    def made_beside(real):
-        def transfer(*args, **kwargs):
-            made = real(*args, **kwargs)
-            beside.append(threading.current_thread().name)
-            one_made.set()
-            return made
-        return transfer
+    def transfer_batch(*args, **kwargs):
+        made = real_transfer(*args, **kwargs)
+        beside.append(threading.current_thread().name)
+        one_made.set()
+        return made
 
     def fit_models(*args, **kwargs):      # the sample's fit is quick: one transfer is made beside it first
         if parallel.thread_count() > 1:
             assert one_made.wait(60)
         return real_fit(*args, **kwargs)
-    monkeypatch.setattr(generate, "transfer_batch", made_beside(generate.transfer_batch))
-    monkeypatch.setattr(generate, "plain_batch", made_beside(generate.plain_batch))
+    monkeypatch.setattr(generate, "transfer_batch", transfer_batch)
     monkeypatch.setattr(method, "_fit_models", fit_models)
 
     def one_shape_each(wanted, source, training_count, triangle_count, budget=None):

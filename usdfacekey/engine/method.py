@@ -529,20 +529,18 @@ def fit_training(target_points, target_triangles, source_points, source_triangle
 @dataclass
 class BatchTransfer:
     """A batch's plain transfer (``transfer_batch``): what ``apply_fitted`` computes before it reads the
-    fit's models. ``rows`` ``(len(todo), n_t, 3)`` the generated expressions' transfer, ``guards`` the
-    transfer's, ``locality_cache`` its problem's (``_locality_weights``, used again); ``localized``
-    whether the rows are made local already (``plain_batch``'s are not: ``apply_fitted`` does it)."""
+    fit's models. ``rows`` ``(len(todo), n_t, 3)`` the generated expressions' localized transfer,
+    ``guards`` the transfer's, ``locality_cache`` its problem's (``_locality_weights``, used again)."""
 
     names: list
     rows: np.ndarray
     guards: dict
     locality_cache: dict
-    localized: bool = True
 
 
-def _batch_problem(fitted: FittedMethod, *arguments, **keywords) -> Problem:
+def _batch_problem(fitted: FittedMethod, *arguments) -> Problem:
     """``make_problem`` of a batch of ``fitted``'s job, sharing the fit's mesh figures and artist stack."""
-    problem = make_problem(*arguments, **keywords)
+    problem = make_problem(*arguments)
     if problem.training_names != fitted.training:
         raise ValueError("the batch's training expressions differ from the fitted ones")
     if _same_mesh(problem, fitted.memo):
@@ -553,26 +551,18 @@ def _batch_problem(fitted: FittedMethod, *arguments, **keywords) -> Problem:
     return problem
 
 
-def _plain_rows(solver: TransferSolver, options: MethodOptions, problem: Problem) -> BatchTransfer:
-    """The plain transfer of ``problem``'s generated expressions, not yet localized."""
+def _transfer_rows(fitted: FittedMethod, problem: Problem) -> BatchTransfer:
     todo = problem.todo
     if not len(todo):
         guards = {"degenerate_source_triangles": int(degenerate_triangles(problem.source_points,
                                                                           problem.source_triangles).sum()),
-                  "degenerate_target_triangles": int(solver.degenerate.sum())}
+                  "degenerate_target_triangles": int(fitted.solver.degenerate.sum())}
         return BatchTransfer(list(problem.names), np.empty((0,) + problem.target_points.shape), guards, {})
-    rows, guards = plain_transfer(solver, problem.source_points, problem.source_triangles,
+    rows, guards = plain_transfer(fitted.solver, problem.source_points, problem.source_triangles,
                                   problem.source_offsets[todo], problem.correspondence,
-                                  problem.vertex_correspondence, repair_flips=options.repair_flips)
-    return BatchTransfer(list(problem.names), rows, guards, {}, localized=False)
-
-
-def _localized_rows(fitted: FittedMethod, problem: Problem, transferred: BatchTransfer) -> BatchTransfer:
-    """``transferred`` made local with the fit's mobility (itself when it is already)."""
-    if transferred.localized:
-        return transferred
-    rows = _localized(problem, transferred.rows, fitted.options, problem.todo, fitted.free)
-    return BatchTransfer(transferred.names, rows, transferred.guards, problem.locality_cache)
+                                  problem.vertex_correspondence, repair_flips=fitted.options.repair_flips)
+    rows = _localized(problem, rows, fitted.options, todo, fitted.free)
+    return BatchTransfer(list(problem.names), rows, guards, problem.locality_cache)
 
 
 @small_pages()
@@ -583,23 +573,8 @@ def transfer_batch(fitted: FittedMethod, target_points, target_triangles, source
     """The first part of ``apply_fitted`` on the same arguments, its ``transferred``: the batch's plain
     transfer, which needs only the training transfer of ``fitted`` (not its models: it may run
     while they are fitted, see ``fit_training``'s ``transferred``)."""
-    problem = _batch_problem(fitted, target_points, target_triangles, source_points, source_triangles,
-                             source_offsets, source_names, training_offsets, triangle_regions, region_names,
-                             correspondence, vertex_correspondence, source_triangle_regions)
-    return _localized_rows(fitted, problem, _plain_rows(fitted.solver, fitted.options, problem))
-
-
-@small_pages()
-def plain_batch(solver: TransferSolver, options: MethodOptions, target_points, target_triangles, source_points,
-                source_triangles, source_offsets, source_names: Sequence[str],
-                training_offsets: Mapping[str, np.ndarray], triangle_regions=None,
-                region_names: Sequence[str] | None = None, correspondence=None, vertex_correspondence=None,
-                source_triangle_regions=None) -> BatchTransfer:
-    """``transfer_batch`` before its rows are made local: it needs the job's solver and options alone,
-    not the training transfer (e.g. made while the training samples are transferred); ``apply_fitted``
-    localizes it with the fit's mobility (the same rows as ``transfer_batch``'s)."""
-    return _plain_rows(solver, options, make_problem(
-        target_points, target_triangles, source_points, source_triangles, source_offsets, source_names,
+    return _transfer_rows(fitted, _batch_problem(
+        fitted, target_points, target_triangles, source_points, source_triangles, source_offsets, source_names,
         training_offsets, triangle_regions, region_names, correspondence, vertex_correspondence,
         source_triangle_regions))
 
@@ -617,42 +592,20 @@ def apply_fitted(fitted: FittedMethod, target_points, target_triangles, source_p
     ``generate_shapes`` on the same arguments: bit for bit with SuperLU, to the last
     bits with CHOLMOD, whose solution of a column depends on how many columns its solve
     has (the two solve the training shapes in other groups; each way is deterministic).
-    ``transferred``: ``transfer_batch`` (or ``plain_batch``) of the same arguments, made before (not
-    again here).
+    ``transferred``: ``transfer_batch`` of the same arguments, made before (not again here).
     """
     problem = _batch_problem(fitted, target_points, target_triangles, source_points, source_triangles,
                              source_offsets, source_names, training_offsets, triangle_regions, region_names,
                              correspondence, vertex_correspondence, source_triangle_regions)
     if transferred is None:
-        transferred = _plain_rows(fitted.solver, fitted.options, problem)
+        transferred = _transfer_rows(fitted, problem)
     elif transferred.names != problem.names:
         raise ValueError("the batch's transfer was made for other expressions")
-    transferred = _localized_rows(fitted, problem, transferred)
     transfer = np.empty((len(problem.names),) + problem.target_points.shape)
     transfer[problem.training_index] = fitted.transfer
     transfer[problem.todo] = transferred.rows
     problem.locality_cache = transferred.locality_cache
     return apply_method(fitted, problem, transfer, transferred.guards, contacts)
-
-
-def prepare_batches(fitted: FittedMethod, *arguments, **keywords) -> None:
-    """The figures of ``fitted``'s job that every batch reads, computed now into the fit's memos
-    (``arguments``, ``keywords``: ``transfer_batch``'s of one batch): else the first batches make them, side by
-    side each its own (on the 148k-point face ~0.4 s per batch: the learned fold precision, the
-    vertex adjacency, the region memberships). The fold precision needs the fitted style: it is
-    left to the batches when the style is not fitted yet. May run beside the fit (e.g. on
-    ``parallel.Beside``'s thread once the transfers are made); never changes a result."""
-    problem = _batch_problem(fitted, *arguments, **keywords)
-    if problem.memo is not fitted.memo:      # another mesh: nothing of the fit's to share
-        return
-    options, style = fitted.options, fitted.style
-    _rest_normals(problem)
-    _vertex_regions(problem)
-    _region_membership(problem)
-    if options.guard_flips and options.method != "transfer":
-        _vertex_adjacency(problem)
-        if _judges_source_folds(problem, options, style):
-            _fold_precision(problem, style, fitted.transfer)
 
 
 def apply_method(fitted: FittedMethod, problem: Problem, transfer: np.ndarray, guards: dict,
@@ -1273,42 +1226,29 @@ def apply_guards(result: MethodResult, problem: Problem, options: MethodOptions,
         full = problem.across_topologies or options.style == "auto"
         rounds = ACROSS_TOPOLOGY_FLIP_ITERATIONS if full else DEFAULT_FLIP_ITERATIONS
         accepted = None
-        if _judges_source_folds(problem, options, style):
-            precision = _fold_precision(problem, style, result.transfer[problem.training_index])
+        if options.style == "auto" and not problem.across_topologies and style is not None \
+                and len(style.loo_base) == len(problem.training_index):
+            train = problem.training_index
+            if "fold_precision" not in style.memo:      # training inputs only: the same in every batch
+                style.memo["fold_precision"] = learned_fold_precision(
+                    problem.target_points, problem.target_triangles, style.loo_base, result.transfer[train],
+                    problem.artist)
+            precision = style.memo["fold_precision"]
             # The source's folds are looked for only when they would be accepted (none are otherwise).
             accepted = accepted_folds(precision, folded_triangles(problem.source_points, problem.source_triangles,
                                                                   problem.source_offsets[todo])) \
                 if accepts_source_folds(precision) else None
             result.guards["learned_fold_precision"] = precision if np.isfinite(precision) else -1.0
             result.guards["source_folds_accepted"] = 0 if accepted is None else int(accepted.sum())
+        adjacency = _mesh_figure(problem, "vertex_adjacency", lambda: vertex_adjacency(
+            problem.target_triangles, len(problem.target_points)))
         offsets, before, after = flip_guard(problem.target_points, problem.target_triangles, offsets, transfer,
                                             iterations=rounds, widen=DEFAULT_WIDEN_ROUNDS if full else 0,
                                             steps=FINE_STEPS if full else STEPS, accepted=accepted,
-                                            adjacency=_vertex_adjacency(problem), rest_normals=_rest_normals(problem))
+                                            adjacency=adjacency, rest_normals=_rest_normals(problem))
         result.guards["flips_before_guard"] = int(before.sum())
         result.guards["flips_after_guard"] = int(after.sum())
     result.offsets[todo] = offsets
-
-
-def _judges_source_folds(problem: Problem, options: MethodOptions, style: FittedStyle | None) -> bool:
-    """Whether ``apply_guards`` lets the training shapes decide if the source's folds stand (``_fold_precision``)."""
-    return options.style == "auto" and not problem.across_topologies and style is not None \
-        and len(style.loo_base) == len(problem.training_index)
-
-
-def _fold_precision(problem: Problem, style: FittedStyle, training_transfer: np.ndarray) -> float:
-    """``guards.learned_fold_precision`` of the training shapes (their plain transfer ``(K, n_t, 3)``):
-    training inputs only, the same in every batch, computed once (kept in ``style.memo``)."""
-    if "fold_precision" not in style.memo:
-        style.memo["fold_precision"] = learned_fold_precision(
-            problem.target_points, problem.target_triangles, style.loo_base, training_transfer, problem.artist)
-    return style.memo["fold_precision"]
-
-
-def _vertex_adjacency(problem: Problem):
-    """``mesh.vertex_adjacency`` of the target, once per job."""
-    return _mesh_figure(problem, "vertex_adjacency", lambda: vertex_adjacency(
-        problem.target_triangles, len(problem.target_points)))
 
 
 # ----------------------------------------------------------------------------- contacts

@@ -263,17 +263,13 @@ class Beside:
     it while it runs), or None when it was not started (the caller makes it itself; so is a piece
     that failed here: its error is raised where the caller makes it). At most ``at_most`` results
     wait to be taken; ``stop`` starts no more. The thread runs its pieces single-threaded inside,
-    as one of two side by side (``side_by_side``). ``then()``, if given, runs on the thread once
-    after the last piece, unless stopped before (work the caller would do next; its errors are
-    dropped: the caller does that work itself where it is missing).
+    as one of two side by side (``side_by_side``).
     """
 
     _WAITING, _RUNNING, _MADE, _CLAIMED = range(4)
 
-    def __init__(self, function: Callable[[T], R], items: Sequence[T], at_most: int,
-                 then: Callable[[], None] | None = None):
+    def __init__(self, function: Callable[[T], R], items: Sequence[T], at_most: int):
         self._function, self._items, self._at_most = _side_by_side(function, 2), list(items), at_most
-        self._then = None if then is None else _side_by_side(lambda _: then(), 2)
         self._state = [self._WAITING] * len(self._items)
         self._results = {}
         self._stopped = False
@@ -281,27 +277,14 @@ class Beside:
         self._thread = threading.Thread(target=self._run, name="usdfacekey-beside", daemon=True)
         self._thread.start()
 
-    def _waiting(self):
-        return next((p for p, s in enumerate(self._state) if s == self._WAITING), None)
-
     def _run(self):
         while True:
             with self._changed:
-                # Room for one more result, or none left to make (``then`` needs no room).
-                self._changed.wait_for(lambda: self._stopped or self._waiting() is None
-                                       or len(self._results) < self._at_most)
-                if self._stopped:
+                self._changed.wait_for(lambda: self._stopped or len(self._results) < self._at_most)
+                position = next((p for p, s in enumerate(self._state) if s == self._WAITING), None)
+                if self._stopped or position is None:
                     return
-                position = self._waiting()
-                if position is not None:
-                    self._state[position] = self._RUNNING
-            if position is None:
-                if self._then is not None:
-                    try:
-                        self._then(None)
-                    except Exception:       # noqa: BLE001 (the caller does the work where it is missing)
-                        pass
-                return
+                self._state[position] = self._RUNNING
             try:
                 result = self._function(self._items[position])
             except Exception:       # noqa: BLE001 (the caller makes the piece again and raises its error)

@@ -21,15 +21,7 @@ import numpy as np
 from .. import __version__
 from ..engine.contacts import SAME_TOPOLOGY_CONTACTS, summary_in_mm
 from ..engine.memory import release_freed_memory, small_pages
-from ..engine.method import (
-    MethodResult,
-    apply_fitted,
-    fit_training,
-    generate_shapes,
-    plain_batch,
-    prepare_batches,
-    transfer_batch,
-)
+from ..engine.method import MethodResult, apply_fitted, fit_training, generate_shapes, transfer_batch
 from ..engine.options import GENERATE_METHODS, GENERATE_PRESETS
 from ..engine.parallel import Beside, map_ahead, thread_count
 from ..engine.transfer import TransferSolver
@@ -73,13 +65,8 @@ BYTES_PER_EXPRESSION_TRIANGLE = 440
 #: the 148k-point face (12 batches of 4 shapes, 2 cores) the job peaked at 1.84 GiB this way,
 #: against 1.77 GiB one batch at a time and 1.91 GiB with whole chunks per batch.
 BATCHES_AT_ONCE = 2
-#: Bytes of the batches' plain transfers that may wait, made beside the fit (``FittedBatches``):
-#: each holds ``WAITING_BYTES_PER_EXPRESSION_POINT`` per generated expression and target point
-#: (its (b, n, 3) rows, its support weights and pinned factors). On the 148k-point face all 12
-#: batches' (24 MB each) fit: the fit's core was idle for its last ~5 s with 6 of them (the
-#: heap kept, 31.8 / 31.5 / 36.9 s against 34.2 / 31.8 / 38.0 s, peak 1.76 GiB resident).
-TRANSFER_BYTES_BESIDE_FIT = 300 << 20
-WAITING_BYTES_PER_EXPRESSION_POINT = 40
+#: Batches whose plain transfer may wait, made beside the fit (``FittedBatches``).
+TRANSFERS_BESIDE_FIT = 6
 #: Guards that count generated shapes (or their triangles): summed over batches.
 #: The others describe the target or the training samples, the same in every batch.
 SUMMED_GUARDS = ("non_finite_shapes", "gated_shapes", "flips_before_guard", "flips_after_guard",
@@ -331,42 +318,27 @@ class FittedBatches:
     """A job's batches with one fit of the training samples (``method.fit_training``), each applied with
     ``method.apply_fitted``: the same results as ``generate_shapes`` per batch.
 
-    From the start of the fit (the training samples' transfer, then the models, mostly on one
-    core) the first batches' plain transfers are made beside it (``parallel.Beside``, at most
-    ``TRANSFER_BYTES_BESIDE_FIT`` of them waiting), on the core the fit leaves idle: ``method.plain_batch``
-    while the training samples are transferred, ``method.transfer_batch`` (made local) once they
-    are; then the figures every batch reads (``method.prepare_batches``). ``arguments(batch)`` gives a
-    batch's ``generate_shapes`` arguments.
+    While the models are fitted (most of it on one core) the first batches' plain transfers are made
+    beside it (``parallel.Beside``, at most ``TRANSFERS_BESIDE_FIT`` waiting), on the core the fit
+    leaves idle; ``arguments(batch)`` gives a batch's ``generate_shapes`` arguments.
     """
 
     def __init__(self, pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver,
                  batches, arguments):
         src, tgt = pair.source, pair.target
         self._batches, self._arguments, self._beside = batches, arguments, None
-        options = GENERATE_PRESETS[method]
-        training = []           # the fit's FittedMethod once its training transfer is made
 
-        def transfer(batch):
-            args = arguments(batch)[0]
-            if not training:
-                return plain_batch(solver, options, *args, **pair.engine_correspondence)
-            return transfer_batch(training[0], *args, **pair.engine_correspondence)
-
-        def prepare():
-            """Once every transfer is made: the figures each batch reads, before the batches start."""
-            if training:
-                prepare_batches(training[0], *arguments(batches[0])[0], **pair.engine_correspondence)
-        if thread_count() > 1:
-            largest = max(sum(e not in exprs.training for name in batch for e in expressions_of(src, name))
-                          for batch in batches)
-            each = max(1, largest) * len(tgt.points) * WAITING_BYTES_PER_EXPRESSION_POINT
-            self._beside = Beside(transfer, batches, max(1, TRANSFER_BYTES_BESIDE_FIT // each), then=prepare)
+        def beside(fitted):
+            self._beside = Beside(lambda batch: transfer_batch(fitted, *arguments(batch)[0],
+                                                               **pair.engine_correspondence),
+                                  batches, TRANSFERS_BESIDE_FIT)
         try:
             self.fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
                                        exprs.stacked(training_exprs), training_exprs, exprs.training,
                                        tgt.triangle_regions, list(tgt.region_names),
                                        weights=weights if isinstance(weights, dict) else "auto",
-                                       options=options, solver=solver, transferred=training.append,
+                                       options=GENERATE_PRESETS[method], solver=solver,
+                                       transferred=beside if thread_count() > 1 else None,
                                        **pair.engine_correspondence)
         finally:
             if self._beside is not None:
