@@ -250,8 +250,7 @@ def generate_batches(pair: PreparedPair, exprs: Expressions, wanted, weights, me
     # With several batches the training work (their transfer, the style, the mappings,
     # the blend shrinkage) is fitted once and only applied per batch (same results).
     side_by_side = engine is None and len(batches) > 1
-    fitted = FittedBatches(pair, exprs, training_exprs, weights, method, extra.pop("solver"), batches,
-                           arguments) if side_by_side else None
+    fitted = FittedBatches(pair, extra.pop("solver"), batches, arguments) if side_by_side else None
     engine = engine or generate_shapes
 
     def run_batch(position):
@@ -323,26 +322,23 @@ class FittedBatches:
     leaves idle; ``arguments(batch)`` gives a batch's ``generate_shapes`` arguments.
     """
 
-    def __init__(self, pair: PreparedPair, exprs: Expressions, training_exprs, weights, method, solver,
-                 batches, arguments):
-        src, tgt = pair.source, pair.target
+    def __init__(self, pair: PreparedPair, solver, batches, arguments):
         self._batches, self._arguments, self._beside = batches, arguments, None
 
         def beside(fitted):
             self._beside = Beside(lambda batch: transfer_batch(fitted, *arguments(batch)[0],
                                                                **pair.engine_correspondence),
                                   batches, TRANSFERS_BESIDE_FIT)
+        # The training expressions alone: the arguments of an empty batch.
+        training, fit_keywords = arguments([])
         try:
-            self.fitted = fit_training(tgt.points, tgt.mesh.triangles, pair.source_points, src.mesh.triangles,
-                                       exprs.stacked(training_exprs), training_exprs, exprs.training,
-                                       tgt.triangle_regions, list(tgt.region_names),
-                                       weights=weights if isinstance(weights, dict) else "auto",
-                                       options=GENERATE_PRESETS[method], solver=solver,
-                                       transferred=beside if thread_count() > 1 else None,
+            self.fitted = fit_training(*training, weights=fit_keywords["weights"], options=fit_keywords["options"],
+                                       solver=solver, transferred=beside if thread_count() > 1 else None,
                                        **pair.engine_correspondence)
         finally:
             if self._beside is not None:
                 self._beside.stop()
+        del training                # the stacked training offsets, freed with the fit's arrays
         release_freed_memory()      # the fit's freed arrays, before the batches allocate theirs
 
     def run(self, position: int) -> MethodResult:
