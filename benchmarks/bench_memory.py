@@ -1,6 +1,7 @@
 """Peak memory of ``usdfacekey generate`` on a ~150k-point target (issue 6: < 4 GB).
 
     PYTHONPATH=. python benchmarks/bench_memory.py [--rounds 2] [--keep DIR | --assets DIR] [--method mapped]
+                                                   [--one-thread]
 
 Builds, in a temporary folder, a source and a target of the same topology by
 subdividing ``../shared/data/ict_source.usdc`` (9409 points, 9230 quads)
@@ -33,7 +34,11 @@ conjugate gradients and factored big meshes with COLAMD; without the
 pipeline's batching the same job once passed 11.8 GB.) The JSON's
 ``solver`` says which factorization the big systems used. ``--assets DIR`` runs
 on a ``source.usdc`` and ``target.usdc`` built before (``--keep DIR``) and only
-reads them.
+reads them. ``--one-thread`` runs the job a second time with ``USDFACEKEY_THREADS=1`` and
+adds ``one_thread`` (its wall, CPU and peak summed PSS), the speed-up of the threads over it
+and the CPU budget of the goal (``GOAL_SECONDS`` times the cores): the work one thread does
+is what the cores must share, so a job whose one-thread CPU is above the budget cannot meet
+the goal on this machine by scheduling alone.
 """
 
 from __future__ import annotations
@@ -54,6 +59,8 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 DATA = (REPO / ".." / "shared" / "data").resolve()
 LIMIT_BYTES = 4 * 1024 ** 3
+#: Issue 13's goal for the default method on the 148k-point target.
+GOAL_SECONDS = 30.0
 sys.path.insert(0, str(REPO))
 from usdfacekey.engine.solver_choice import requested_solver  # noqa: E402 (light: no scipy)
 
@@ -226,6 +233,34 @@ def watch_memory(proc, interval: float = 0.2):
     return out.get("stdout", ""), out.get("stderr", ""), peak
 
 
+def run_job(src, tgt, out, method, extra_env=None) -> dict:
+    """One ``generate`` child on ``src`` / ``tgt``: its wall and CPU time, its peak RSS (``ru_maxrss``:
+    the largest child of this process so far) and summed PSS, and its JSON ``summary``."""
+    if os.path.exists(out):
+        os.remove(out)
+    env = dict(os.environ, PYTHONPATH=str(REPO), **(extra_env or {}))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "usdfacekey.cli.main", "generate", src, tgt, "-o", out,
+                             "--method", method, "--json"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    stdout, stderr, peak_pss = watch_memory(proc)
+    wall = time.perf_counter() - t
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    peak = usage.ru_maxrss * 1024     # kB on Linux
+    if proc.returncode != 0:
+        print(stderr, file=sys.stderr)
+        raise SystemExit(f"generate failed with exit code {proc.returncode}")
+    return {"peak_rss_bytes": peak, "peak_rss_gib": round(peak / 1024 ** 3, 3),
+            "peak_pss_bytes": peak_pss, "peak_pss_gib": None if peak_pss is None else round(peak_pss / 1024 ** 3, 3),
+            "wall_seconds": round(wall, 1),
+            # The job's CPU (its process and any forked worker): on a shared host whose speed moves
+            # between runs, with the wall time it tells how much of a change is arithmetic.
+            "cpu_user_seconds": round(usage.ru_utime - before.ru_utime, 1),
+            "cpu_system_seconds": round(usage.ru_stime - before.ru_stime, 1),
+            "summary": json.loads(stdout)}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=2, help="subdivision rounds (2: ~148k points)")
@@ -233,6 +268,8 @@ def main(argv=None):
     ap.add_argument("--keep", help="build the assets in this folder and keep them")
     ap.add_argument("--assets", help="use the source.usdc and target.usdc already built in this folder "
                                      "(read only; the output goes to a temporary folder)")
+    ap.add_argument("--one-thread", action="store_true",
+                    help="run the job again with USDFACEKEY_THREADS=1 and compare its CPU with the goal's budget")
     args = ap.parse_args(argv)
     folder = args.keep or tempfile.mkdtemp(prefix="usdfacekey-bench-")
     os.makedirs(folder, exist_ok=True)
@@ -246,31 +283,25 @@ def main(argv=None):
         print(f"built {n} points, {f} quads ({2 * f} triangles), {k} source shapes, "
               f"{len(TRAINING)} training shapes in {time.perf_counter() - t:.1f} s", flush=True)
     out = os.path.join(folder, "out.usdc")
-    if os.path.exists(out):
-        os.remove(out)
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    t = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "usdfacekey.cli.main", "generate", src, tgt, "-o", out,
-                             "--method", args.method, "--json"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    stdout, stderr, peak_pss = watch_memory(proc)
-    wall = time.perf_counter() - t
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    peak = usage.ru_maxrss * 1024     # kB on Linux
-    if proc.returncode != 0:
-        print(stderr, file=sys.stderr)
-        raise SystemExit(f"generate failed with exit code {proc.returncode}")
-    summary = json.loads(stdout)
+    job = run_job(src, tgt, out, args.method)
+    summary = job.pop("summary")
+    peak = job["peak_rss_bytes"]       # the largest child so far: read before any second run
     result = {"points": n, "triangles": 2 * f, "source_shapes": k, "solver": requested_solver(),
-              "generated": len(summary["generated"]), "method": args.method,
-              "peak_rss_bytes": peak, "peak_rss_gib": round(peak / 1024 ** 3, 3),
-              "peak_pss_bytes": peak_pss, "peak_pss_gib": None if peak_pss is None else round(peak_pss / 1024 ** 3, 3),
-              "wall_seconds": round(wall, 1),
-              # The job's CPU (its process and any forked worker): on a shared host whose speed moves
-              # between runs, with the wall time it tells how much of a change is arithmetic.
-              "cpu_user_seconds": round(usage.ru_utime, 1), "cpu_system_seconds": round(usage.ru_stime, 1),
+              "generated": len(summary["generated"]), "method": args.method, **job,
               "timings": summary["timings"],
-              "guards": summary["guards"], "limit_gib": 4, "within_limit": max(peak, peak_pss or 0) < LIMIT_BYTES}
+              "guards": summary["guards"], "limit_gib": 4,
+              "within_limit": max(peak, job["peak_pss_bytes"] or 0) < LIMIT_BYTES}
+    if args.one_thread:
+        single = run_job(src, tgt, out, args.method, {"USDFACEKEY_THREADS": "1"})
+        single.pop("peak_rss_bytes"), single.pop("peak_rss_gib")    # ru_maxrss is the largest child of both
+        single_summary = single.pop("summary")
+        result["one_thread"] = {**single, "generate_seconds": single_summary["timings"].get("generate"),
+                                # the threads change no number: the same guards
+                                "same_guards": single_summary["guards"] == summary["guards"]}
+        cpu = single["cpu_user_seconds"] + single["cpu_system_seconds"]
+        result["thread_speedup"] = round(single["wall_seconds"] / max(job["wall_seconds"], 1e-9), 2)
+        result["goal_cpu_budget_seconds"] = round(GOAL_SECONDS * (os.cpu_count() or 1), 1)
+        result["one_thread_cpu_over_budget"] = round(cpu / result["goal_cpu_budget_seconds"], 2)
     print(json.dumps(result, indent=2))
     if not args.keep:
         import shutil
