@@ -292,8 +292,9 @@ def main(argv=None):
               "guards": summary["guards"], "limit_gib": 4,
               "within_limit": max(peak, job["peak_pss_bytes"] or 0) < LIMIT_BYTES}
     if args.one_thread:
-        single = run_job(src, tgt, out, args.method, {"USDFACEKEY_THREADS": "1"})
-        single.pop("peak_rss_bytes"), single.pop("peak_rss_gib")    # ru_maxrss is the largest child of both
+        # Without its ru_maxrss, which is the largest child of both runs.
+        single = {key: value for key, value in run_job(src, tgt, out, args.method, {"USDFACEKEY_THREADS": "1"}).items()
+                  if not key.startswith("peak_rss")}
         single_summary = single.pop("summary")
         result["one_thread"] = {**single, "generate_seconds": single_summary["timings"].get("generate"),
                                 # the threads change no number: the same guards
